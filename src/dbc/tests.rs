@@ -1,0 +1,181 @@
+//! Unit tests of the codec on small hand-written DBC text and candump strings.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use super::*;
+
+const SAMPLE: &str = r#"VERSION ""
+NS_ :
+BS_:
+BU_: A B
+BO_ 256 Intel: 8 A
+ SG_ U12 : 0|12@1+ (0.5,-10) [-10|2037.5] "rpm" B
+ SG_ S8 : 12|8@1- (1,0) [-128|127] "" B
+ SG_ Flag : 20|1@1+ (1,0) [0|1] "" B
+BO_ 257 Moto: 8 A
+ SG_ M16 : 7|16@0+ (1,0) [0|65535] "" B
+ SG_ M4 : 19|4@0- (2,1) [0|0] "" B
+BO_ 2147484672 Ext: 8 B
+ SG_ Mux M : 0|4@1+ (1,0) [0|15] "" A
+ SG_ A m1 : 8|8@1+ (1,0) [0|255] "" A
+ SG_ B m2 : 8|16@1+ (1,0) [0|65535] "" A
+BO_ 258 Floats: 12 A
+ SG_ F32 : 0|32@1- (1,0) [0|0] "" B
+ SG_ F64 : 32|64@1- (1,0) [0|0] "" B
+CM_ SG_ 256 U12 "A 12-bit speed.";
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
+BA_DEF_DEF_ "GenMsgCycleTime" 0;
+BA_ "GenMsgCycleTime" BO_ 256 10;
+VAL_ 256 Flag 0 "Off" 1 "On" ;
+SIG_VALTYPE_ 258 F32 : 1;
+SIG_VALTYPE_ 258 F64 : 2;
+"#;
+
+fn db() -> Database {
+    Database::parse(Path::new("sample.dbc"), SAMPLE).expect("sample loads")
+}
+
+fn vals(pairs: &[(&str, Value)]) -> HashMap<String, Value> {
+    pairs.iter().map(|(k, v)| ((*k).to_string(), *v)).collect()
+}
+
+#[test]
+fn intel_roundtrip_with_scale_offset_and_sign() {
+    let db = db();
+    let m = db.message_by_name("Intel").expect("message");
+    assert_eq!(m.cycle_time_ms, Some(10));
+    assert_eq!(m.signal("U12").and_then(|s| s.comment.as_deref()), Some("A 12-bit speed."));
+    let data = m
+        .encode(
+            &vals(&[
+                ("U12", Value::Float(100.0)),
+                ("S8", Value::Int(-2)),
+                ("Flag", Value::Int(1)),
+            ]),
+            EncodeOptions::default(),
+        )
+        .expect("encodes");
+    // raw U12 = (100 + 10) / 0.5 = 220 = 0x0DC; S8 = 0xFE at bits 12..20; Flag bit 20.
+    assert_eq!(data, vec![0xDC, 0xE0, 0x1F, 0, 0, 0, 0, 0]);
+    let dec = m.decode(&data).expect("decodes");
+    assert_eq!(dec[0].1, Value::Float(100.0));
+    assert_eq!(dec[1].1, Value::Int(-2));
+    assert_eq!(dec[2].1, Value::Int(1));
+    assert_eq!(m.signals[2].choice_name(1), Some("On"));
+}
+
+#[test]
+fn motorola_bit_walk() {
+    let db = db();
+    let m = db.message_by_name("Moto").expect("message");
+    let data = m
+        .encode(
+            &vals(&[("M16", Value::Int(0x1234)), ("M4", Value::Int(-5))]),
+            EncodeOptions::default(),
+        )
+        .expect("encodes");
+    // M16 MSB at bit 7 of byte 0: bytes 0..2 big-endian; M4 raw (-5-1)/2=-3 = 0b1101 at bits 19..16.
+    assert_eq!(&data[..3], &[0x12, 0x34, 0x0D]);
+    let dec = m.decode(&data).expect("decodes");
+    assert_eq!(dec[0].1, Value::Int(0x1234));
+    assert_eq!(dec[1].1, Value::Int(-5));
+}
+
+#[test]
+fn raw_range_is_an_error_not_a_wrap() {
+    let db = db();
+    let m = db.message_by_name("Intel").expect("message");
+    let e = m
+        .encode(
+            &vals(&[("U12", Value::Float(2100.0)), ("S8", Value::Int(0)), ("Flag", Value::Int(0))]),
+            EncodeOptions::default(),
+        )
+        .expect_err("out of range");
+    assert!(matches!(e, CodecError::RawOutOfRange { ref signal, .. } if signal == "U12"), "{e}");
+    let e = m
+        .encode(
+            &vals(&[("U12", Value::Float(0.0)), ("S8", Value::Int(128)), ("Flag", Value::Int(0))]),
+            EncodeOptions::default(),
+        )
+        .expect_err("out of range");
+    assert!(matches!(e, CodecError::RawOutOfRange { .. }));
+    // Physical range only when asked.
+    let strict = EncodeOptions { check_physical_range: true, fill_missing: false };
+    assert!(m
+        .encode(&vals(&[("U12", Value::Float(-11.0)), ("S8", Value::Int(0)), ("Flag", Value::Int(0))]), strict)
+        .is_err());
+    assert!(m
+        .encode(&vals(&[("U12", Value::Float(f64::NAN)), ("S8", Value::Int(0)), ("Flag", Value::Int(0))]), strict)
+        .is_err());
+}
+
+#[test]
+fn multiplexing_and_extended_id() {
+    let db = db();
+    let m = db.message_by_id(FrameId::extended(0x400)).expect("extended id without bit 31");
+    let data = m
+        .encode(&vals(&[("Mux", Value::Int(2)), ("B", Value::Int(0xBEEF))]), EncodeOptions::default())
+        .expect("encodes");
+    assert_eq!(&data[..3], &[0x02, 0xEF, 0xBE]);
+    let names: Vec<&str> = m
+        .decode(&data)
+        .expect("decodes")
+        .iter()
+        .map(|(i, _)| m.signals[*i].name.as_str())
+        .collect();
+    assert_eq!(names, ["Mux", "B"]);
+    // A signal of another branch is refused; an undefined branch does not decode.
+    assert!(m
+        .encode(&vals(&[("Mux", Value::Int(2)), ("A", Value::Int(1))]), EncodeOptions::default())
+        .is_err());
+    // A multiplexor value without a branch decodes to the multiplexor alone.
+    let only = m.decode(&[5, 0xFF, 0, 0, 0, 0, 0, 0]).expect("decodes");
+    assert_eq!(only, vec![(0, Value::Int(5))]);
+}
+
+#[test]
+fn floats_and_fd_length() {
+    let db = db();
+    let m = db.message_by_name("Floats").expect("message");
+    assert!(m.fd, "12 bytes is a CAN FD frame");
+    let data = m
+        .encode(&vals(&[("F32", Value::Float(1.5)), ("F64", Value::Float(-2.25))]), EncodeOptions::default())
+        .expect("encodes");
+    assert_eq!(&data[..4], &1.5f32.to_bits().to_le_bytes());
+    let dec = m.decode(&data).expect("decodes");
+    assert_eq!(dec[1].1, Value::Float(-2.25));
+    assert!(matches!(m.decode(&data[..8]), Err(CodecError::Length { expected: 12, got: 8, .. })));
+}
+
+#[test]
+fn malformed_dbc_names_file_and_line() {
+    let text = SAMPLE.replace(" SG_ S8 : 12|8@1- (1,0)", " SG_ S8 : 12|8@1- (1,,0)");
+    let e = Database::parse(Path::new("bad.dbc"), &text).expect_err("syntax error");
+    let msg = e.to_string();
+    assert!(msg.starts_with("bad.dbc:7:"), "{msg}");
+    let text = SAMPLE.replace(" SG_ Flag : 20|1@1+", " SG_ Flag : 70|1@1+");
+    let msg = Database::parse_strict(Path::new("bad.dbc"), &text).expect_err("outside").to_string();
+    assert!(msg.starts_with("bad.dbc:8: signal Intel.Flag: bit 70 lies outside"), "{msg}");
+    // Lenient loading keeps the file but refuses that one message.
+    let lenient = Database::parse(Path::new("bad.dbc"), &text).expect("lenient load");
+    let m = lenient.message_by_name("Intel").expect("message");
+    assert!(matches!(m.decode(&[0; 8]), Err(CodecError::Unusable { .. })));
+    assert!(lenient.message_by_name("Moto").expect("message").decode(&[0; 8]).is_ok());
+    let text = SAMPLE.replace(" SG_ Flag : 20|1@1+", " SG_ Flag : 19|1@1+");
+    let msg = Database::parse_strict(Path::new("bad.dbc"), &text).expect_err("overlap").to_string();
+    assert!(msg.starts_with("bad.dbc:8: signal Intel.Flag overlaps S8"), "{msg}");
+    let text = SAMPLE.replace("BO_ 257 Moto", "BO_ 256 Moto");
+    let msg = Database::parse(Path::new("bad.dbc"), &text).expect_err("dup").to_string();
+    assert!(msg.contains("already used by Intel"), "{msg}");
+}
+
+#[test]
+fn candump_strings_decode() {
+    // dbc-codegen style: decode straight from a candump string.
+    let db = db();
+    let f = candump::parse_line("100#DCE01F0000000000").expect("parses");
+    let m = db.message_by_id(f.id).expect("known");
+    let dec = m.decode(&f.data).expect("decodes");
+    assert_eq!(dec[0].1, Value::Float(100.0));
+}
