@@ -1,1 +1,123 @@
-fn main() {}
+//! Thin: parse the command line, resolve settings, run, exit code.
+//! Exit codes: 0 success, 1 runtime failure, 2 bad input (DBC, config,
+//! missing interface, usage).
+
+use std::io::{BufReader, Write};
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::Parser as _;
+use tcu_emu::cli::{Cli, Command, DbcCommand};
+use tcu_emu::config::{self, Overrides};
+use tcu_emu::daemon::{self, DaemonError};
+use tcu_emu::dbc::Database;
+use tcu_emu::tools;
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+/// Loads a DBC for the tools (lenient: problems are warned about, not fatal).
+fn load_db(path: &std::path::Path) -> Result<Database, ExitCode> {
+    match Database::load(path) {
+        Ok(db) => {
+            for (line, text) in db.diagnostics() {
+                eprintln!("warning: {}:{line}: {text}", path.display());
+            }
+            Ok(db)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            Err(ExitCode::from(2))
+        }
+    }
+}
+
+fn run_dbc(cmd: DbcCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        DbcCommand::Decode { file, choices } => {
+            let db = match load_db(&file) {
+                Ok(db) => db,
+                Err(code) => return Ok(code),
+            };
+            let stdin = std::io::stdin();
+            let stdout = std::io::stdout();
+            tools::decode_stream(&db, BufReader::new(stdin.lock()), stdout.lock(), choices).context("decode")?;
+        }
+        DbcCommand::Encode {
+            file,
+            message,
+            signals,
+            no_strict,
+        } => {
+            let db = match load_db(&file) {
+                Ok(db) => db,
+                Err(code) => return Ok(code),
+            };
+            let Some(msg) = db.message_by_name(&message) else {
+                eprintln!("error: {}: no message named {message}", file.display());
+                return Ok(ExitCode::from(2));
+            };
+            match tools::encode_args(msg, &signals, !no_strict) {
+                Ok(line) => println!("{line}"),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return Ok(ExitCode::from(2));
+                }
+            }
+        }
+        DbcCommand::Show { file, markdown } => {
+            let db = match load_db(&file) {
+                Ok(db) => db,
+                Err(code) => return Ok(code),
+            };
+            std::io::stdout().write_all(tools::show(&db, markdown).as_bytes())?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn real_main() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Dbc { command } => run_dbc(command),
+        Command::Run { can, dbc, config } => {
+            init_logging();
+            let settings = match config::load(config.as_deref(), &Overrides { interface: can, dbc }) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            match daemon::run(&settings) {
+                Ok(summary) => {
+                    for line in summary.lines() {
+                        tracing::info!("summary: {line}");
+                    }
+                    Ok(ExitCode::SUCCESS)
+                }
+                Err(e @ DaemonError::Runtime(_)) => Err(e.into()),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    Ok(ExitCode::from(2))
+                }
+            }
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match real_main() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

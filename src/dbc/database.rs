@@ -138,6 +138,12 @@ impl Signal {
         }
     }
 
+    /// `(factor, offset)` when both are integers (exact integer scaling).
+    #[must_use]
+    pub fn int_scaling_public(&self) -> Option<(i128, i128)> {
+        self.int_scaling
+    }
+
     /// Whether the DBC gives a physical range (`[0|0]` means none).
     #[must_use]
     pub fn has_phys_range(&self) -> bool {
@@ -185,6 +191,9 @@ pub struct Message {
     /// payload. Lenient loading keeps such a message (and the codec refuses
     /// it); strict loading fails on the first.
     pub problems: Vec<(usize, String)>,
+    /// Numeric message attributes set explicitly with `BA_ ... BO_` (defaults
+    /// are not copied here), e.g. `E2EDataID`.
+    pub attributes: Vec<(String, f64)>,
     /// Doubtful but decodable (overlapping signals, a multiplexor not marked
     /// `M`): strict loading fails on these too.
     pub warnings: Vec<(usize, String)>,
@@ -195,6 +204,15 @@ impl Message {
     #[must_use]
     pub fn signal_index(&self, name: &str) -> Option<usize> {
         self.signals.iter().position(|s| s.name == name)
+    }
+
+    /// A numeric attribute set on this message (not the default).
+    #[must_use]
+    pub fn attribute(&self, name: &str) -> Option<f64> {
+        self.attributes
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| *v)
     }
 
     #[must_use]
@@ -560,6 +578,12 @@ fn resolve(path: &Path, dbc: &Dbc, lines: &LineIndex) -> Result<Database, LoadEr
             line: mline,
             problems,
             warnings,
+            attributes: dbc
+                .attribute_values_message
+                .iter()
+                .filter(|a| a.message_id == m.id)
+                .filter_map(|a| attr_number(&a.value).map(|v| (a.name.clone(), v)))
+                .collect(),
         });
     }
     Ok(Database {

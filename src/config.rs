@@ -1,0 +1,239 @@
+//! The configuration file (TOML, raw) and its resolution into validated
+//! settings. Validation happens once, here; nothing inside sees raw input.
+//!
+//! ```toml
+//! [can]
+//! interface = "vcan0"          # --can overrides
+//! dbc = "dbc/tcu.dbc"          # --dbc overrides
+//!
+//! [node]
+//! tx_nodes = ["TCU", "PLANT"]  # DBC nodes whose cyclic messages we send
+//! counter_signal = "Counter"
+//! crc_signal = "CRC"
+//! max_delta_counter = 3        # largest accepted counter step
+//! timeout_cycles = 5.0         # a peer is missing after this many cycle times
+//!
+//! [daemon]
+//! control_period_ms = 1        # core step and scheduler tick, ms
+//! timer = "thread"             # "thread" (clock_nanosleep) or "tokio"
+//!
+//! [signals]                    # logical name = "MESSAGE.SIGNAL" ("" removes)
+//! gear_actual = "TCU_Status.GearActual"
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::node::NodeSettings;
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    #[serde(default)]
+    can: RawCan,
+    #[serde(default)]
+    node: RawNode,
+    #[serde(default)]
+    daemon: RawDaemon,
+    #[serde(default)]
+    signals: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCan {
+    interface: Option<String>,
+    dbc: Option<PathBuf>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNode {
+    tx_nodes: Option<Vec<String>>,
+    counter_signal: Option<String>,
+    crc_signal: Option<String>,
+    max_delta_counter: Option<u8>,
+    timeout_cycles: Option<f64>,
+    oil_temp_degc: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDaemon {
+    control_period_ms: Option<f64>,
+    timer: Option<String>,
+}
+
+/// How the scheduler sleeps to its deadlines.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum TimerKind {
+    /// A dedicated thread, `clock_nanosleep(TIMER_ABSTIME)`, timer slack 1 ns.
+    Thread,
+    /// A tokio task, `sleep_until`.
+    Tokio,
+}
+
+/// Validated settings of `tcu-emu run`.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    /// CAN interface, e.g. `vcan0`.
+    pub interface: String,
+    pub dbc: PathBuf,
+    pub node: NodeSettings,
+    /// Logical name -> `MESSAGE.SIGNAL` overrides of the default table.
+    pub signals: BTreeMap<String, String>,
+    /// Core step and scheduler tick, s. Default 0.001.
+    pub control_period_s: f64,
+    pub timer: TimerKind,
+}
+
+/// A configuration problem, naming the file and, for syntax, the line.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}:{line}: {message}", path.display())]
+    Parse {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
+}
+
+/// Command-line values that override the file.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    pub interface: Option<String>,
+    pub dbc: Option<PathBuf>,
+}
+
+/// Reads `path` (or the defaults when `None`) and applies `overrides`.
+pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<Settings, ConfigError> {
+    let (raw, origin) = match path {
+        None => (RawConfig::default(), PathBuf::from("<defaults>")),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Io {
+                path: p.to_path_buf(),
+                source,
+            })?;
+            (parse(p, &text)?, p.to_path_buf())
+        }
+    };
+    resolve(raw, &origin, overrides)
+}
+
+fn parse(path: &Path, text: &str) -> Result<RawConfig, ConfigError> {
+    toml::from_str(text).map_err(|e| {
+        let line = e
+            .span()
+            .map_or(1, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        ConfigError::Parse {
+            path: path.to_path_buf(),
+            line,
+            message: e.message().to_string(),
+        }
+    })
+}
+
+fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, ConfigError> {
+    let invalid = |message: String| ConfigError::Invalid {
+        path: path.to_path_buf(),
+        message,
+    };
+    let defaults = NodeSettings::default();
+    let control_period_ms = raw.daemon.control_period_ms.unwrap_or(1.0);
+    if !(0.1..=100.0).contains(&control_period_ms) {
+        return Err(invalid(format!(
+            "daemon.control_period_ms = {control_period_ms}: must be within 0.1..=100"
+        )));
+    }
+    let timer = match raw.daemon.timer.as_deref().unwrap_or("thread") {
+        "thread" => TimerKind::Thread,
+        "tokio" => TimerKind::Tokio,
+        other => return Err(invalid(format!("daemon.timer = {other:?}: must be \"thread\" or \"tokio\""))),
+    };
+    let timeout_cycles = raw.node.timeout_cycles.unwrap_or(defaults.timeout_cycles);
+    if !(timeout_cycles.is_finite() && timeout_cycles >= 1.0) {
+        return Err(invalid(format!("node.timeout_cycles = {timeout_cycles}: must be >= 1")));
+    }
+    let max_delta_counter = raw.node.max_delta_counter.unwrap_or(defaults.max_delta_counter);
+    if !(1..=14).contains(&max_delta_counter) {
+        return Err(invalid(format!("node.max_delta_counter = {max_delta_counter}: must be within 1..=14")));
+    }
+    let mut core = defaults.core;
+    if let Some(t) = raw.node.oil_temp_degc {
+        if !(-40.0..=200.0).contains(&t) {
+            return Err(invalid(format!("node.oil_temp_degc = {t}: must be within -40..=200")));
+        }
+        core.oil_temp_degc = t;
+    }
+    Ok(Settings {
+        interface: o
+            .interface
+            .clone()
+            .or(raw.can.interface)
+            .unwrap_or_else(|| "vcan0".into()),
+        dbc: o
+            .dbc
+            .clone()
+            .or(raw.can.dbc)
+            .unwrap_or_else(|| PathBuf::from("dbc/tcu.dbc")),
+        node: NodeSettings {
+            tx_nodes: raw.node.tx_nodes.unwrap_or(defaults.tx_nodes),
+            counter_signal: raw.node.counter_signal.unwrap_or(defaults.counter_signal),
+            crc_signal: raw.node.crc_signal.unwrap_or(defaults.crc_signal),
+            max_delta_counter,
+            timeout_cycles,
+            core,
+        },
+        signals: raw.signals,
+        control_period_s: control_period_ms * 1e-3,
+        timer,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults() {
+        let s = load(None, &Overrides::default()).expect("defaults");
+        assert_eq!(s.interface, "vcan0");
+        assert_eq!(s.timer, TimerKind::Thread);
+        assert!((s.control_period_s - 0.001).abs() < 1e-12);
+    }
+
+    #[test]
+    fn syntax_error_names_file_and_line() {
+        let e = parse(Path::new("c.toml"), "[can]\ninterface = \"vcan1\"\n\n[node]\nmax_delta_counter = x\n")
+            .expect_err("bad");
+        assert!(e.to_string().starts_with("c.toml:5: "), "{e}");
+        let e = parse(Path::new("c.toml"), "[daemon]\ntimr = \"tokio\"\n").expect_err("unknown field");
+        assert!(e.to_string().starts_with("c.toml:2: ") && e.to_string().contains("timr"), "{e}");
+    }
+
+    #[test]
+    fn invalid_values_name_the_field() {
+        let raw = parse(Path::new("c.toml"), "[daemon]\ntimer = \"fast\"\n").expect("parses");
+        let e = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect_err("bad timer");
+        assert!(e.to_string().contains("daemon.timer"), "{e}");
+        let raw = parse(Path::new("c.toml"), "[node]\ntimeout_cycles = 0.5\n").expect("parses");
+        assert!(resolve(raw, Path::new("c.toml"), &Overrides::default()).is_err());
+    }
+
+    #[test]
+    fn command_line_overrides_file() {
+        let raw = parse(Path::new("c.toml"), "[can]\ninterface = \"can1\"\n").expect("parses");
+        let o = Overrides { interface: Some("vcan7".into()), dbc: None };
+        assert_eq!(resolve(raw, Path::new("c.toml"), &o).expect("ok").interface, "vcan7");
+    }
+}

@@ -1,0 +1,174 @@
+//! The one table between the core's logical inputs/outputs and
+//! `MESSAGE.SIGNAL` names of the DBC. A user with another DBC changes this
+//! table (in the config file), not the code. Pure.
+
+use std::collections::BTreeMap;
+
+use crate::core::{Input, Output};
+use crate::dbc::Database;
+
+/// The default table, matching `dbc/tcu.dbc`.
+pub const DEFAULT_INPUTS: &[(Input, &str)] = &[
+    (Input::EngineTorqueActualNm, "ECM_Torque.EngineTorqueActual"),
+    (Input::EngineTorqueDriverDemandNm, "ECM_Torque.EngineTorqueDriverDemand"),
+    (Input::EngineTorqueLossNm, "ECM_Torque.EngineTorqueLoss"),
+    (Input::AcceleratorPedalPct, "ECM_Torque.AcceleratorPedal"),
+    (Input::Kickdown, "ECM_Torque.Kickdown"),
+    (Input::EngineRunning, "ECM_Torque.EngineRunning"),
+    (Input::EngineTorqueMaxNm, "ECM_Limits.EngineTorqueMax"),
+    (Input::IdleSpeedTargetRpm, "ECM_Limits.IdleSpeedTarget"),
+    (Input::CoolantTempDegc, "ECM_Limits.CoolantTemp"),
+    (Input::SelectorRequest, "DRV_Controls.SelectorRequest"),
+    (Input::PaddleUp, "DRV_Controls.PaddleUp"),
+    (Input::PaddleDown, "DRV_Controls.PaddleDown"),
+    (Input::BrakePressed, "DRV_Controls.BrakePressed"),
+];
+
+/// The default table of outputs, matching `dbc/tcu.dbc`.
+pub const DEFAULT_OUTPUTS: &[(Output, &str)] = &[
+    (Output::TorqueRequestMode, "TCU_TorqueRequest.TorqueRequestMode"),
+    (Output::TorqueRequestLimitNm, "TCU_TorqueRequest.TorqueRequestLimit"),
+    (Output::EngineSpeedRequestRpm, "TCU_TorqueRequest.EngineSpeedRequest"),
+    (Output::GearActual, "TCU_Status.GearActual"),
+    (Output::GearTarget, "TCU_Status.GearTarget"),
+    (Output::ShiftActive, "TCU_Status.ShiftActive"),
+    (Output::ShiftPhase, "TCU_Status.ShiftPhase"),
+    (Output::SelectorPosition, "TCU_Status.SelectorPosition"),
+    (Output::ClutchState, "TCU_Status.ClutchState"),
+    (Output::LimpHome, "TCU_Status.LimpHome"),
+    (Output::InputShaftSpeedRpm, "TCU_Speeds.InputShaftSpeed"),
+    (Output::OutputShaftSpeedRpm, "TCU_Speeds.OutputShaftSpeed"),
+    (Output::VehicleSpeedKmh, "TCU_Speeds.VehicleSpeed"),
+    (Output::ClutchTorqueNm, "TCU_Speeds.ClutchTorque"),
+    (Output::OilTempDegc, "TCU_Temps.OilTemp"),
+    (Output::ClutchTempDegc, "TCU_Temps.ClutchTemp"),
+    (Output::EngineSpeedRpm, "PLANT_Engine.EngineSpeed"),
+];
+
+/// A signal located in the database: indices into `messages` and `signals`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct SignalRef {
+    pub message: usize,
+    pub signal: usize,
+}
+
+/// The table, resolved against one database.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mapping {
+    pub inputs: Vec<(Input, SignalRef)>,
+    pub outputs: Vec<(Output, SignalRef)>,
+}
+
+/// A table entry that does not fit the DBC.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MappingError {
+    #[error("signal table: unknown key {0:?} (known: {1})")]
+    UnknownKey(String, String),
+    #[error("signal table: {key} = {value:?} is not of the form MESSAGE.SIGNAL")]
+    Syntax { key: String, value: String },
+    #[error("signal table: {key} = {value:?}: the DBC {dbc} has no message {message}")]
+    NoMessage {
+        key: String,
+        value: String,
+        dbc: String,
+        message: String,
+    },
+    #[error("signal table: {key} = {value:?}: message {message} of {dbc} has no signal {signal}")]
+    NoSignal {
+        key: String,
+        value: String,
+        dbc: String,
+        message: String,
+        signal: String,
+    },
+}
+
+/// The default table with `overrides` (key -> `MESSAGE.SIGNAL`) applied.
+/// An empty value removes the entry (the logical signal is then not on the bus).
+pub fn resolve(db: &Database, overrides: &BTreeMap<String, String>) -> Result<Mapping, MappingError> {
+    let known = || {
+        Input::ALL
+            .iter()
+            .map(|i| i.key())
+            .chain(Output::ALL.iter().map(|o| o.key()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    for key in overrides.keys() {
+        let ok = Input::ALL.iter().any(|i| i.key() == key) || Output::ALL.iter().any(|o| o.key() == key);
+        if !ok {
+            return Err(MappingError::UnknownKey(key.clone(), known()));
+        }
+    }
+    let locate = |key: &str, default: &str| -> Result<Option<SignalRef>, MappingError> {
+        let value = overrides.get(key).map_or(default, String::as_str);
+        if value.is_empty() {
+            return Ok(None);
+        }
+        let (m, s) = value.split_once('.').ok_or_else(|| MappingError::Syntax {
+            key: key.to_string(),
+            value: value.to_string(),
+        })?;
+        let dbc = db.path.display().to_string();
+        let message = db.messages.iter().position(|x| x.name == m).ok_or_else(|| MappingError::NoMessage {
+            key: key.to_string(),
+            value: value.to_string(),
+            dbc: dbc.clone(),
+            message: m.to_string(),
+        })?;
+        let signal = db.messages[message].signal_index(s).ok_or_else(|| MappingError::NoSignal {
+            key: key.to_string(),
+            value: value.to_string(),
+            dbc,
+            message: m.to_string(),
+            signal: s.to_string(),
+        })?;
+        Ok(Some(SignalRef { message, signal }))
+    };
+    let mut inputs = Vec::new();
+    for (input, default) in DEFAULT_INPUTS {
+        if let Some(r) = locate(input.key(), default)? {
+            inputs.push((*input, r));
+        }
+    }
+    let mut outputs = Vec::new();
+    for (output, default) in DEFAULT_OUTPUTS {
+        if let Some(r) = locate(output.key(), default)? {
+            outputs.push((*output, r));
+        }
+    }
+    Ok(Mapping { inputs, outputs })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn tcu_db() -> Database {
+        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc")).expect("tcu.dbc")
+    }
+
+    #[test]
+    fn default_table_covers_every_logical_signal() {
+        assert_eq!(DEFAULT_INPUTS.len(), Input::ALL.len());
+        assert_eq!(DEFAULT_OUTPUTS.len(), Output::ALL.len());
+        let m = resolve(&tcu_db(), &BTreeMap::new()).expect("default table fits tcu.dbc");
+        assert_eq!(m.inputs.len(), Input::ALL.len());
+        assert_eq!(m.outputs.len(), Output::ALL.len());
+    }
+
+    #[test]
+    fn entries_the_dbc_lacks_are_errors() {
+        let db = tcu_db();
+        let one = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
+        let e = resolve(&db, &one("gear_actual", "TCU_Status.Gear")).expect_err("no signal");
+        assert!(e.to_string().contains("has no signal Gear"), "{e}");
+        let e = resolve(&db, &one("gear_actual", "Nope.Gear")).expect_err("no message");
+        assert!(e.to_string().contains("has no message Nope"), "{e}");
+        assert!(matches!(resolve(&db, &one("gear", "TCU_Status.GearActual")), Err(MappingError::UnknownKey(..))));
+        assert!(matches!(resolve(&db, &one("gear_actual", "TCU_Status")), Err(MappingError::Syntax { .. })));
+        let m = resolve(&db, &one("clutch_temp_degc", "")).expect("removal");
+        assert!(m.outputs.iter().all(|(o, _)| *o != Output::ClutchTempDegc));
+    }
+}

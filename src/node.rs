@@ -1,0 +1,456 @@
+//! The TCU as a CAN node, pure: frames and the time go in, frames and events
+//! come out. It decodes received frames into the core's inputs (checking
+//! length, Counter and CRC), steps the core, and encodes the outputs of every
+//! transmitted message when its cycle is due. The daemon feeds it the clock
+//! and the socket; tests feed it numbers.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::sync::Arc;
+
+use crate::bus::Frame;
+use crate::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
+use crate::dbc::{Database, EncodeOptions, FrameId, SignalKind, Value};
+use crate::e2e::{self, CounterState};
+use crate::mapping::Mapping;
+
+/// Node settings (validated by `config`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct NodeSettings {
+    /// DBC nodes whose messages this process transmits. Default `["TCU", "PLANT"]`.
+    pub tx_nodes: Vec<String>,
+    /// Name of the rolling counter signal in E2E messages. Default `"Counter"`.
+    pub counter_signal: String,
+    /// Name of the CRC signal in E2E messages (8 bits, byte aligned). Default `"CRC"`.
+    pub crc_signal: String,
+    /// Largest accepted counter step (1 = no frame lost). Default 3.
+    pub max_delta_counter: u8,
+    /// A received message is missing after this many of its cycle times. Default 5.
+    pub timeout_cycles: f64,
+    pub core: CoreParams,
+}
+
+impl Default for NodeSettings {
+    fn default() -> Self {
+        Self {
+            tx_nodes: vec!["TCU".into(), "PLANT".into()],
+            counter_signal: "Counter".into(),
+            crc_signal: "CRC".into(),
+            max_delta_counter: 3,
+            timeout_cycles: 5.0,
+            core: CoreParams::default(),
+        }
+    }
+}
+
+/// Counter/CRC layout of one message.
+#[derive(Copy, Clone, Debug)]
+struct E2e {
+    data_id: u16,
+    crc_signal: usize,
+    crc_byte: usize,
+    counter_signal: Option<usize>,
+}
+
+/// Per-message counts, reported at shutdown.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct MessageStats {
+    pub sent: u64,
+    pub received: u64,
+    pub dropped_length: u64,
+    pub dropped_crc: u64,
+    pub dropped_counter: u64,
+    pub dropped_decode: u64,
+    /// Values clamped into range: outputs to the DBC's range on transmit,
+    /// inputs that were not finite.
+    pub clamped: u64,
+    pub encode_errors: u64,
+    pub late: u64,
+}
+
+impl MessageStats {
+    #[must_use]
+    pub fn dropped(&self) -> u64 {
+        self.dropped_length + self.dropped_crc + self.dropped_counter + self.dropped_decode
+    }
+}
+
+struct RxMessage {
+    message: usize,
+    e2e: Option<E2e>,
+    counter: CounterState,
+    inputs: Vec<(usize, Input)>,
+    last_rx_s: Option<f64>,
+    timeout_s: Option<f64>,
+    last_log_s: f64,
+    stats: MessageStats,
+}
+
+struct TxMessage {
+    message: usize,
+    period_s: f64,
+    next_due_s: f64,
+    counter: u8,
+    e2e: Option<E2e>,
+    outputs: Vec<(usize, Output)>,
+    stats: MessageStats,
+}
+
+/// Why a received frame was dropped.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Drop {
+    Length { got: usize, expected: usize },
+    Crc { got: u8, expected: u8 },
+    Counter(e2e::CounterCheck),
+    Decode(String),
+}
+
+/// What happened to one received frame.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RxOutcome {
+    /// Not a message this node receives (the socket filter should have kept it out).
+    Ignored,
+    Accepted,
+    /// Dropped; `log` is set at most once a second per message.
+    Dropped { message: String, why: Drop, log: bool },
+}
+
+/// The node.
+pub struct Node {
+    db: Arc<Database>,
+    rx: Vec<RxMessage>,
+    rx_by_id: HashMap<FrameId, usize>,
+    tx: Vec<TxMessage>,
+    inputs: InputSet,
+    core: Tcu,
+    max_delta_counter: u8,
+}
+
+/// Error building a node from a database and settings.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error("{0}")]
+    Layout(String),
+}
+
+fn e2e_layout(db: &Database, idx: usize, s: &NodeSettings) -> Result<Option<E2e>, NodeError> {
+    let m = &db.messages[idx];
+    let Some(id) = m.attribute("E2EDataID").filter(|v| *v > 0.0) else {
+        return Ok(None);
+    };
+    let data_id = u16::try_from(id as i64)
+        .map_err(|_| NodeError::Layout(format!("message {}: E2EDataID {id} does not fit 16 bits", m.name)))?;
+    let crc = m.signal_index(&s.crc_signal).ok_or_else(|| {
+        NodeError::Layout(format!(
+            "message {} has an E2EDataID but no CRC signal {}",
+            m.name, s.crc_signal
+        ))
+    })?;
+    let cs = &m.signals[crc];
+    if cs.size != 8 || cs.start_bit % 8 != 0 || cs.kind != (SignalKind::Integer { signed: false }) {
+        return Err(NodeError::Layout(format!(
+            "message {}: CRC signal {} must be an unsigned byte-aligned 8-bit signal",
+            m.name, cs.name
+        )));
+    }
+    Ok(Some(E2e {
+        data_id,
+        crc_signal: crc,
+        crc_byte: usize::from(cs.start_bit / 8),
+        counter_signal: m.signal_index(&s.counter_signal),
+    }))
+}
+
+impl Node {
+    /// Builds the node: which messages it receives (those that carry a mapped
+    /// input) and transmits (those of `tx_nodes` with a cycle time).
+    pub fn new(db: Arc<Database>, mapping: &Mapping, settings: &NodeSettings) -> Result<Self, NodeError> {
+        let mut rx: Vec<RxMessage> = Vec::new();
+        let mut rx_by_id = HashMap::new();
+        for (input, r) in &mapping.inputs {
+            let slot = if let Some(&i) = rx_by_id.get(&db.messages[r.message].id) {
+                i
+            } else {
+                let m = &db.messages[r.message];
+                rx.push(RxMessage {
+                    message: r.message,
+                    e2e: e2e_layout(&db, r.message, settings)?,
+                    counter: CounterState::default(),
+                    inputs: Vec::new(),
+                    last_rx_s: None,
+                    timeout_s: m.cycle_time_ms.map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
+                    last_log_s: f64::NEG_INFINITY,
+                    stats: MessageStats::default(),
+                });
+                rx_by_id.insert(m.id, rx.len() - 1);
+                rx.len() - 1
+            };
+            rx[slot].inputs.push((r.signal, *input));
+        }
+        let mut tx = Vec::new();
+        for (idx, m) in db.messages.iter().enumerate() {
+            let ours = m.transmitter.as_ref().is_some_and(|t| settings.tx_nodes.contains(t));
+            let Some(cycle) = m.cycle_time_ms.filter(|_| ours) else {
+                continue;
+            };
+            if rx_by_id.contains_key(&m.id) {
+                return Err(NodeError::Layout(format!(
+                    "message {} is both transmitted (by {}) and received by this node",
+                    m.name,
+                    m.transmitter.as_deref().unwrap_or("?")
+                )));
+            }
+            tx.push(TxMessage {
+                message: idx,
+                period_s: f64::from(cycle) * 1e-3,
+                next_due_s: 0.0,
+                counter: 0,
+                e2e: e2e_layout(&db, idx, settings)?,
+                outputs: mapping
+                    .outputs
+                    .iter()
+                    .filter(|(_, r)| r.message == idx)
+                    .map(|(o, r)| (r.signal, *o))
+                    .collect(),
+                stats: MessageStats::default(),
+            });
+        }
+        Ok(Self {
+            db,
+            rx,
+            rx_by_id,
+            tx,
+            inputs: InputSet::default(),
+            core: Tcu::new(settings.core),
+            max_delta_counter: settings.max_delta_counter,
+        })
+    }
+
+    /// IDs this node receives: the socket filter list.
+    #[must_use]
+    pub fn rx_ids(&self) -> Vec<FrameId> {
+        let mut ids: Vec<FrameId> = self.rx_by_id.keys().copied().collect();
+        ids.sort();
+        ids
+    }
+
+    /// Names and periods of the transmitted messages.
+    pub fn tx_messages(&self) -> impl Iterator<Item = (&str, f64)> {
+        self.tx
+            .iter()
+            .map(|t| (self.db.messages[t.message].name.as_str(), t.period_s))
+    }
+
+    /// The shortest transmit period, s (the scheduler's tick must divide it).
+    #[must_use]
+    pub fn min_period_s(&self) -> Option<f64> {
+        self.tx.iter().map(|t| t.period_s).reduce(f64::min)
+    }
+
+    /// Processes one received frame at time `now_s`.
+    pub fn on_frame(&mut self, now_s: f64, id: FrameId, data: &[u8]) -> RxOutcome {
+        let Some(&slot) = self.rx_by_id.get(&id) else {
+            return RxOutcome::Ignored;
+        };
+        let rx = &mut self.rx[slot];
+        let msg = &self.db.messages[rx.message];
+        let why = 'check: {
+            if data.len() != msg.size {
+                rx.stats.dropped_length += 1;
+                break 'check Drop::Length {
+                    got: data.len(),
+                    expected: msg.size,
+                };
+            }
+            if let Some(e) = rx.e2e {
+                let expected = e2e::crc8(e.data_id, data, e.crc_byte);
+                if data[e.crc_byte] != expected {
+                    rx.stats.dropped_crc += 1;
+                    break 'check Drop::Crc {
+                        got: data[e.crc_byte],
+                        expected,
+                    };
+                }
+                if let Some(cs) = e.counter_signal {
+                    // A lost link is a new start: do not flag the first frame after it.
+                    if rx.timeout_s.zip(rx.last_rx_s).is_some_and(|(t, l)| now_s - l > t) {
+                        rx.counter.reset();
+                    }
+                    let c = crate::dbc::codec::decode_raw(data, &msg.signals[cs]) as u8;
+                    let check = rx.counter.check(c, self.max_delta_counter);
+                    if !check.accepted() {
+                        rx.stats.dropped_counter += 1;
+                        break 'check Drop::Counter(check);
+                    }
+                }
+            }
+            match msg.decode(data) {
+                Err(e) => {
+                    rx.stats.dropped_decode += 1;
+                    Drop::Decode(e.to_string())
+                }
+                Ok(values) => {
+                    rx.stats.received += 1;
+                    rx.last_rx_s = Some(now_s);
+                    for (sig, input) in &rx.inputs {
+                        if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
+                            let x = v.as_f64();
+                            if x.is_finite() {
+                                self.inputs.set(*input, x);
+                            } else {
+                                rx.stats.clamped += 1;
+                            }
+                        }
+                    }
+                    return RxOutcome::Accepted;
+                }
+            }
+        };
+        let log = now_s - rx.last_log_s >= 1.0;
+        if log {
+            rx.last_log_s = now_s;
+        }
+        RxOutcome::Dropped {
+            message: msg.name.clone(),
+            why,
+            log,
+        }
+    }
+
+    fn missing(&self, now_s: f64, message: &str) -> bool {
+        self.rx.iter().any(|r| {
+            self.db.messages[r.message].name == message
+                && r.timeout_s
+                    .is_some_and(|t| r.last_rx_s.is_none_or(|l| now_s - l > t))
+        })
+    }
+
+    /// Peer health from arrival times: a peer is missing when its first
+    /// cyclic message has not arrived within `timeout_cycles` cycles.
+    #[must_use]
+    pub fn health(&self, now_s: f64) -> PeerHealth {
+        let by_input = |input: Input| {
+            self.rx
+                .iter()
+                .find(|r| r.inputs.iter().any(|(_, i)| *i == input))
+                .map(|r| self.db.messages[r.message].name.clone())
+        };
+        PeerHealth {
+            engine_missing: by_input(Input::EngineTorqueActualNm).is_some_and(|m| self.missing(now_s, &m)),
+            driver_missing: by_input(Input::SelectorRequest).is_some_and(|m| self.missing(now_s, &m)),
+        }
+    }
+
+    /// One control step of the core at `now_s`.
+    pub fn step(&mut self, now_s: f64) -> Vec<Event> {
+        let health = self.health(now_s);
+        self.core.step(now_s, &self.inputs, health)
+    }
+
+    /// Appends the frames due at `now_s` (absolute deadlines, no drift; a
+    /// deadline missed by a whole period is skipped and counted as late).
+    pub fn due_frames(&mut self, now_s: f64, out: &mut Vec<Frame>) {
+        for t in &mut self.tx {
+            if now_s + 1e-9 < t.next_due_s {
+                continue;
+            }
+            while t.next_due_s + t.period_s <= now_s + 1e-9 {
+                t.next_due_s += t.period_s;
+                t.stats.late += 1;
+            }
+            t.next_due_s += t.period_s;
+            let msg = &self.db.messages[t.message];
+            let mut values: Vec<Option<Value>> = vec![None; msg.signals.len()];
+            for (sig, output) in &t.outputs {
+                let s = &msg.signals[*sig];
+                let mut x = self.core.output(*output);
+                if s.has_phys_range() && (x < s.minimum || x > s.maximum) {
+                    x = x.clamp(s.minimum, s.maximum);
+                    t.stats.clamped += 1;
+                }
+                values[*sig] = Some(Value::Float(x));
+            }
+            if let Some(e) = t.e2e {
+                if let Some(cs) = e.counter_signal {
+                    values[cs] = Some(Value::Int(i128::from(t.counter)));
+                }
+                values[e.crc_signal] = Some(Value::Int(0));
+            }
+            let opts = EncodeOptions {
+                check_physical_range: false,
+                fill_missing: true,
+            };
+            match msg.encode_indexed(&values, opts) {
+                Ok(mut data) => {
+                    if let Some(e) = t.e2e {
+                        data[e.crc_byte] = e2e::crc8(e.data_id, &data, e.crc_byte);
+                    }
+                    t.counter = (t.counter + 1) & 0x0F;
+                    t.stats.sent += 1;
+                    out.push(Frame {
+                        id: msg.id,
+                        data,
+                        fd: msg.fd,
+                    });
+                }
+                Err(_) => t.stats.encode_errors += 1,
+            }
+        }
+    }
+
+    /// Restarts the transmit schedule at `now_s` (all messages due now).
+    pub fn start_schedule(&mut self, now_s: f64) {
+        for t in &mut self.tx {
+            t.next_due_s = now_s;
+        }
+    }
+
+    /// Counts a frame the bus refused to send (interface down, buffer full).
+    pub fn count_send_failure(&mut self, id: FrameId) {
+        if let Some(t) = self.tx.iter_mut().find(|t| self.db.messages[t.message].id == id) {
+            t.stats.sent = t.stats.sent.saturating_sub(1);
+            t.stats.encode_errors += 1;
+        }
+    }
+
+    #[must_use]
+    pub fn core(&self) -> &Tcu {
+        &self.core
+    }
+
+    /// Per-message counts: `(name, direction, stats)`.
+    pub fn stats(&self) -> impl Iterator<Item = (&str, &'static str, &MessageStats)> {
+        let rx = self
+            .rx
+            .iter()
+            .map(|r| (self.db.messages[r.message].name.as_str(), "rx", &r.stats));
+        let tx = self
+            .tx
+            .iter()
+            .map(|t| (self.db.messages[t.message].name.as_str(), "tx", &t.stats));
+        tx.chain(rx)
+    }
+
+    /// A human summary, one line per message.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let mut s = String::new();
+        for (name, dir, st) in self.stats() {
+            let _ = writeln!(
+                s,
+                "{dir} {name}: sent {} received {} dropped {} (length {}, crc {}, counter {}, decode {}) clamped {} send-errors {} late {}",
+                st.sent,
+                st.received,
+                st.dropped(),
+                st.dropped_length,
+                st.dropped_crc,
+                st.dropped_counter,
+                st.dropped_decode,
+                st.clamped,
+                st.encode_errors,
+                st.late
+            );
+        }
+        s
+    }
+}

@@ -1,0 +1,241 @@
+//! The `tcu-emu dbc` subcommands: text in, text out. Pure apart from the
+//! streams they are handed.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::io::{BufRead, Write};
+
+use serde_json::{Map, Value as Json, json};
+
+use crate::dbc::candump::{format_cansend, parse_line};
+use crate::dbc::{CodecError, Database, EncodeOptions, Message, SignalKind, Value};
+
+fn json_number(v: Value) -> Json {
+    match v {
+        Value::Int(i) => i64::try_from(i)
+            .map(Json::from)
+            .or_else(|_| u64::try_from(i).map(Json::from))
+            .unwrap_or_else(|_| json!(i as f64)),
+        Value::Float(x) => serde_json::Number::from_f64(x).map_or(Json::Null, Json::Number),
+    }
+}
+
+/// Decodes one candump line to its JSON object.
+#[must_use]
+pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
+    let frame = match parse_line(line) {
+        Ok(f) => f,
+        Err(e) => return json!({"t": null, "id": null, "message": null, "signals": {}, "error": e.to_string()}),
+    };
+    let mut obj = Map::new();
+    obj.insert("t".into(), frame.t.map_or(Json::Null, |t| json!(t)));
+    obj.insert("id".into(), json!(frame.id.raw));
+    if frame.id.extended {
+        obj.insert("extended".into(), json!(true));
+    }
+    let Some(msg) = db.message_by_id(frame.id) else {
+        obj.insert("message".into(), Json::Null);
+        obj.insert("signals".into(), json!({}));
+        obj.insert("error".into(), json!(format!("unknown frame ID {}", frame.id)));
+        return Json::Object(obj);
+    };
+    obj.insert("message".into(), json!(msg.name));
+    let result = if frame.remote {
+        Err("remote frame: no data".to_string())
+    } else {
+        msg.decode(&frame.data).map_err(|e| e.to_string())
+    };
+    match result {
+        Ok(values) => {
+            let mut sigs = Map::new();
+            for (i, v) in values {
+                let s = &msg.signals[i];
+                let named = choices
+                    .then(|| crate::dbc::codec::decode_raw(&frame.data, s))
+                    .and_then(|raw| s.choice_name(raw as i64));
+                sigs.insert(s.name.clone(), named.map_or_else(|| json_number(v), |n| json!(n)));
+            }
+            obj.insert("signals".into(), Json::Object(sigs));
+        }
+        Err(e) => {
+            obj.insert("signals".into(), json!({}));
+            obj.insert("error".into(), json!(e));
+        }
+    }
+    Json::Object(obj)
+}
+
+/// `dbc decode`: every input line gets exactly one output line, in order.
+pub fn decode_stream(db: &Database, input: impl BufRead, mut out: impl Write, choices: bool) -> std::io::Result<()> {
+    for line in input.lines() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        writeln!(out, "{}", decode_line(db, &line, choices))?;
+    }
+    Ok(())
+}
+
+/// Parses `SIGNAL=VALUE` arguments (numbers or value-table names) and encodes.
+pub fn encode_args(msg: &Message, args: &[String], strict: bool) -> Result<String, CodecError> {
+    let mut values = HashMap::new();
+    for a in args {
+        let (name, text) = a.split_once('=').ok_or_else(|| CodecError::UnknownChoice {
+            signal: a.clone(),
+            text: "(expected SIGNAL=VALUE)".into(),
+        })?;
+        let s = msg.signal(name).ok_or_else(|| CodecError::UnknownSignal {
+            message: msg.name.clone(),
+            signal: name.into(),
+        })?;
+        let v = if let Ok(i) = text.parse::<i128>() {
+            Value::Int(i)
+        } else if let Ok(x) = text.parse::<f64>() {
+            Value::Float(x)
+        } else if let Some(raw) = s.choice_value(text) {
+            // A value-table name means a raw value: convert to physical.
+            match s.int_scaling_public() {
+                Some((f, o)) => Value::Int(i128::from(raw) * f + o),
+                None => Value::Float(raw as f64 * s.factor + s.offset),
+            }
+        } else {
+            return Err(CodecError::UnknownChoice {
+                signal: name.into(),
+                text: text.into(),
+            });
+        };
+        values.insert(name.to_string(), v);
+    }
+    let opts = EncodeOptions {
+        check_physical_range: strict,
+        fill_missing: true,
+    };
+    let data = msg.encode(&values, opts)?;
+    Ok(format_cansend(msg.id, &data, msg.fd))
+}
+
+fn kind_text(kind: SignalKind) -> &'static str {
+    match kind {
+        SignalKind::Integer { signed: true } => "signed",
+        SignalKind::Integer { signed: false } => "unsigned",
+        SignalKind::Float32 => "float32",
+        SignalKind::Float64 => "float64",
+    }
+}
+
+/// `dbc show`: a plain listing or a Markdown table.
+#[must_use]
+pub fn show(db: &Database, markdown: bool) -> String {
+    let mut s = String::new();
+    if markdown {
+        s.push_str("| Message | ID | Sender | Cycle | Signal | Bits | Type | Factor, offset | Range | Unit | Values |\n");
+        s.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
+    }
+    for m in &db.messages {
+        let cycle = m.cycle_time_ms.map_or_else(|| "-".into(), |c| format!("{c} ms"));
+        let sender = m.transmitter.as_deref().unwrap_or("-");
+        if !markdown {
+            let _ = writeln!(
+                s,
+                "{} 0x{} {} bytes{} from {sender}, cycle {cycle}{}",
+                m.name,
+                m.id,
+                m.size,
+                if m.fd { " (CAN FD)" } else { "" },
+                m.send_type.as_deref().map_or(String::new(), |t| format!(", {t}"))
+            );
+        }
+        for (i, sig) in m.signals.iter().enumerate() {
+            let order = match sig.byte_order {
+                crate::dbc::ByteOrder::LittleEndian => "Intel",
+                crate::dbc::ByteOrder::BigEndian => "Motorola",
+            };
+            let values = sig
+                .choices
+                .iter()
+                .map(|(v, n)| format!("{v} {n}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            let range = if sig.has_phys_range() {
+                format!("{}..{}", sig.minimum, sig.maximum)
+            } else {
+                "-".into()
+            };
+            if markdown {
+                let (mname, mid, msender, mcycle) = if i == 0 {
+                    (m.name.as_str(), format!("0x{}", m.id), sender, cycle.as_str())
+                } else {
+                    ("", String::new(), "", "")
+                };
+                let _ = writeln!(
+                    s,
+                    "| {mname} | {mid} | {msender} | {mcycle} | {} | {}\\|{} {order} | {} | {}, {} | {range} | {} | {values} |",
+                    sig.name,
+                    sig.start_bit,
+                    sig.size,
+                    kind_text(sig.kind),
+                    sig.factor,
+                    sig.offset,
+                    sig.unit
+                );
+            } else {
+                let _ = writeln!(
+                    s,
+                    "  {:<26} {:>2}|{:<2} {order:<8} {:<8} x{} {:+} [{range}] {}{}",
+                    sig.name,
+                    sig.start_bit,
+                    sig.size,
+                    kind_text(sig.kind),
+                    sig.factor,
+                    sig.offset,
+                    sig.unit,
+                    if values.is_empty() { String::new() } else { format!("  ({values})") }
+                );
+            }
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn db() -> Database {
+        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc")).expect("tcu.dbc")
+    }
+
+    #[test]
+    fn every_line_gets_a_line() {
+        let db = db();
+        let input = "(1.5) vcan0 120#0000000000000000\nvcan0 7FF [1] 00\ngarbage\n  vcan0  110   [2]  00 00\n";
+        let mut out = Vec::new();
+        decode_stream(&db, input.as_bytes(), &mut out, false).expect("io");
+        let lines: Vec<Json> = String::from_utf8(out)
+            .expect("utf8")
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("json"))
+            .collect();
+        assert_eq!(lines.len(), 4);
+        assert_eq!(lines[0]["message"], "TCU_Status");
+        assert_eq!(lines[0]["t"], 1.5);
+        assert_eq!(lines[0]["signals"]["GearActual"], 0);
+        assert!(lines[1]["error"].as_str().expect("error").contains("unknown frame ID"));
+        assert!(lines[2]["error"].is_string());
+        assert!(lines[3]["error"].as_str().expect("error").contains("2 bytes"));
+    }
+
+    #[test]
+    fn encode_accepts_names_and_checks_range() {
+        let db = db();
+        let m = db.message_by_name("DRV_Controls").expect("message");
+        assert_eq!(encode_args(m, &["SelectorRequest=D".into(), "BrakePressed=1".into()], true).expect("ok"), "200#2300000000000000");
+        assert!(encode_args(m, &["SelectorRequest=Q".into()], true).is_err());
+        assert!(encode_args(m, &["SelectorRequest=5".into()], true).is_err(), "physical range");
+        let line = encode_args(db.message_by_name("TCU_Status").expect("m"), &["GearActual=G3".into()], true).expect("ok");
+        let back = decode_line(&db, &line, true);
+        assert_eq!(back["signals"]["GearActual"], "G3");
+    }
+}
