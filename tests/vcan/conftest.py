@@ -1,0 +1,75 @@
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "python"))
+from tcu_ref import BIN, DBC, ROOT  # noqa: E402
+
+IFACE = os.environ.get("TCU_VCAN", "vcan0")
+OUT = ROOT / "target" / "vm-out"
+
+
+class Daemon:
+    def __init__(self, *extra, config=None):
+        args = [str(BIN), "run", "--can", IFACE, "--dbc", str(DBC)]
+        if config:
+            args += ["--config", str(config)]
+        self.proc = subprocess.Popen(args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(0.5)
+        assert self.proc.poll() is None, self.proc.stderr.read()
+
+    def stop(self):
+        self.proc.send_signal(signal.SIGINT)
+        out, err = self.proc.communicate(timeout=10)
+        self.stderr = err
+        return self.proc.returncode, err
+
+
+@pytest.fixture
+def daemon_factory():
+    started = []
+
+    def make(*extra, config=None):
+        d = Daemon(*extra, config=config)
+        started.append(d)
+        return d
+
+    yield make
+    for d in started:
+        if d.proc.poll() is None:
+            d.proc.kill()
+            d.proc.wait()
+
+
+class Candump:
+    def __init__(self, path):
+        self.path = path
+        self.f = open(path, "w")
+        self.proc = subprocess.Popen(["candump", "-L", IFACE], stdout=self.f, stderr=subprocess.DEVNULL)
+        time.sleep(0.2)
+
+    def stop(self):
+        self.proc.send_signal(signal.SIGINT)
+        self.proc.wait(timeout=5)
+        self.f.close()
+        return self.path.read_text().splitlines()
+
+
+@pytest.fixture
+def candump(tmp_path):
+    dumps = []
+
+    def make(name="dump.log"):
+        d = Candump(tmp_path / name)
+        dumps.append(d)
+        return d
+
+    yield make
+    for d in dumps:
+        if d.proc.poll() is None:
+            d.proc.kill()

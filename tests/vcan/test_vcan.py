@@ -1,0 +1,212 @@
+"""Integration tests on a real kernel CAN bus (vcan0): the daemon seen from
+outside with candump, python-can and cantools only."""
+import json
+import statistics
+import subprocess
+import threading
+import time
+
+import can
+import cantools
+import pytest
+
+from conftest import IFACE, OUT
+from tcu_ref import BIN, DBC, data_id, e2e_crc, protect
+
+DB = cantools.database.load_file(str(DBC))
+TX_BY_TCU = [m for m in DB.messages if m.senders and m.senders[0] in ("TCU", "PLANT") and m.cycle_time]
+
+
+def parse_log(lines):
+    frames = []
+    for line in lines:
+        ts, _, frame = line.split(" ")
+        ident, _, data = frame.partition("#")
+        frames.append((float(ts.strip("()")), int(ident, 16), bytes.fromhex(data)))
+    return frames
+
+
+class EcmSim(threading.Thread):
+    """An ECM built from the DBC with cantools, sending ECM_Torque (10 ms) and
+    ECM_Limits (100 ms) with Counter and CRC from the reference rule."""
+
+    def __init__(self, bus, corrupt_crc_every=0):
+        super().__init__(daemon=True)
+        self.bus, self.stop_flag, self.corrupt = bus, threading.Event(), corrupt_crc_every
+        self.sent_bad = 0
+
+    def run(self):
+        torque, limits = DB.get_message_by_name("ECM_Torque"), DB.get_message_by_name("ECM_Limits")
+        k = 0
+        nxt = time.monotonic()
+        while not self.stop_flag.is_set():
+            msgs = [torque] + ([limits] if k % 10 == 0 else [])
+            for m in msgs:
+                if m is torque:
+                    vals = dict(CRC=0, Counter=k % 16, EngineRunning=1, Kickdown=0, EngineTorqueActual=50.0,
+                                EngineTorqueDriverDemand=55.0, EngineTorqueLoss=12.5, AcceleratorPedal=20.0)
+                else:
+                    vals = dict(CRC=0, Counter=(k // 10) % 16, EngineTorqueMax=250.0, IdleSpeedTarget=800.0,
+                                CoolantTemp=85)
+                payload = protect(m, bytearray(m.encode(vals)))
+                if self.corrupt and m is torque and k % self.corrupt == self.corrupt - 1:
+                    payload[0] ^= 0x5A
+                    self.sent_bad += 1
+                self.bus.send(can.Message(arbitration_id=m.frame_id, data=payload, is_extended_id=False))
+            k += 1
+            nxt += 0.010
+            time.sleep(max(0.0, nxt - time.monotonic()))
+
+
+def test_cycle_times_from_candump(daemon_factory, candump, tmp_path):
+    """Each cyclic message's measured period has median within 5% of GenMsgCycleTime.
+    Both schedulers are measured; the jitter figures are printed."""
+    report = {}
+    for timer in ("thread", "tokio"):
+        cfg = tmp_path / f"{timer}.toml"
+        cfg.write_text(f'[daemon]\ntimer = "{timer}"\n')
+        dump = candump(f"{timer}.log")
+        d = daemon_factory(config=cfg)
+        time.sleep(4.0)
+        code, err = d.stop()
+        lines = dump.stop()
+        assert code == 0, err
+        frames = parse_log(lines)
+        for m in TX_BY_TCU:
+            ts = [t for t, i, _ in frames if i == m.frame_id]
+            assert len(ts) > 10, f"{m.name}: only {len(ts)} frames"
+            periods = [b - a for a, b in zip(ts, ts[1:])]
+            med = statistics.median(periods)
+            expected = m.cycle_time / 1000.0
+            dev = sorted(abs(p - expected) for p in periods)
+            p99 = dev[int(0.99 * (len(dev) - 1))]
+            report.setdefault(timer, {})[m.name] = dict(
+                n=len(ts), median_ms=round(med * 1e3, 4), mean_abs_dev_ms=round(statistics.mean(dev) * 1e3, 4),
+                p99_abs_dev_ms=round(p99 * 1e3, 4))
+            assert abs(med - expected) <= 0.05 * expected, f"{timer}: {m.name} median {med*1e3:.3f} ms"
+    text = json.dumps(report, indent=1)
+    print("\nperiod jitter measured on vcan (candump timestamps):\n" + text)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "jitter.json").write_text(text)
+
+
+def test_black_box_counter_crc_and_limp_home(daemon_factory):
+    """python-can sends ECM frames built by cantools; the daemon's frames are
+    decoded by cantools and their Counter/CRC checked by the reference rule."""
+    d = daemon_factory()
+    with can.Bus(interface="socketcan", channel=IFACE) as bus:
+        ecm = EcmSim(bus, corrupt_crc_every=25)
+        ecm.start()
+        drv = DB.get_message_by_name("DRV_Controls")
+        got = {}
+        deadline = time.monotonic() + 3.0
+        sent_drv = False
+        while time.monotonic() < deadline:
+            if not sent_drv and time.monotonic() > deadline - 2.5:
+                bus.send(can.Message(arbitration_id=drv.frame_id, is_extended_id=False,
+                                     data=drv.encode(dict(SelectorRequest="D", PaddleUp=0, PaddleDown=0,
+                                                          BrakePressed=1, Counter=0))))
+                sent_drv = True
+            msg = bus.recv(timeout=0.1)
+            if msg is None or msg.arbitration_id not in {m.frame_id for m in TX_BY_TCU}:
+                continue
+            got.setdefault(msg.arbitration_id, []).append(bytes(msg.data))
+        ecm.stop_flag.set()
+        ecm.join()
+        # Engine present: no limp-home; selector accepted.
+        status = DB.get_message_by_name("TCU_Status")
+        last = DB.decode_message(status.frame_id, got[status.frame_id][-1], decode_choices=False)
+        assert last["LimpHome"] == 0
+        assert last["SelectorPosition"] == 3
+        for m in TX_BY_TCU:
+            frames = got[m.frame_id]
+            assert len(frames) > 20, m.name
+            did = data_id(m)
+            if did is None:
+                continue
+            counters = []
+            for f in frames:
+                assert f[0] == e2e_crc(did, f), f"{m.name}: bad CRC in {f.hex()}"
+                counters.append(DB.decode_message(m.frame_id, f)["Counter"])
+            steps = {(b - a) % 16 for a, b in zip(counters, counters[1:])}
+            assert steps == {1}, f"{m.name}: counter steps {steps}"
+        # Engine gone: limp-home within the timeout (5 cycles of 10 ms) plus margin.
+        t0 = time.monotonic()
+        limp = None
+        while time.monotonic() - t0 < 1.0:
+            msg = bus.recv(timeout=0.1)
+            if msg is not None and msg.arbitration_id == status.frame_id:
+                if DB.decode_message(status.frame_id, msg.data)["LimpHome"] == 1:
+                    limp = time.monotonic() - t0
+                    break
+        assert limp is not None and limp < 0.5, "missing engine ECU not diagnosed"
+    code, err = d.stop()
+    assert code == 0
+    summary = [l for l in err.splitlines() if "rx ECM_Torque" in l]
+    assert summary, err
+    crc_drops = int(summary[0].split("crc ")[1].split(",")[0])
+    assert crc_drops == ecm.sent_bad, (summary[0], ecm.sent_bad)
+    print(f"\n{summary[0].split('summary: ')[-1]}")
+
+
+def test_wrong_length_and_foreign_frames_are_counted_or_filtered(daemon_factory):
+    d = daemon_factory()
+    with can.Bus(interface="socketcan", channel=IFACE) as bus:
+        torque = DB.get_message_by_name("ECM_Torque")
+        for _ in range(5):
+            bus.send(can.Message(arbitration_id=torque.frame_id, data=b"\x00\x01", is_extended_id=False))
+        for i in range(200):
+            bus.send(can.Message(arbitration_id=0x321, data=bytes(8), is_extended_id=False))
+        time.sleep(0.3)
+    code, err = d.stop()
+    line = next(l for l in err.splitlines() if "rx ECM_Torque" in l)
+    assert "length 5" in line, line
+    assert "0x321" not in err and "321" not in err.split("summary")[0][-200:]
+
+
+def test_decode_matches_cantools_on_recorded_log(daemon_factory, candump):
+    dump = candump("record.log")
+    d = daemon_factory()
+    with can.Bus(interface="socketcan", channel=IFACE) as bus:
+        ecm = EcmSim(bus)
+        ecm.start()
+        time.sleep(1.0)
+        ecm.stop_flag.set()
+        ecm.join()
+    d.stop()
+    lines = dump.stop()
+    log = "\n".join(lines) + "\n"
+    ours = [json.loads(l) for l in subprocess.run([BIN, "dbc", "decode", DBC], input=log, capture_output=True,
+                                                    text=True, check=True).stdout.splitlines()]
+    assert len(ours) == len(lines) > 100
+    for o, line in zip(ours, lines):
+        _, ident, data = parse_log([line])[0]
+        theirs = DB.decode_message(ident, data, decode_choices=False)
+        assert o["message"] == DB.get_message_by_frame_id(ident).name
+        assert set(o["signals"]) == set(theirs)
+        for k, v in theirs.items():
+            assert o["signals"][k] == pytest.approx(v, rel=1e-9, abs=1e-12)
+    (OUT / "record.log").write_text(log)
+
+
+def test_interface_down_and_up_survived(daemon_factory, candump):
+    d = daemon_factory()
+    time.sleep(0.5)
+    subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
+    time.sleep(1.5)
+    assert d.proc.poll() is None, "daemon died when the interface went down"
+    subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+    dump = candump("after_up.log")
+    time.sleep(1.0)
+    lines = dump.stop()
+    status = DB.get_message_by_name("TCU_Status").frame_id
+    assert sum(1 for _, i, _ in parse_log(lines) if i == status) > 50, "no frames after the interface came back"
+    code, err = d.stop()
+    assert code == 0
+    assert "failed" in err  # the outage was logged
+
+
+def test_missing_interface_is_a_clear_error():
+    r = subprocess.run([BIN, "run", "--can", "vcan9", "--dbc", DBC], capture_output=True, text=True, timeout=10)
+    assert r.returncode == 2
+    assert "vcan9" in r.stderr and "ip link add dev vcan9 type vcan" in r.stderr, r.stderr
