@@ -50,7 +50,7 @@ def test_every_file_cantools_loads_loads_here():
     assert loaded_by_cantools > 100
 
 
-def _random_log(db, n, seed):
+def _random_log(db, n, seed, default_form=False):
     rnd = random.Random(seed)
     lines = []
     t = 1000.0
@@ -62,7 +62,7 @@ def _random_log(db, n, seed):
             continue
         m = rnd.choice(msgs)
         data = bytes(rnd.randrange(256) for _ in range(m.length))
-        if rnd.random() < 0.5:
+        if not default_form:
             lines.append(f"({t:.6f}) vcan0 {m.frame_id:03X}#{data.hex().upper()}")
         else:
             lines.append(f" ({t:.6f})  vcan0  {m.frame_id:03X}   [{len(data)}]  " + " ".join(f"{b:02X}" for b in data))
@@ -137,3 +137,15 @@ def test_encode_prints_cansend_syntax():
     assert r.stdout.strip() == "200#2300000000000000"
     db = cantools.database.load_file(str(DBC))
     assert db.decode_message(0x200, bytes.fromhex("2300000000000000"))["SelectorRequest"] == "D"
+
+
+def test_default_candump_form_decodes_like_log_form():
+    # cantools decode reads only the -L log form; ours reads both identically.
+    import json
+    db = cantools.database.load_file(str(DBC))
+    a, b = _random_log(db, 200, 3), _random_log(db, 200, 3, default_form=True)
+    run = lambda log: [json.loads(l) for l in subprocess.run([BIN, "dbc", "decode", DBC], input=log,
+                                                             capture_output=True, text=True, check=True).stdout.splitlines()]
+    ra, rb = run(a), run(b)
+    assert len(ra) == len(rb) == 200
+    assert ra == rb
