@@ -5,7 +5,11 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "tcu-emu", version, about = "TCU emulator of a 6-speed AMT on SocketCAN")]
+#[command(
+    name = "tcu-emu",
+    version,
+    about = "TCU emulator of a 6-speed AMT on SocketCAN"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,

@@ -132,9 +132,9 @@ pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<Settings, Conf
 
 fn parse(path: &Path, text: &str) -> Result<RawConfig, ConfigError> {
     toml::from_str(text).map_err(|e| {
-        let line = e
-            .span()
-            .map_or(1, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let line = e.span().map_or(1, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
         ConfigError::Parse {
             path: path.to_path_buf(),
             line,
@@ -158,20 +158,33 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
     let timer = match raw.daemon.timer.as_deref().unwrap_or("thread") {
         "thread" => TimerKind::Thread,
         "tokio" => TimerKind::Tokio,
-        other => return Err(invalid(format!("daemon.timer = {other:?}: must be \"thread\" or \"tokio\""))),
+        other => {
+            return Err(invalid(format!(
+                "daemon.timer = {other:?}: must be \"thread\" or \"tokio\""
+            )));
+        }
     };
     let timeout_cycles = raw.node.timeout_cycles.unwrap_or(defaults.timeout_cycles);
     if !(timeout_cycles.is_finite() && timeout_cycles >= 1.0) {
-        return Err(invalid(format!("node.timeout_cycles = {timeout_cycles}: must be >= 1")));
+        return Err(invalid(format!(
+            "node.timeout_cycles = {timeout_cycles}: must be >= 1"
+        )));
     }
-    let max_delta_counter = raw.node.max_delta_counter.unwrap_or(defaults.max_delta_counter);
+    let max_delta_counter = raw
+        .node
+        .max_delta_counter
+        .unwrap_or(defaults.max_delta_counter);
     if !(1..=14).contains(&max_delta_counter) {
-        return Err(invalid(format!("node.max_delta_counter = {max_delta_counter}: must be within 1..=14")));
+        return Err(invalid(format!(
+            "node.max_delta_counter = {max_delta_counter}: must be within 1..=14"
+        )));
     }
     let mut core = defaults.core;
     if let Some(t) = raw.node.oil_temp_degc {
         if !(-40.0..=200.0).contains(&t) {
-            return Err(invalid(format!("node.oil_temp_degc = {t}: must be within -40..=200")));
+            return Err(invalid(format!(
+                "node.oil_temp_degc = {t}: must be within -40..=200"
+            )));
         }
         core.oil_temp_degc = t;
     }
@@ -214,11 +227,18 @@ mod tests {
 
     #[test]
     fn syntax_error_names_file_and_line() {
-        let e = parse(Path::new("c.toml"), "[can]\ninterface = \"vcan1\"\n\n[node]\nmax_delta_counter = x\n")
-            .expect_err("bad");
+        let e = parse(
+            Path::new("c.toml"),
+            "[can]\ninterface = \"vcan1\"\n\n[node]\nmax_delta_counter = x\n",
+        )
+        .expect_err("bad");
         assert!(e.to_string().starts_with("c.toml:5: "), "{e}");
-        let e = parse(Path::new("c.toml"), "[daemon]\ntimr = \"tokio\"\n").expect_err("unknown field");
-        assert!(e.to_string().starts_with("c.toml:2: ") && e.to_string().contains("timr"), "{e}");
+        let e =
+            parse(Path::new("c.toml"), "[daemon]\ntimr = \"tokio\"\n").expect_err("unknown field");
+        assert!(
+            e.to_string().starts_with("c.toml:2: ") && e.to_string().contains("timr"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -233,7 +253,13 @@ mod tests {
     #[test]
     fn command_line_overrides_file() {
         let raw = parse(Path::new("c.toml"), "[can]\ninterface = \"can1\"\n").expect("parses");
-        let o = Overrides { interface: Some("vcan7".into()), dbc: None };
-        assert_eq!(resolve(raw, Path::new("c.toml"), &o).expect("ok").interface, "vcan7");
+        let o = Overrides {
+            interface: Some("vcan7".into()),
+            dbc: None,
+        };
+        assert_eq!(
+            resolve(raw, Path::new("c.toml"), &o).expect("ok").interface,
+            "vcan7"
+        );
     }
 }

@@ -213,7 +213,10 @@ impl Tcu {
                 Event::LimpHomeLeft
             });
         }
-        if let Some(req) = inputs.get(Input::SelectorRequest).and_then(Selector::from_code) {
+        if let Some(req) = inputs
+            .get(Input::SelectorRequest)
+            .and_then(Selector::from_code)
+        {
             if req != self.selector && !health.driver_missing {
                 events.push(Event::SelectorChanged {
                     from: self.selector,
@@ -273,7 +276,14 @@ mod tests {
     fn limp_home_follows_engine_presence() {
         let mut tcu = Tcu::new(CoreParams::default());
         let inputs = InputSet::default();
-        let ev = tcu.step(0.0, &inputs, PeerHealth { engine_missing: true, driver_missing: false });
+        let ev = tcu.step(
+            0.0,
+            &inputs,
+            PeerHealth {
+                engine_missing: true,
+                driver_missing: false,
+            },
+        );
         assert!(matches!(ev.as_slice(), [Event::LimpHomeEntered { .. }]));
         assert!((tcu.output(Output::LimpHome) - 1.0).abs() < f64::EPSILON);
         let ev = tcu.step(0.01, &inputs, PeerHealth::default());

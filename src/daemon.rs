@@ -44,7 +44,8 @@ pub enum DaemonError {
 }
 
 fn lock(node: &Mutex<Node>) -> MutexGuard<'_, Node> {
-    node.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    node.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// Seconds on the monotonic clock since `origin`.
@@ -73,7 +74,8 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         }
     }
     let iface = settings.interface.clone();
-    let tx = SocketTx::open(&iface).map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?;
+    let tx = SocketTx::open(&iface)
+        .map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -82,7 +84,8 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
     let rx_ids = node.rx_ids();
     let rx_socket = {
         let _guard = rt.enter();
-        open_rx(&iface, &rx_ids).map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?
+        open_rx(&iface, &rx_ids)
+            .map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?
     };
     for (name, period) in node.tx_messages() {
         info!("transmitting {name} every {:.0} ms", period * 1e3);
@@ -99,7 +102,13 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
     let stop = Arc::new(AtomicBool::new(false));
 
     let summary = rt.block_on(async {
-        let rx_task = tokio::spawn(receive_loop(rx_socket, iface.clone(), rx_ids, Arc::clone(&node), origin));
+        let rx_task = tokio::spawn(receive_loop(
+            rx_socket,
+            iface.clone(),
+            rx_ids,
+            Arc::clone(&node),
+            origin,
+        ));
         let period = settings.control_period_s;
         let scheduler: tokio::task::JoinHandle<()> = match settings.timer {
             TimerKind::Thread => {
@@ -132,7 +141,10 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
 
 async fn wait_for_signal() {
     use tokio::signal::unix::{SignalKind, signal};
-    let (Ok(mut int), Ok(mut term)) = (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) else {
+    let (Ok(mut int), Ok(mut term)) = (
+        signal(SignalKind::interrupt()),
+        signal(SignalKind::terminate()),
+    ) else {
         error!("cannot install signal handlers; stop with SIGKILL");
         std::future::pending::<()>().await;
         return;
@@ -172,7 +184,12 @@ async fn receive_loop(
                 failing_since = None;
                 let Some(frame) = convert(&any) else { continue };
                 let outcome = lock(&node).on_frame(since(origin), frame.id, &frame.data);
-                if let RxOutcome::Dropped { message, why, log: true } = outcome {
+                if let RxOutcome::Dropped {
+                    message,
+                    why,
+                    log: true,
+                } = outcome
+                {
                     warn!("dropped {message} ({}): {why:?}", frame.id);
                 }
             }
@@ -196,7 +213,13 @@ async fn receive_loop(
 }
 
 /// One scheduler cycle: step the core, send what is due.
-fn cycle(node: &Mutex<Node>, sink: &mut dyn FrameSink, now_s: f64, frames: &mut Vec<Frame>, down: &mut Throttle) {
+fn cycle(
+    node: &Mutex<Node>,
+    sink: &mut dyn FrameSink,
+    now_s: f64,
+    frames: &mut Vec<Frame>,
+    down: &mut Throttle,
+) {
     frames.clear();
     let events = {
         let mut n = lock(node);
@@ -221,7 +244,13 @@ fn cycle(node: &Mutex<Node>, sink: &mut dyn FrameSink, now_s: f64, frames: &mut 
     }
 }
 
-fn thread_scheduler(node: &Mutex<Node>, mut sink: SocketTx, period_s: f64, origin: Instant, stop: &AtomicBool) {
+fn thread_scheduler(
+    node: &Mutex<Node>,
+    mut sink: SocketTx,
+    period_s: f64,
+    origin: Instant,
+    stop: &AtomicBool,
+) {
     if let Err(e) = nix::sys::prctl::set_timerslack(1) {
         warn!("cannot set timer slack: {e}");
     }
@@ -234,7 +263,8 @@ fn thread_scheduler(node: &Mutex<Node>, mut sink: SocketTx, period_s: f64, origi
     let mut down = Throttle(None);
     let mut k: i64 = 0;
     while !stop.load(Ordering::SeqCst) {
-        let deadline = start + TimeSpec::from_duration(Duration::from_nanos((k * period_ns) as u64));
+        let deadline =
+            start + TimeSpec::from_duration(Duration::from_nanos((k * period_ns) as u64));
         loop {
             match clock_nanosleep(clock, ClockNanosleepFlags::TIMER_ABSTIME, &deadline) {
                 Err(nix::errno::Errno::EINTR) => {}
@@ -253,7 +283,13 @@ fn thread_scheduler(node: &Mutex<Node>, mut sink: SocketTx, period_s: f64, origi
     }
 }
 
-async fn tokio_scheduler(node: Arc<Mutex<Node>>, mut sink: SocketTx, period_s: f64, origin: Instant, stop: Arc<AtomicBool>) {
+async fn tokio_scheduler(
+    node: Arc<Mutex<Node>>,
+    mut sink: SocketTx,
+    period_s: f64,
+    origin: Instant,
+    stop: Arc<AtomicBool>,
+) {
     let start = tokio::time::Instant::now();
     let offset_s = since(origin);
     let period = Duration::from_secs_f64(period_s);

@@ -47,7 +47,8 @@ fn run_dbc(cmd: DbcCommand) -> anyhow::Result<ExitCode> {
             };
             let stdin = std::io::stdin();
             let stdout = std::io::stdout();
-            tools::decode_stream(&db, BufReader::new(stdin.lock()), stdout.lock(), choices).context("decode")?;
+            tools::decode_stream(&db, BufReader::new(stdin.lock()), stdout.lock(), choices)
+                .context("decode")?;
         }
         DbcCommand::Encode {
             file,
@@ -88,7 +89,13 @@ fn real_main() -> anyhow::Result<ExitCode> {
         Command::Dbc { command } => run_dbc(command),
         Command::Run { can, dbc, config } => {
             init_logging();
-            let settings = match config::load(config.as_deref(), &Overrides { interface: can, dbc }) {
+            let settings = match config::load(
+                config.as_deref(),
+                &Overrides {
+                    interface: can,
+                    dbc,
+                },
+            ) {
                 Ok(s) => s,
                 Err(e) => {
                     eprintln!("error: {e}");

@@ -10,7 +10,10 @@ use crate::dbc::Database;
 /// The default table, matching `dbc/tcu.dbc`.
 pub const DEFAULT_INPUTS: &[(Input, &str)] = &[
     (Input::EngineTorqueActualNm, "ECM_Torque.EngineTorqueActual"),
-    (Input::EngineTorqueDriverDemandNm, "ECM_Torque.EngineTorqueDriverDemand"),
+    (
+        Input::EngineTorqueDriverDemandNm,
+        "ECM_Torque.EngineTorqueDriverDemand",
+    ),
     (Input::EngineTorqueLossNm, "ECM_Torque.EngineTorqueLoss"),
     (Input::AcceleratorPedalPct, "ECM_Torque.AcceleratorPedal"),
     (Input::Kickdown, "ECM_Torque.Kickdown"),
@@ -26,9 +29,18 @@ pub const DEFAULT_INPUTS: &[(Input, &str)] = &[
 
 /// The default table of outputs, matching `dbc/tcu.dbc`.
 pub const DEFAULT_OUTPUTS: &[(Output, &str)] = &[
-    (Output::TorqueRequestMode, "TCU_TorqueRequest.TorqueRequestMode"),
-    (Output::TorqueRequestLimitNm, "TCU_TorqueRequest.TorqueRequestLimit"),
-    (Output::EngineSpeedRequestRpm, "TCU_TorqueRequest.EngineSpeedRequest"),
+    (
+        Output::TorqueRequestMode,
+        "TCU_TorqueRequest.TorqueRequestMode",
+    ),
+    (
+        Output::TorqueRequestLimitNm,
+        "TCU_TorqueRequest.TorqueRequestLimit",
+    ),
+    (
+        Output::EngineSpeedRequestRpm,
+        "TCU_TorqueRequest.EngineSpeedRequest",
+    ),
     (Output::GearActual, "TCU_Status.GearActual"),
     (Output::GearTarget, "TCU_Status.GearTarget"),
     (Output::ShiftActive, "TCU_Status.ShiftActive"),
@@ -85,7 +97,10 @@ pub enum MappingError {
 
 /// The default table with `overrides` (key -> `MESSAGE.SIGNAL`) applied.
 /// An empty value removes the entry (the logical signal is then not on the bus).
-pub fn resolve(db: &Database, overrides: &BTreeMap<String, String>) -> Result<Mapping, MappingError> {
+pub fn resolve(
+    db: &Database,
+    overrides: &BTreeMap<String, String>,
+) -> Result<Mapping, MappingError> {
     let known = || {
         Input::ALL
             .iter()
@@ -95,7 +110,8 @@ pub fn resolve(db: &Database, overrides: &BTreeMap<String, String>) -> Result<Ma
             .join(", ")
     };
     for key in overrides.keys() {
-        let ok = Input::ALL.iter().any(|i| i.key() == key) || Output::ALL.iter().any(|o| o.key() == key);
+        let ok =
+            Input::ALL.iter().any(|i| i.key() == key) || Output::ALL.iter().any(|o| o.key() == key);
         if !ok {
             return Err(MappingError::UnknownKey(key.clone(), known()));
         }
@@ -110,19 +126,26 @@ pub fn resolve(db: &Database, overrides: &BTreeMap<String, String>) -> Result<Ma
             value: value.to_string(),
         })?;
         let dbc = db.path.display().to_string();
-        let message = db.messages.iter().position(|x| x.name == m).ok_or_else(|| MappingError::NoMessage {
-            key: key.to_string(),
-            value: value.to_string(),
-            dbc: dbc.clone(),
-            message: m.to_string(),
-        })?;
-        let signal = db.messages[message].signal_index(s).ok_or_else(|| MappingError::NoSignal {
-            key: key.to_string(),
-            value: value.to_string(),
-            dbc,
-            message: m.to_string(),
-            signal: s.to_string(),
-        })?;
+        let message = db
+            .messages
+            .iter()
+            .position(|x| x.name == m)
+            .ok_or_else(|| MappingError::NoMessage {
+                key: key.to_string(),
+                value: value.to_string(),
+                dbc: dbc.clone(),
+                message: m.to_string(),
+            })?;
+        let signal =
+            db.messages[message]
+                .signal_index(s)
+                .ok_or_else(|| MappingError::NoSignal {
+                    key: key.to_string(),
+                    value: value.to_string(),
+                    dbc,
+                    message: m.to_string(),
+                    signal: s.to_string(),
+                })?;
         Ok(Some(SignalRef { message, signal }))
     };
     let mut inputs = Vec::new();
@@ -146,7 +169,8 @@ mod tests {
     use std::path::Path;
 
     fn tcu_db() -> Database {
-        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc")).expect("tcu.dbc")
+        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc"))
+            .expect("tcu.dbc")
     }
 
     #[test]
@@ -166,8 +190,14 @@ mod tests {
         assert!(e.to_string().contains("has no signal Gear"), "{e}");
         let e = resolve(&db, &one("gear_actual", "Nope.Gear")).expect_err("no message");
         assert!(e.to_string().contains("has no message Nope"), "{e}");
-        assert!(matches!(resolve(&db, &one("gear", "TCU_Status.GearActual")), Err(MappingError::UnknownKey(..))));
-        assert!(matches!(resolve(&db, &one("gear_actual", "TCU_Status")), Err(MappingError::Syntax { .. })));
+        assert!(matches!(
+            resolve(&db, &one("gear", "TCU_Status.GearActual")),
+            Err(MappingError::UnknownKey(..))
+        ));
+        assert!(matches!(
+            resolve(&db, &one("gear_actual", "TCU_Status")),
+            Err(MappingError::Syntax { .. })
+        ));
         let m = resolve(&db, &one("clutch_temp_degc", "")).expect("removal");
         assert!(m.outputs.iter().all(|(o, _)| *o != Output::ClutchTempDegc));
     }

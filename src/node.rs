@@ -112,7 +112,11 @@ pub enum RxOutcome {
     Ignored,
     Accepted,
     /// Dropped; `log` is set at most once a second per message.
-    Dropped { message: String, why: Drop, log: bool },
+    Dropped {
+        message: String,
+        why: Drop,
+        log: bool,
+    },
 }
 
 /// The node.
@@ -138,8 +142,12 @@ fn e2e_layout(db: &Database, idx: usize, s: &NodeSettings) -> Result<Option<E2e>
     let Some(id) = m.attribute("E2EDataID").filter(|v| *v > 0.0) else {
         return Ok(None);
     };
-    let data_id = u16::try_from(id as i64)
-        .map_err(|_| NodeError::Layout(format!("message {}: E2EDataID {id} does not fit 16 bits", m.name)))?;
+    let data_id = u16::try_from(id as i64).map_err(|_| {
+        NodeError::Layout(format!(
+            "message {}: E2EDataID {id} does not fit 16 bits",
+            m.name
+        ))
+    })?;
     let crc = m.signal_index(&s.crc_signal).ok_or_else(|| {
         NodeError::Layout(format!(
             "message {} has an E2EDataID but no CRC signal {}",
@@ -164,7 +172,11 @@ fn e2e_layout(db: &Database, idx: usize, s: &NodeSettings) -> Result<Option<E2e>
 impl Node {
     /// Builds the node: which messages it receives (those that carry a mapped
     /// input) and transmits (those of `tx_nodes` with a cycle time).
-    pub fn new(db: Arc<Database>, mapping: &Mapping, settings: &NodeSettings) -> Result<Self, NodeError> {
+    pub fn new(
+        db: Arc<Database>,
+        mapping: &Mapping,
+        settings: &NodeSettings,
+    ) -> Result<Self, NodeError> {
         let mut rx: Vec<RxMessage> = Vec::new();
         let mut rx_by_id = HashMap::new();
         for (input, r) in &mapping.inputs {
@@ -178,7 +190,9 @@ impl Node {
                     counter: CounterState::default(),
                     inputs: Vec::new(),
                     last_rx_s: None,
-                    timeout_s: m.cycle_time_ms.map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
+                    timeout_s: m
+                        .cycle_time_ms
+                        .map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
                     last_log_s: f64::NEG_INFINITY,
                     stats: MessageStats::default(),
                 });
@@ -189,7 +203,10 @@ impl Node {
         }
         let mut tx = Vec::new();
         for (idx, m) in db.messages.iter().enumerate() {
-            let ours = m.transmitter.as_ref().is_some_and(|t| settings.tx_nodes.contains(t));
+            let ours = m
+                .transmitter
+                .as_ref()
+                .is_some_and(|t| settings.tx_nodes.contains(t));
             let Some(cycle) = m.cycle_time_ms.filter(|_| ours) else {
                 continue;
             };
@@ -273,7 +290,11 @@ impl Node {
                 }
                 if let Some(cs) = e.counter_signal {
                     // A lost link is a new start: do not flag the first frame after it.
-                    if rx.timeout_s.zip(rx.last_rx_s).is_some_and(|(t, l)| now_s - l > t) {
+                    if rx
+                        .timeout_s
+                        .zip(rx.last_rx_s)
+                        .is_some_and(|(t, l)| now_s - l > t)
+                    {
                         rx.counter.reset();
                     }
                     let c = crate::dbc::codec::decode_raw(data, &msg.signals[cs]) as u8;
@@ -336,8 +357,10 @@ impl Node {
                 .map(|r| self.db.messages[r.message].name.clone())
         };
         PeerHealth {
-            engine_missing: by_input(Input::EngineTorqueActualNm).is_some_and(|m| self.missing(now_s, &m)),
-            driver_missing: by_input(Input::SelectorRequest).is_some_and(|m| self.missing(now_s, &m)),
+            engine_missing: by_input(Input::EngineTorqueActualNm)
+                .is_some_and(|m| self.missing(now_s, &m)),
+            driver_missing: by_input(Input::SelectorRequest)
+                .is_some_and(|m| self.missing(now_s, &m)),
         }
     }
 
@@ -407,7 +430,11 @@ impl Node {
 
     /// Counts a frame the bus refused to send (interface down, buffer full).
     pub fn count_send_failure(&mut self, id: FrameId) {
-        if let Some(t) = self.tx.iter_mut().find(|t| self.db.messages[t.message].id == id) {
+        if let Some(t) = self
+            .tx
+            .iter_mut()
+            .find(|t| self.db.messages[t.message].id == id)
+        {
             t.stats.sent = t.stats.sent.saturating_sub(1);
             t.stats.encode_errors += 1;
         }

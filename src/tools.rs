@@ -25,7 +25,9 @@ fn json_number(v: Value) -> Json {
 pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
     let frame = match parse_line(line) {
         Ok(f) => f,
-        Err(e) => return json!({"t": null, "id": null, "message": null, "signals": {}, "error": e.to_string()}),
+        Err(e) => {
+            return json!({"t": null, "id": null, "message": null, "signals": {}, "error": e.to_string()});
+        }
     };
     let mut obj = Map::new();
     obj.insert("t".into(), frame.t.map_or(Json::Null, |t| json!(t)));
@@ -36,7 +38,10 @@ pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
     let Some(msg) = db.message_by_id(frame.id) else {
         obj.insert("message".into(), Json::Null);
         obj.insert("signals".into(), json!({}));
-        obj.insert("error".into(), json!(format!("unknown frame ID {}", frame.id)));
+        obj.insert(
+            "error".into(),
+            json!(format!("unknown frame ID {}", frame.id)),
+        );
         return Json::Object(obj);
     };
     obj.insert("message".into(), json!(msg.name));
@@ -53,7 +58,10 @@ pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
                 let named = choices
                     .then(|| crate::dbc::codec::decode_raw(&frame.data, s))
                     .and_then(|raw| s.choice_name(raw as i64));
-                sigs.insert(s.name.clone(), named.map_or_else(|| json_number(v), |n| json!(n)));
+                sigs.insert(
+                    s.name.clone(),
+                    named.map_or_else(|| json_number(v), |n| json!(n)),
+                );
             }
             obj.insert("signals".into(), Json::Object(sigs));
         }
@@ -66,7 +74,12 @@ pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
 }
 
 /// `dbc decode`: every input line gets exactly one output line, in order.
-pub fn decode_stream(db: &Database, input: impl BufRead, mut out: impl Write, choices: bool) -> std::io::Result<()> {
+pub fn decode_stream(
+    db: &Database,
+    input: impl BufRead,
+    mut out: impl Write,
+    choices: bool,
+) -> std::io::Result<()> {
     for line in input.lines() {
         let line = line?;
         if line.trim().is_empty() {
@@ -133,7 +146,9 @@ pub fn show(db: &Database, markdown: bool) -> String {
         s.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
     }
     for m in &db.messages {
-        let cycle = m.cycle_time_ms.map_or_else(|| "-".into(), |c| format!("{c} ms"));
+        let cycle = m
+            .cycle_time_ms
+            .map_or_else(|| "-".into(), |c| format!("{c} ms"));
         let sender = m.transmitter.as_deref().unwrap_or("-");
         if !markdown {
             let _ = writeln!(
@@ -143,7 +158,9 @@ pub fn show(db: &Database, markdown: bool) -> String {
                 m.id,
                 m.size,
                 if m.fd { " (CAN FD)" } else { "" },
-                m.send_type.as_deref().map_or(String::new(), |t| format!(", {t}"))
+                m.send_type
+                    .as_deref()
+                    .map_or(String::new(), |t| format!(", {t}"))
             );
         }
         for (i, sig) in m.signals.iter().enumerate() {
@@ -164,7 +181,12 @@ pub fn show(db: &Database, markdown: bool) -> String {
             };
             if markdown {
                 let (mname, mid, msender, mcycle) = if i == 0 {
-                    (m.name.as_str(), format!("0x{}", m.id), sender, cycle.as_str())
+                    (
+                        m.name.as_str(),
+                        format!("0x{}", m.id),
+                        sender,
+                        cycle.as_str(),
+                    )
                 } else {
                     ("", String::new(), "", "")
                 };
@@ -190,7 +212,11 @@ pub fn show(db: &Database, markdown: bool) -> String {
                     sig.factor,
                     sig.offset,
                     sig.unit,
-                    if values.is_empty() { String::new() } else { format!("  ({values})") }
+                    if values.is_empty() {
+                        String::new()
+                    } else {
+                        format!("  ({values})")
+                    }
                 );
             }
         }
@@ -204,7 +230,8 @@ mod tests {
     use std::path::Path;
 
     fn db() -> Database {
-        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc")).expect("tcu.dbc")
+        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc"))
+            .expect("tcu.dbc")
     }
 
     #[test]
@@ -222,19 +249,45 @@ mod tests {
         assert_eq!(lines[0]["message"], "TCU_Status");
         assert_eq!(lines[0]["t"], 1.5);
         assert_eq!(lines[0]["signals"]["GearActual"], 0);
-        assert!(lines[1]["error"].as_str().expect("error").contains("unknown frame ID"));
+        assert!(
+            lines[1]["error"]
+                .as_str()
+                .expect("error")
+                .contains("unknown frame ID")
+        );
         assert!(lines[2]["error"].is_string());
-        assert!(lines[3]["error"].as_str().expect("error").contains("2 bytes"));
+        assert!(
+            lines[3]["error"]
+                .as_str()
+                .expect("error")
+                .contains("2 bytes")
+        );
     }
 
     #[test]
     fn encode_accepts_names_and_checks_range() {
         let db = db();
         let m = db.message_by_name("DRV_Controls").expect("message");
-        assert_eq!(encode_args(m, &["SelectorRequest=D".into(), "BrakePressed=1".into()], true).expect("ok"), "200#2300000000000000");
+        assert_eq!(
+            encode_args(
+                m,
+                &["SelectorRequest=D".into(), "BrakePressed=1".into()],
+                true
+            )
+            .expect("ok"),
+            "200#2300000000000000"
+        );
         assert!(encode_args(m, &["SelectorRequest=Q".into()], true).is_err());
-        assert!(encode_args(m, &["SelectorRequest=5".into()], true).is_err(), "physical range");
-        let line = encode_args(db.message_by_name("TCU_Status").expect("m"), &["GearActual=G3".into()], true).expect("ok");
+        assert!(
+            encode_args(m, &["SelectorRequest=5".into()], true).is_err(),
+            "physical range"
+        );
+        let line = encode_args(
+            db.message_by_name("TCU_Status").expect("m"),
+            &["GearActual=G3".into()],
+            true,
+        )
+        .expect("ok");
         let back = decode_line(&db, &line, true);
         assert_eq!(back["signals"]["GearActual"], "G3");
     }

@@ -31,7 +31,11 @@ fn dbc_files(dir: &Path) -> Vec<PathBuf> {
         }
         for f in std::fs::read_dir(&sub).expect("read dir") {
             let f = f.expect("entry").path();
-            let name = f.file_name().and_then(|n| n.to_str()).unwrap_or("").to_lowercase();
+            let name = f
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("")
+                .to_lowercase();
             if name.ends_with(".dbc") {
                 out.push(f);
             }
@@ -73,7 +77,11 @@ fn hex(text: &str) -> Vec<u8> {
 fn corpus_golden_vectors() {
     let dir = corpus_dir();
     let files = dbc_files(&dir);
-    assert!(files.len() > 120, "expected the whole corpus, found {} DBC files", files.len());
+    assert!(
+        files.len() > 120,
+        "expected the whole corpus, found {} DBC files",
+        files.len()
+    );
     // directory -> (files, frames passed, frames total)
     let mut per_dir: BTreeMap<String, (usize, usize, usize)> = BTreeMap::new();
     let mut failures = Vec::new();
@@ -92,7 +100,10 @@ fn corpus_golden_vectors() {
             // Must load, or fail with an error naming the file.
             if let Err(e) = loaded {
                 let msg = e.to_string();
-                assert!(msg.contains(&*path.to_string_lossy()), "error does not name the file: {msg}");
+                assert!(
+                    msg.contains(&*path.to_string_lossy()),
+                    "error does not name the file: {msg}"
+                );
                 clean_rejects.push(msg);
             }
             continue;
@@ -105,7 +116,8 @@ fn corpus_golden_vectors() {
             }
         };
         let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&vectors).expect("read json")).expect("json");
+            serde_json::from_str(&std::fs::read_to_string(&vectors).expect("read json"))
+                .expect("json");
         for frame in json["frames"].as_array().expect("frames") {
             entry.2 += 1;
             let raw = u32::try_from(frame["id"].as_u64().expect("id")).expect("id fits");
@@ -133,8 +145,10 @@ fn corpus_golden_vectors() {
                     ok = false;
                 }
                 Ok(got) => {
-                    let got: HashMap<&str, Value> =
-                        got.iter().map(|(i, v)| (msg.signals[*i].name.as_str(), *v)).collect();
+                    let got: HashMap<&str, Value> = got
+                        .iter()
+                        .map(|(i, v)| (msg.signals[*i].name.as_str(), *v))
+                        .collect();
                     if got.len() != expected.len() {
                         failures.push(format!(
                             "{label}: decoded {} signals, cantools {}",
@@ -147,7 +161,9 @@ fn corpus_golden_vectors() {
                         match got.get(name.as_str()) {
                             Some(v) if close(*want, *v) => {}
                             other => {
-                                failures.push(format!("{label}: {name} decoded {other:?}, cantools {want:?}"));
+                                failures.push(format!(
+                                    "{label}: {name} decoded {other:?}, cantools {want:?}"
+                                ));
                                 ok = false;
                             }
                         }
@@ -158,7 +174,9 @@ fn corpus_golden_vectors() {
                 Ok(bytes) => {
                     let want = hex(frame["encoded"].as_str().expect("encoded"));
                     if bytes != want {
-                        failures.push(format!("{label}: encoded {bytes:02X?}, cantools {want:02X?}"));
+                        failures.push(format!(
+                            "{label}: encoded {bytes:02X?}, cantools {want:02X?}"
+                        ));
                         ok = false;
                     }
                 }
@@ -179,9 +197,16 @@ fn corpus_golden_vectors() {
         println!("rejected cleanly: {r}");
     }
     let total: usize = per_dir.values().map(|v| v.2).sum();
-    assert!(total > 20_000, "expected the corpus' ~23k frames, found {total}");
+    assert!(
+        total > 20_000,
+        "expected the corpus' ~23k frames, found {total}"
+    );
     for f in failures.iter().take(40) {
         eprintln!("MISMATCH {f}");
     }
-    assert!(failures.is_empty(), "{} mismatches against cantools", failures.len());
+    assert!(
+        failures.is_empty(),
+        "{} mismatches against cantools",
+        failures.len()
+    );
 }

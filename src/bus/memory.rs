@@ -30,7 +30,10 @@ impl MemoryBus {
     #[must_use]
     pub fn endpoint(&self) -> Endpoint {
         let (tx, rx) = channel();
-        let mut next = self.next.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut next = self
+            .next
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let id = *next;
         *next += 1;
         self.subscribers
@@ -80,7 +83,11 @@ mod tests {
         let mut a = bus.endpoint();
         let b = bus.endpoint();
         let c = bus.endpoint();
-        let f = Frame { id: FrameId::standard(0x123), data: vec![1, 2], fd: false };
+        let f = Frame {
+            id: FrameId::standard(0x123),
+            data: vec![1, 2],
+            fd: false,
+        };
         a.send(&f).expect("send");
         assert_eq!(b.drain(), vec![f.clone()]);
         assert_eq!(c.drain(), vec![f]);

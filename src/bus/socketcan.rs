@@ -36,7 +36,9 @@ fn to_id(id: FrameId) -> io::Result<Id> {
     if id.extended {
         ExtendedId::new(id.raw).map(Id::Extended).ok_or_else(bad)
     } else {
-        StandardId::new(id.raw as u16).map(Id::Standard).ok_or_else(bad)
+        StandardId::new(id.raw as u16)
+            .map(Id::Standard)
+            .ok_or_else(bad)
     }
 }
 
@@ -81,7 +83,12 @@ impl SocketTx {
 impl FrameSink for SocketTx {
     fn send(&mut self, frame: &Frame) -> io::Result<()> {
         let id = to_id(frame.id)?;
-        let invalid = || io::Error::new(io::ErrorKind::InvalidInput, "payload does not fit the frame");
+        let invalid = || {
+            io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "payload does not fit the frame",
+            )
+        };
         if frame.fd {
             let f = CanFdFrame::new(id, &frame.data).ok_or_else(invalid)?;
             self.socket.write_frame(&f)
@@ -100,9 +107,15 @@ pub fn open_rx(iface: &str, ids: &[FrameId]) -> io::Result<socketcan::tokio::Can
         .iter()
         .map(|id| {
             if id.extended {
-                CanFilter::new(id.raw | libc::CAN_EFF_FLAG, libc::CAN_EFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG)
+                CanFilter::new(
+                    id.raw | libc::CAN_EFF_FLAG,
+                    libc::CAN_EFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG,
+                )
             } else {
-                CanFilter::new(id.raw, libc::CAN_SFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG)
+                CanFilter::new(
+                    id.raw,
+                    libc::CAN_SFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG,
+                )
             }
         })
         .collect();

@@ -80,7 +80,9 @@ pub fn parse_cansend(text: &str) -> Result<(FrameId, Vec<u8>, bool, bool), Parse
     }
     let bytes = parse_hex(rest)?;
     if bytes.len() > 8 {
-        return Err(err("classic CAN payload longer than 8 bytes (use ## for CAN FD)"));
+        return Err(err(
+            "classic CAN payload longer than 8 bytes (use ## for CAN FD)",
+        ));
     }
     Ok((id, bytes, false, false))
 }
@@ -199,8 +201,10 @@ mod tests {
         let f = parse_line("  vcan0  18FEF100   [4]  DE AD BE EF").expect("parses");
         assert_eq!(f.id, FrameId::extended(0x18FE_F100));
         assert_eq!(f.data.len(), 4);
-        let g = parse_line(" (1700000000.250000)  vcan0  0A0  [12]  00 01 02 03 04 05 06 07 08 09 0A 0B")
-            .expect("parses");
+        let g = parse_line(
+            " (1700000000.250000)  vcan0  0A0  [12]  00 01 02 03 04 05 06 07 08 09 0A 0B",
+        )
+        .expect("parses");
         assert!(g.fd);
         assert_eq!(g.t, Some(1_700_000_000.25));
         assert_eq!(g.data.len(), 12);
@@ -213,7 +217,11 @@ mod tests {
         assert_eq!(f.data, vec![0x11, 0x22, 0x33]);
         let r = parse_line("123#R").expect("parses");
         assert!(r.remote);
-        assert!(parse_line("  vcan0  123   [2]  remote request").expect("parses").remote);
+        assert!(
+            parse_line("  vcan0  123   [2]  remote request")
+                .expect("parses")
+                .remote
+        );
     }
 
     #[test]

@@ -363,10 +363,12 @@ impl Message {
     ) -> Result<Vec<u8>, CodecError> {
         let mut indexed = vec![None; self.signals.len()];
         for (name, v) in values {
-            let i = self.signal_index(name).ok_or_else(|| CodecError::UnknownSignal {
-                message: self.name.clone(),
-                signal: name.clone(),
-            })?;
+            let i = self
+                .signal_index(name)
+                .ok_or_else(|| CodecError::UnknownSignal {
+                    message: self.name.clone(),
+                    signal: name.clone(),
+                })?;
             indexed[i] = Some(*v);
         }
         self.encode_indexed(&indexed, opts)

@@ -69,7 +69,9 @@ pub enum ByteOrder {
 /// How the raw bits are interpreted.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum SignalKind {
-    Integer { signed: bool },
+    Integer {
+        signed: bool,
+    },
     /// `SIG_VALTYPE_ ... : 1`
     Float32,
     /// `SIG_VALTYPE_ ... : 2`
@@ -333,12 +335,18 @@ fn parse_ast(path: &Path, text: &str) -> Result<Dbc, LoadError> {
                 }
             };
             let message = match &pe.variant {
-                pest::error::ErrorVariant::ParsingError { positives, .. } if !positives.is_empty() => {
+                pest::error::ErrorVariant::ParsingError { positives, .. }
+                    if !positives.is_empty() =>
+                {
                     format!(
                         "unexpected text {:?}, expected {}",
                         text.lines()
                             .nth(line.saturating_sub(1))
-                            .map(|l| l.chars().skip(column.saturating_sub(1)).take(24).collect::<String>())
+                            .map(|l| l
+                                .chars()
+                                .skip(column.saturating_sub(1))
+                                .take(24)
+                                .collect::<String>())
                             .unwrap_or_default(),
                         positives
                             .iter()
@@ -396,7 +404,10 @@ impl LineIndex {
             let mut words = line.split_whitespace();
             match words.next() {
                 Some("BO_") => {
-                    let id = words.next().and_then(|w| w.parse::<u64>().ok()).unwrap_or(u64::MAX);
+                    let id = words
+                        .next()
+                        .and_then(|w| w.parse::<u64>().ok())
+                        .unwrap_or(u64::MAX);
                     messages.push((i + 1, id, Vec::new()));
                 }
                 Some("SG_") => {
@@ -663,7 +674,8 @@ fn resolve_signal(
         receivers: s.receivers.clone(),
         is_multiplexor: matches!(
             s.multiplexer_indicator,
-            MultiplexIndicator::Multiplexor | MultiplexIndicator::MultiplexorAndMultiplexedSignal(_)
+            MultiplexIndicator::Multiplexor
+                | MultiplexIndicator::MultiplexorAndMultiplexedSignal(_)
         ),
         mux: None,
         line,
@@ -720,14 +732,26 @@ fn resolve_multiplexing(
             let roots: Vec<usize> = multiplexors
                 .iter()
                 .copied()
-                .filter(|&j| j != i && matches!(m.signals[j].multiplexer_indicator, MultiplexIndicator::Multiplexor))
+                .filter(|&j| {
+                    j != i
+                        && matches!(
+                            m.signals[j].multiplexer_indicator,
+                            MultiplexIndicator::Multiplexor
+                        )
+                })
                 .collect();
             let mux_idx = match roots.as_slice() {
                 [one] => *one,
-                [] => return Err(err(format!("is multiplexed (m{v}) but the message has no multiplexor"))),
-                _ => return Err(err(format!(
-                    "is multiplexed (m{v}) but the message has several multiplexors and no SG_MUL_VAL_ says which"
-                ))),
+                [] => {
+                    return Err(err(format!(
+                        "is multiplexed (m{v}) but the message has no multiplexor"
+                    )));
+                }
+                _ => {
+                    return Err(err(format!(
+                        "is multiplexed (m{v}) but the message has several multiplexors and no SG_MUL_VAL_ says which"
+                    )));
+                }
             };
             Some(MuxCondition {
                 multiplexor: mux_idx,

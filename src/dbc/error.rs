@@ -57,7 +57,9 @@ pub enum CodecError {
     },
     #[error("message {message} has no signal {signal}")]
     UnknownSignal { message: String, signal: String },
-    #[error("signal {signal}: value {value} is outside the raw range {min}..={max} of its {bits} bits")]
+    #[error(
+        "signal {signal}: value {value} is outside the raw range {min}..={max} of its {bits} bits"
+    )]
     RawOutOfRange {
         signal: String,
         value: String,

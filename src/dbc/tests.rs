@@ -45,7 +45,10 @@ fn intel_roundtrip_with_scale_offset_and_sign() {
     let db = db();
     let m = db.message_by_name("Intel").expect("message");
     assert_eq!(m.cycle_time_ms, Some(10));
-    assert_eq!(m.signal("U12").and_then(|s| s.comment.as_deref()), Some("A 12-bit speed."));
+    assert_eq!(
+        m.signal("U12").and_then(|s| s.comment.as_deref()),
+        Some("A 12-bit speed.")
+    );
     let data = m
         .encode(
             &vals(&[
@@ -88,34 +91,69 @@ fn raw_range_is_an_error_not_a_wrap() {
     let m = db.message_by_name("Intel").expect("message");
     let e = m
         .encode(
-            &vals(&[("U12", Value::Float(2100.0)), ("S8", Value::Int(0)), ("Flag", Value::Int(0))]),
+            &vals(&[
+                ("U12", Value::Float(2100.0)),
+                ("S8", Value::Int(0)),
+                ("Flag", Value::Int(0)),
+            ]),
             EncodeOptions::default(),
         )
         .expect_err("out of range");
-    assert!(matches!(e, CodecError::RawOutOfRange { ref signal, .. } if signal == "U12"), "{e}");
+    assert!(
+        matches!(e, CodecError::RawOutOfRange { ref signal, .. } if signal == "U12"),
+        "{e}"
+    );
     let e = m
         .encode(
-            &vals(&[("U12", Value::Float(0.0)), ("S8", Value::Int(128)), ("Flag", Value::Int(0))]),
+            &vals(&[
+                ("U12", Value::Float(0.0)),
+                ("S8", Value::Int(128)),
+                ("Flag", Value::Int(0)),
+            ]),
             EncodeOptions::default(),
         )
         .expect_err("out of range");
     assert!(matches!(e, CodecError::RawOutOfRange { .. }));
     // Physical range only when asked.
-    let strict = EncodeOptions { check_physical_range: true, fill_missing: false };
-    assert!(m
-        .encode(&vals(&[("U12", Value::Float(-11.0)), ("S8", Value::Int(0)), ("Flag", Value::Int(0))]), strict)
-        .is_err());
-    assert!(m
-        .encode(&vals(&[("U12", Value::Float(f64::NAN)), ("S8", Value::Int(0)), ("Flag", Value::Int(0))]), strict)
-        .is_err());
+    let strict = EncodeOptions {
+        check_physical_range: true,
+        fill_missing: false,
+    };
+    assert!(
+        m.encode(
+            &vals(&[
+                ("U12", Value::Float(-11.0)),
+                ("S8", Value::Int(0)),
+                ("Flag", Value::Int(0))
+            ]),
+            strict
+        )
+        .is_err()
+    );
+    assert!(
+        m.encode(
+            &vals(&[
+                ("U12", Value::Float(f64::NAN)),
+                ("S8", Value::Int(0)),
+                ("Flag", Value::Int(0))
+            ]),
+            strict
+        )
+        .is_err()
+    );
 }
 
 #[test]
 fn multiplexing_and_extended_id() {
     let db = db();
-    let m = db.message_by_id(FrameId::extended(0x400)).expect("extended id without bit 31");
+    let m = db
+        .message_by_id(FrameId::extended(0x400))
+        .expect("extended id without bit 31");
     let data = m
-        .encode(&vals(&[("Mux", Value::Int(2)), ("B", Value::Int(0xBEEF))]), EncodeOptions::default())
+        .encode(
+            &vals(&[("Mux", Value::Int(2)), ("B", Value::Int(0xBEEF))]),
+            EncodeOptions::default(),
+        )
         .expect("encodes");
     assert_eq!(&data[..3], &[0x02, 0xEF, 0xBE]);
     let names: Vec<&str> = m
@@ -126,9 +164,13 @@ fn multiplexing_and_extended_id() {
         .collect();
     assert_eq!(names, ["Mux", "B"]);
     // A signal of another branch is refused; an undefined branch does not decode.
-    assert!(m
-        .encode(&vals(&[("Mux", Value::Int(2)), ("A", Value::Int(1))]), EncodeOptions::default())
-        .is_err());
+    assert!(
+        m.encode(
+            &vals(&[("Mux", Value::Int(2)), ("A", Value::Int(1))]),
+            EncodeOptions::default()
+        )
+        .is_err()
+    );
     // A multiplexor value without a branch decodes to the multiplexor alone.
     let only = m.decode(&[5, 0xFF, 0, 0, 0, 0, 0, 0]).expect("decodes");
     assert_eq!(only, vec![(0, Value::Int(5))]);
@@ -140,12 +182,22 @@ fn floats_and_fd_length() {
     let m = db.message_by_name("Floats").expect("message");
     assert!(m.fd, "12 bytes is a CAN FD frame");
     let data = m
-        .encode(&vals(&[("F32", Value::Float(1.5)), ("F64", Value::Float(-2.25))]), EncodeOptions::default())
+        .encode(
+            &vals(&[("F32", Value::Float(1.5)), ("F64", Value::Float(-2.25))]),
+            EncodeOptions::default(),
+        )
         .expect("encodes");
     assert_eq!(&data[..4], &1.5f32.to_bits().to_le_bytes());
     let dec = m.decode(&data).expect("decodes");
     assert_eq!(dec[1].1, Value::Float(-2.25));
-    assert!(matches!(m.decode(&data[..8]), Err(CodecError::Length { expected: 12, got: 8, .. })));
+    assert!(matches!(
+        m.decode(&data[..8]),
+        Err(CodecError::Length {
+            expected: 12,
+            got: 8,
+            ..
+        })
+    ));
 }
 
 #[test]
@@ -155,18 +207,39 @@ fn malformed_dbc_names_file_and_line() {
     let msg = e.to_string();
     assert!(msg.starts_with("bad.dbc:7:"), "{msg}");
     let text = SAMPLE.replace(" SG_ Flag : 20|1@1+", " SG_ Flag : 70|1@1+");
-    let msg = Database::parse_strict(Path::new("bad.dbc"), &text).expect_err("outside").to_string();
-    assert!(msg.starts_with("bad.dbc:8: signal Intel.Flag: bit 70 lies outside"), "{msg}");
+    let msg = Database::parse_strict(Path::new("bad.dbc"), &text)
+        .expect_err("outside")
+        .to_string();
+    assert!(
+        msg.starts_with("bad.dbc:8: signal Intel.Flag: bit 70 lies outside"),
+        "{msg}"
+    );
     // Lenient loading keeps the file but refuses that one message.
     let lenient = Database::parse(Path::new("bad.dbc"), &text).expect("lenient load");
     let m = lenient.message_by_name("Intel").expect("message");
-    assert!(matches!(m.decode(&[0; 8]), Err(CodecError::Unusable { .. })));
-    assert!(lenient.message_by_name("Moto").expect("message").decode(&[0; 8]).is_ok());
+    assert!(matches!(
+        m.decode(&[0; 8]),
+        Err(CodecError::Unusable { .. })
+    ));
+    assert!(
+        lenient
+            .message_by_name("Moto")
+            .expect("message")
+            .decode(&[0; 8])
+            .is_ok()
+    );
     let text = SAMPLE.replace(" SG_ Flag : 20|1@1+", " SG_ Flag : 19|1@1+");
-    let msg = Database::parse_strict(Path::new("bad.dbc"), &text).expect_err("overlap").to_string();
-    assert!(msg.starts_with("bad.dbc:8: signal Intel.Flag overlaps S8"), "{msg}");
+    let msg = Database::parse_strict(Path::new("bad.dbc"), &text)
+        .expect_err("overlap")
+        .to_string();
+    assert!(
+        msg.starts_with("bad.dbc:8: signal Intel.Flag overlaps S8"),
+        "{msg}"
+    );
     let text = SAMPLE.replace("BO_ 257 Moto", "BO_ 256 Moto");
-    let msg = Database::parse(Path::new("bad.dbc"), &text).expect_err("dup").to_string();
+    let msg = Database::parse(Path::new("bad.dbc"), &text)
+        .expect_err("dup")
+        .to_string();
     assert!(msg.contains("already used by Intel"), "{msg}");
 }
 

@@ -130,16 +130,18 @@ def test_black_box_counter_crc_and_limp_home(daemon_factory):
                 counters.append(DB.decode_message(m.frame_id, f)["Counter"])
             steps = {(b - a) % 16 for a, b in zip(counters, counters[1:])}
             assert steps == {1}, f"{m.name}: counter steps {steps}"
-        # Engine gone: limp-home within the timeout (5 cycles of 10 ms) plus margin.
-        t0 = time.monotonic()
+        # Engine gone: limp-home within the timeout (5 cycles of 10 ms). Wait
+        # 0.3 s, discard the frames queued meanwhile, then read fresh ones.
+        time.sleep(0.3)
+        while bus.recv(timeout=0) is not None:
+            pass
         limp = None
-        while time.monotonic() - t0 < 1.0:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0 and limp is None:
             msg = bus.recv(timeout=0.1)
             if msg is not None and msg.arbitration_id == status.frame_id:
-                if DB.decode_message(status.frame_id, msg.data)["LimpHome"] == 1:
-                    limp = time.monotonic() - t0
-                    break
-        assert limp is not None and limp < 0.5, "missing engine ECU not diagnosed"
+                limp = DB.decode_message(status.frame_id, msg.data)["LimpHome"]
+        assert limp == 1, "missing engine ECU not diagnosed within 0.3 s"
     code, err = d.stop()
     assert code == 0
     summary = [l for l in err.splitlines() if "rx ECM_Torque" in l]
@@ -159,7 +161,9 @@ def test_wrong_length_and_foreign_frames_are_counted_or_filtered(daemon_factory)
             bus.send(can.Message(arbitration_id=0x321, data=bytes(8), is_extended_id=False))
         time.sleep(0.3)
     code, err = d.stop()
-    line = next(l for l in err.splitlines() if "rx ECM_Torque" in l)
+    lines = [l for l in err.splitlines() if "rx ECM_Torque" in l]
+    assert lines, err
+    line = lines[0]
     assert "length 5" in line, line
     assert "0x321" not in err and "321" not in err.split("summary")[0][-200:]
 
