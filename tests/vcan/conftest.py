@@ -20,14 +20,24 @@ class Daemon:
         if config:
             args += ["--config", str(config)]
         self.proc = subprocess.Popen(args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(0.5)
-        assert self.proc.poll() is None, self.proc.stderr.read()
+        # Ready once it logs its receive set-up (start-up is slow under QEMU/TCG).
+        self.head = []
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            line = self.proc.stderr.readline()
+            if not line:
+                break
+            self.head.append(line)
+            if "receiving" in line:
+                break
+        assert self.proc.poll() is None and self.head and "receiving" in self.head[-1], "".join(self.head)
+        time.sleep(0.1)
 
     def stop(self):
         self.proc.send_signal(signal.SIGINT)
         out, err = self.proc.communicate(timeout=10)
-        self.stderr = err
-        return self.proc.returncode, err
+        self.stderr = "".join(self.head) + err
+        return self.proc.returncode, self.stderr
 
 
 @pytest.fixture

@@ -140,7 +140,7 @@ def test_black_box_counter_crc_and_limp_home(daemon_factory):
         while time.monotonic() - t0 < 1.0 and limp is None:
             msg = bus.recv(timeout=0.1)
             if msg is not None and msg.arbitration_id == status.frame_id:
-                limp = DB.decode_message(status.frame_id, msg.data)["LimpHome"]
+                limp = DB.decode_message(status.frame_id, msg.data, decode_choices=False)["LimpHome"]
         assert limp == 1, "missing engine ECU not diagnosed within 0.3 s"
     code, err = d.stop()
     assert code == 0
