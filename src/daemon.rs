@@ -255,28 +255,25 @@ fn thread_scheduler(
         warn!("cannot set timer slack: {e}");
     }
     let clock = ClockId::CLOCK_MONOTONIC;
-    let start = clock_gettime(clock).unwrap_or_else(|_| TimeSpec::new(0, 0));
+    let t0 = clock_gettime(clock).unwrap_or_else(|_| TimeSpec::new(0, 0));
     // The node's time 0 is `origin`; the clock_gettime base is taken right after it.
     let offset_s = since(origin);
-    let period_ns = (period_s * 1e9).round() as i64;
+    let tick_ns = (period_s * 1e9).round() as i64;
     let mut frames = Vec::new();
     let mut down = Throttle(None);
     let mut k: i64 = 0;
     while !stop.load(Ordering::SeqCst) {
-        let deadline =
-            start + TimeSpec::from_duration(Duration::from_nanos((k * period_ns) as u64));
-        loop {
-            match clock_nanosleep(clock, ClockNanosleepFlags::TIMER_ABSTIME, &deadline) {
-                Err(nix::errno::Errno::EINTR) => {}
-                _ => break,
-            }
-        }
-        let now_s = offset_s + (k * period_ns) as f64 * 1e-9;
+        let deadline = t0 + TimeSpec::from_duration(Duration::from_nanos((k * tick_ns) as u64));
+        // Interrupted sleeps resume to the same absolute deadline.
+        while let Err(nix::errno::Errno::EINTR) =
+            clock_nanosleep(clock, ClockNanosleepFlags::TIMER_ABSTIME, &deadline)
+        {}
+        let now_s = offset_s + (k * tick_ns) as f64 * 1e-9;
         cycle(node, &mut sink, now_s, &mut frames, &mut down);
         k += 1;
         // Behind by more than a period (stopped in a debugger, overloaded VM): catch up.
         let now = clock_gettime(clock).unwrap_or(deadline);
-        let behind = (now - deadline).num_nanoseconds() / period_ns;
+        let behind = (now - deadline).num_nanoseconds() / tick_ns;
         if behind > 1 {
             k += behind - 1;
         }

@@ -1,5 +1,5 @@
 //! tcu-emu: the transmission control unit of a 6-speed automated manual
-//! transmission, emulated on a SocketCAN bus.
+//! transmission, emulated on a `SocketCAN` bus.
 //!
 //! # Layout
 //! - [`dbc`]: DBC loading, the signal codec, candump text. Pure, a leaf.
@@ -11,7 +11,7 @@
 //!   `MESSAGE.SIGNAL` names.
 //! - [`node`]: the TCU as a CAN node: frames in (length, Counter, CRC
 //!   checked), core stepped, frames out on their cycle. Pure: handed the time.
-//! - [`bus`]: frames on SocketCAN (tokio receive, blocking transmit) and an
+//! - [`bus`]: frames on `SocketCAN` (tokio receive, blocking transmit) and an
 //!   in-memory bus for tests. A leaf.
 //! - [`config`]: the TOML file (raw) resolved into validated settings.
 //! - [`daemon`]: the only owner of the clock and of I/O; joins the above.

@@ -31,12 +31,7 @@ fn dbc_files(dir: &Path) -> Vec<PathBuf> {
         }
         for f in std::fs::read_dir(&sub).expect("read dir") {
             let f = f.expect("entry").path();
-            let name = f
-                .file_name()
-                .and_then(|n| n.to_str())
-                .unwrap_or("")
-                .to_lowercase();
-            if name.ends_with(".dbc") {
+            if f.extension().is_some_and(|e| e.eq_ignore_ascii_case("dbc")) {
                 out.push(f);
             }
         }
@@ -61,7 +56,9 @@ fn close(expected: Value, got: Value) -> bool {
         (Value::Int(a), Value::Int(b)) => a == b,
         (e, g) => {
             let (e, g) = (e.as_f64(), g.as_f64());
-            e == g || (e - g).abs() <= 1e-9 * e.abs().max(g.abs())
+            #[allow(clippy::float_cmp)] // exact equality first: it also covers infinities
+            let exact = e == g;
+            exact || (e - g).abs() <= 1e-9 * e.abs().max(g.abs())
         }
     }
 }
@@ -74,6 +71,7 @@ fn hex(text: &str) -> Vec<u8> {
 }
 
 #[test]
+#[allow(clippy::too_many_lines)] // one walk over the corpus with its reporting
 fn corpus_golden_vectors() {
     let dir = corpus_dir();
     let files = dbc_files(&dir);

@@ -6,10 +6,12 @@ use std::sync::{Arc, Mutex};
 
 use super::{Frame, FrameSink};
 
+type Subscribers = Arc<Mutex<Vec<(usize, Sender<Frame>)>>>;
+
 /// The bus; clone endpoints from it.
 #[derive(Clone, Default)]
 pub struct MemoryBus {
-    subscribers: Arc<Mutex<Vec<(usize, Sender<Frame>)>>>,
+    subscribers: Subscribers,
     next: Arc<Mutex<usize>>,
 }
 
@@ -50,6 +52,7 @@ impl MemoryBus {
 
 impl Endpoint {
     /// Frames received so far, without waiting.
+    #[must_use]
     pub fn drain(&self) -> Vec<Frame> {
         self.rx.try_iter().collect()
     }

@@ -1,4 +1,4 @@
-//! The CAN bus behind a small interface: SocketCAN ([`socketcan`]) for the
+//! The CAN bus behind a small interface: `SocketCAN` ([`socketcan`]) for the
 //! daemon, an in-memory bus ([`memory`]) for tests. A leaf: it knows frames,
 //! not signals.
 

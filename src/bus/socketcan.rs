@@ -1,4 +1,4 @@
-//! SocketCAN: a blocking transmit socket for the scheduler thread and a
+//! `SocketCAN`: a blocking transmit socket for the scheduler thread and a
 //! tokio receive socket with kernel filters, both CAN FD capable.
 
 use std::io;

@@ -9,6 +9,8 @@
 //!
 //! IDs of 3 hex digits are standard, 8 are extended (as cansend/candump write them).
 
+use std::fmt::Write as _;
+
 use super::database::FrameId;
 
 /// A frame read from a candump line.
@@ -174,7 +176,12 @@ pub fn parse_line(line: &str) -> Result<DumpFrame, ParseError> {
 /// Formats a frame in cansend syntax (`123#DEADBEEF`, `123##0...` for CAN FD).
 #[must_use]
 pub fn format_cansend(id: FrameId, data: &[u8], fd: bool) -> String {
-    let hex: String = data.iter().map(|b| format!("{b:02X}")).collect();
+    let hex = data
+        .iter()
+        .fold(String::with_capacity(2 * data.len()), |mut s, b| {
+            let _ = write!(s, "{b:02X}");
+            s
+        });
     if fd {
         format!("{id}##0{hex}")
     } else {

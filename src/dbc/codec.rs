@@ -165,6 +165,7 @@ pub fn decode_signal(data: &[u8], s: &Signal) -> Value {
 }
 
 /// Raw bits for a physical value, or why there are none.
+#[allow(clippy::many_single_char_names)] // f, o, r, x: the DBC formula raw = (x - o) / f
 pub fn encode_signal(s: &Signal, value: Value, opts: EncodeOptions) -> Result<u64, CodecError> {
     let x = value.as_f64();
     if !x.is_finite() {
@@ -306,7 +307,7 @@ impl Message {
         let mut data = vec![0u8; self.size];
         for (i, s) in self.signals.iter().enumerate() {
             if s.is_multiplexor && given(i).is_none() {
-                if let Some(raw) = self.start_raw(s) {
+                if let Some(raw) = s.start_raw() {
                     insert(&mut data, s, raw);
                 }
             }
@@ -322,7 +323,7 @@ impl Message {
         for (i, s) in self.signals.iter().enumerate() {
             match (active[i], given(i)) {
                 (true, Some(v)) => insert(&mut out, s, encode_signal(s, v, opts)?),
-                (true, None) => match self.start_raw(s) {
+                (true, None) => match s.start_raw() {
                     Some(raw) => insert(&mut out, s, raw),
                     None if opts.fill_missing => {}
                     None => {
@@ -346,13 +347,6 @@ impl Message {
             }
         }
         Ok(out)
-    }
-
-    /// `GenSigStartValue` as raw bits, clamped to what the signal can hold.
-    fn start_raw(&self, s: &Signal) -> Option<u64> {
-        let (lo, hi) = s.raw_range();
-        s.start_value_raw
-            .map(|v| (v.round() as i128).clamp(lo, hi) as u64)
     }
 
     /// Encodes values given by name (see `encode_indexed`).

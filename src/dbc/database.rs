@@ -146,6 +146,14 @@ impl Signal {
         self.int_scaling
     }
 
+    /// `GenSigStartValue` as raw bits, clamped to what the signal can hold.
+    #[must_use]
+    pub fn start_raw(&self) -> Option<u64> {
+        let (lo, hi) = self.raw_range();
+        self.start_value_raw
+            .map(|v| (v.round() as i128).clamp(lo, hi) as u64)
+    }
+
     /// Whether the DBC gives a physical range (`[0|0]` means none).
     #[must_use]
     pub fn has_phys_range(&self) -> bool {
@@ -484,6 +492,7 @@ fn integral(x: f64) -> Option<i128> {
     (x.is_finite() && x.fract() == 0.0 && x.abs() < 9.0e15).then_some(x as i128)
 }
 
+#[allow(clippy::too_many_lines)] // one pass over the messages; split pieces would share all locals
 fn resolve(path: &Path, dbc: &Dbc, lines: &LineIndex) -> Result<Database, LoadError> {
     let invalid = |line: usize, message: String| LoadError::Invalid {
         path: path.to_path_buf(),
@@ -685,6 +694,7 @@ fn resolve_signal(
 /// Links multiplexed signals to their multiplexor: `SG_MUL_VAL_` where given
 /// (extended multiplexing), else the message's single `M` signal. Returns
 /// warnings (line, text).
+#[allow(clippy::too_many_lines)] // simple and extended multiplexing, then the cycle check
 fn resolve_multiplexing(
     dbc: &Dbc,
     m: &can_dbc::Message,
