@@ -7,6 +7,7 @@
 //! - [`core`]: the TCU's logical inputs, outputs and state; the step that
 //!   turns inputs into outputs. Pure: handed the time. Physics (`model`) and
 //!   shift strategy (`shift`) will plug in here.
+//! - [`model`]: the gearbox of the paper and the driveline. Pure.
 //! - [`mapping`]: the one table between logical inputs/outputs and
 //!   `MESSAGE.SIGNAL` names.
 //! - [`node`]: the TCU as a CAN node: frames in (length, Counter, CRC
@@ -28,5 +29,6 @@ pub mod daemon;
 pub mod dbc;
 pub mod e2e;
 pub mod mapping;
+pub mod model;
 pub mod node;
 pub mod tools;

@@ -1,0 +1,14 @@
+//! Physics of the gearbox and the driveline around it (Zanasi et al.,
+//! "Dynamic model and control of a gearbox system", with the corrections of
+//! `../shared/model-notes.md`). Pure: no clock, no I/O; every step takes the
+//! state, parameters, inputs and step size explicitly and returns events.
+//!
+//! - [`params`]: layout and parameters with units, defaults, validation.
+//! - [`gearbox`]: equation (1) generalized, the transformation `w = T z`, the
+//!   stick/slip algorithm, and the naive hard-`sgn` reference.
+
+pub mod gearbox;
+pub mod params;
+
+pub use gearbox::{Contact, EnergyLedger, Event, Gearbox, GearboxInputs, GearboxState};
+pub use params::{GearPair, GearboxParams, ParamError, Shaft};
