@@ -17,7 +17,11 @@ fn inputs(gb: &Gearbox, c_p: f64, c_s: f64, cap: &[(usize, f64)]) -> GearboxInpu
     for &(i, k) in cap {
         capacity_nm[i] = k;
     }
-    GearboxInputs { c_p_nm: c_p, c_s_nm: c_s, capacity_nm }
+    GearboxInputs {
+        c_p_nm: c_p,
+        c_s_nm: c_s,
+        capacity_nm,
+    }
 }
 
 #[test]
@@ -25,18 +29,29 @@ fn transformation_matches_the_paper() {
     let gb = Gearbox::new(&six_speed()).expect("valid");
     let dim = gb.n + 2;
     let eye = DMatrix::<f64>::identity(dim, dim);
-    assert!((&gb.t * &gb.t_inv - &eye).norm() < 1e-12, "T T^-1 = I to 1e-12");
-    assert!((gb.t.determinant().abs() - 1.0).abs() < 1e-12, "|det T| = 1");
+    assert!(
+        (&gb.t * &gb.t_inv - &eye).norm() < 1e-12,
+        "T T^-1 = I to 1e-12"
+    );
+    assert!(
+        (gb.t.determinant().abs() - 1.0).abs() < 1e-12,
+        "|det T| = 1"
+    );
     let jmax = gb.j.max();
     for r in 0..dim {
         for c in 0..dim {
             let off_block = (r < 2 || c < 2) && r != c;
             if off_block {
-                assert!(gb.j_t[(r, c)].abs() < 1e-12 * jmax, "J_T block diagonal at ({r},{c})");
+                assert!(
+                    gb.j_t[(r, c)].abs() < 1e-12 * jmax,
+                    "J_T block diagonal at ({r},{c})"
+                );
             }
         }
     }
-    assert!((gb.j_t[(0, 0)] - gb.delta1).abs() < 1e-15 && (gb.j_t[(1, 1)] - gb.delta2).abs() < 1e-15);
+    assert!(
+        (gb.j_t[(0, 0)] - gb.delta1).abs() < 1e-15 && (gb.j_t[(1, 1)] - gb.delta2).abs() < 1e-15
+    );
     // D T = [0 | I]: the relative coordinates are the synchronizer slips, and
     // the first two rows of T^T D^T vanish (no friction in the main dynamics).
     let dt = &gb.d * &gb.t;
@@ -53,13 +68,21 @@ fn transformation_matches_the_paper() {
         for c in 0..gb.n {
             let (gr, gc) = (&gb.params.gears[r], &gb.params.gears[c]);
             let want = match (gr.idle_on, gc.idle_on) {
-                (Shaft::Primary, Shaft::Primary) if r == c => (jp + gr.inertia_kg_m2) / (jp * gr.inertia_kg_m2),
+                (Shaft::Primary, Shaft::Primary) if r == c => {
+                    (jp + gr.inertia_kg_m2) / (jp * gr.inertia_kg_m2)
+                }
                 (Shaft::Primary, Shaft::Primary) => 1.0 / jp,
-                (Shaft::Secondary, Shaft::Secondary) if r == c => (js + gr.inertia_kg_m2) / (js * gr.inertia_kg_m2),
+                (Shaft::Secondary, Shaft::Secondary) if r == c => {
+                    (js + gr.inertia_kg_m2) / (js * gr.inertia_kg_m2)
+                }
                 (Shaft::Secondary, Shaft::Secondary) => 1.0 / js,
                 _ => 0.0,
             };
-            assert!((gb.a[(r, c)] - want).abs() <= 1e-10 * want.abs().max(1.0), "A[{r},{c}] = {} vs {want}", gb.a[(r, c)]);
+            assert!(
+                (gb.a[(r, c)] - want).abs() <= 1e-10 * want.abs().max(1.0),
+                "A[{r},{c}] = {} vs {want}",
+                gb.a[(r, c)]
+            );
         }
     }
 }
@@ -78,7 +101,12 @@ fn friction_never_enters_the_main_dynamics() {
     let mut a = base.clone();
     let mut b = base.clone();
     gb.step(&mut a, &inputs(&gb, 50.0, 10.0, &[]), H, &mut Vec::new());
-    gb.step(&mut b, &inputs(&gb, 50.0, 10.0, &[(0, 40.0), (1, 300.0), (3, 40.0)]), H, &mut Vec::new());
+    gb.step(
+        &mut b,
+        &inputs(&gb, 50.0, 10.0, &[(0, 40.0), (1, 300.0), (3, 40.0)]),
+        H,
+        &mut Vec::new(),
+    );
     // Exactly the same main dynamics whatever the synchronizer torques.
     assert_eq!(a.z[0], b.z[0]);
     assert_eq!(a.z[1], b.z[1]);
@@ -119,10 +147,19 @@ fn locked_gear_accelerates_as_the_rigid_mode() {
         let (gb, st, exact_wp, m) = locked_run(k, 100.0, 0.2);
         let w = st.w(&gb);
         let rel = (w[0] - exact_wp).abs() / exact_wp;
-        assert!(rel < 1e-4, "gear {}: w_p {} vs rigid {exact_wp} (rel {rel:e}), M = {m}", k + 1, w[0]);
+        assert!(
+            rel < 1e-4,
+            "gear {}: w_p {} vs rigid {exact_wp} (rel {rel:e}), M = {m}",
+            k + 1,
+            w[0]
+        );
         let ratio = w[0] / w[gb.s()];
         let tau = gb.params.gears[k].ratio;
-        assert!((ratio / tau - 1.0).abs() < 1e-6, "gear {}: w_p/w_s = {ratio} vs {tau}", k + 1);
+        assert!(
+            (ratio / tau - 1.0).abs() < 1e-6,
+            "gear {}: w_p/w_s = {ratio} vs {tau}",
+            k + 1
+        );
         // Leaving out the idle wheels would be an error of several percent in 1st.
         if k == 0 {
             let jp_js_only = gb.j[0] + gb.j[gb.s()] / (tau * tau);
@@ -154,7 +191,11 @@ fn upshift_1_2() -> (GearboxParams, DVector<f64>) {
 fn sync_inputs(gb: &Gearbox, target: usize, cone_nm: f64) -> GearboxInputs {
     let mut cap = vec![gb.params.sync_drag_nm; gb.n];
     cap[target] = cone_nm;
-    GearboxInputs { c_p_nm: 0.0, c_s_nm: 0.0, capacity_nm: cap }
+    GearboxInputs {
+        c_p_nm: 0.0,
+        c_s_nm: 0.0,
+        capacity_nm: cap,
+    }
 }
 
 /// The two rigid clusters (primary + wheels idle on the secondary; secondary
@@ -202,7 +243,10 @@ fn two_cluster_sync_time(gb: &Gearbox, w0: &DVector<f64>, u: &GearboxInputs, tar
         let (a2, b2, _) = rate(wp + 0.5 * h * a1, ws + 0.5 * h * b1);
         let (a3, b3, _) = rate(wp + 0.5 * h * a2, ws + 0.5 * h * b2);
         let (a4, b4, _) = rate(wp + h * a3, ws + h * b3);
-        let (nwp, nws) = (wp + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4), ws + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4));
+        let (nwp, nws) = (
+            wp + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+            ws + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+        );
         let slip_new = rate(nwp, nws).2;
         if slip_new * s0 <= 0.0 {
             let slip_old = rate(wp, ws).2;
@@ -235,16 +279,37 @@ fn synchronization_time_matches_the_two_cluster_model() {
     }
     let t_sync = t_sync.expect("gear 2 synchronises");
     let t_ref = two_cluster_sync_time(&gb, &w0, &u, 1);
-    assert!((t_sync - t_ref).abs() < 0.01 * t_ref, "sync time {t_sync} s vs two-cluster {t_ref} s (1 %)");
+    assert!(
+        (t_sync - t_ref).abs() < 0.01 * t_ref,
+        "sync time {t_sync} s vs two-cluster {t_ref} s (1 %)"
+    );
     // The textbook estimate J_reflected * dw / K is only good to ~10 %.
     let tau2 = p.gears[1].ratio;
-    let i_a: f64 = gb.j[0] + p.gears.iter().filter(|g| g.idle_on == Shaft::Secondary).map(|g| g.inertia_kg_m2 / (g.ratio * g.ratio)).sum::<f64>();
+    let i_a: f64 = gb.j[0]
+        + p.gears
+            .iter()
+            .filter(|g| g.idle_on == Shaft::Secondary)
+            .map(|g| g.inertia_kg_m2 / (g.ratio * g.ratio))
+            .sum::<f64>();
     let dw = (w0[0] / tau2 - w0[gb.s()]).abs();
     let simple = i_a * tau2 * tau2 * dw / 40.0;
-    assert!((t_sync - simple).abs() < 0.10 * simple, "sync time {t_sync} s vs J dw / K = {simple} s (10 %)");
-    println!("1->2 synchronization: {t_sync:.5} s; two-cluster model {t_ref:.5} s; J dw/K {simple:.5} s");
-    let residual = st.energy(&gb) - e0 - (st.ledger.input_j - st.ledger.viscous_j - st.ledger.mesh_damping_j - st.ledger.friction_j);
-    assert!(residual.abs() < 2e-5 * e0, "energy residual {residual} J of {e0} J");
+    assert!(
+        (t_sync - simple).abs() < 0.10 * simple,
+        "sync time {t_sync} s vs J dw / K = {simple} s (10 %)"
+    );
+    println!(
+        "1->2 synchronization: {t_sync:.5} s; two-cluster model {t_ref:.5} s; J dw/K {simple:.5} s"
+    );
+    let residual = st.energy(&gb)
+        - e0
+        - (st.ledger.input_j
+            - st.ledger.viscous_j
+            - st.ledger.mesh_damping_j
+            - st.ledger.friction_j);
+    assert!(
+        residual.abs() < 2e-5 * e0,
+        "energy residual {residual} J of {e0} J"
+    );
 }
 
 fn energy_residual(gb: &Gearbox, st: &GearboxState, e0: f64) -> f64 {
@@ -274,15 +339,36 @@ fn torque_reversal_through_the_backlash_conserves_energy() {
     let mut ev = Vec::new();
     let mut contacts = 0;
     while st.t_s < 0.3 {
-        let c_p = if st.t_s < 0.1 { 80.0 } else if st.t_s < 0.2 { -60.0 } else { 30.0 };
+        let c_p = if st.t_s < 0.1 {
+            80.0
+        } else if st.t_s < 0.2 {
+            -60.0
+        } else {
+            30.0
+        };
         let mut cap = vec![p.sync_drag_nm; gb.n];
         cap[k] = p.dog_capacity_nm;
         ev.clear();
-        gb.step(&mut st, &GearboxInputs { c_p_nm: c_p, c_s_nm: 0.0, capacity_nm: cap }, H, &mut ev);
-        contacts += ev.iter().filter(|e| matches!(e, Event::ContactChanged { gear, .. } if *gear == k)).count();
+        gb.step(
+            &mut st,
+            &GearboxInputs {
+                c_p_nm: c_p,
+                c_s_nm: 0.0,
+                capacity_nm: cap,
+            },
+            H,
+            &mut ev,
+        );
+        contacts += ev
+            .iter()
+            .filter(|e| matches!(e, Event::ContactChanged { gear, .. } if *gear == k))
+            .count();
         assert!(st.stuck[k]);
     }
-    assert!(contacts >= 4, "the engaged mesh should cross the backlash both ways ({contacts} changes)");
+    assert!(
+        contacts >= 4,
+        "the engaged mesh should cross the backlash both ways ({contacts} changes)"
+    );
     let r = energy_residual(&gb, &st, e0);
     assert!(r.abs() < 2e-5 * e0, "energy residual {r} J of {e0} J");
 }
@@ -310,11 +396,23 @@ fn fast_method_agrees_with_the_naive_reference_and_converges() {
         gb.step_naive(&mut naive, &u, h_ref, &mut Vec::new());
     }
     let w_ref = naive.w(&gb);
-    let err = |w: &DVector<f64>| (w[0] - w_ref[0]).abs().max((w[gb.s()] - w_ref[gb.s()]).abs());
+    let err = |w: &DVector<f64>| {
+        (w[0] - w_ref[0])
+            .abs()
+            .max((w[gb.s()] - w_ref[gb.s()]).abs())
+    };
     let (e1, e2) = (err(&run_fast(2e-5)), err(&run_fast(1e-5)));
-    assert!(e2 < 0.1, "shaft speeds within 0.1 rad/s of the reference ({e2})");
-    println!("fast vs naive reference at 10 ms: error {e1:.3e} rad/s at h=2e-5, {e2:.3e} at h=1e-5");
-    assert!(e2 < 0.7 * e1 || e2 < 1e-6, "first-order convergence: {e1} -> {e2}");
+    assert!(
+        e2 < 0.1,
+        "shaft speeds within 0.1 rad/s of the reference ({e2})"
+    );
+    println!(
+        "fast vs naive reference at 10 ms: error {e1:.3e} rad/s at h=2e-5, {e2:.3e} at h=1e-5"
+    );
+    assert!(
+        e2 < 0.7 * e1 || e2 < 1e-6,
+        "first-order convergence: {e1} -> {e2}"
+    );
 }
 
 #[test]
@@ -334,7 +432,11 @@ fn random_layouts_never_produce_nan_or_energy() {
         for i in 0..n {
             let mut g = GearboxParams::default().gears[i % 7].clone();
             g.ratio = (0.5 + 3.5 * rnd()) * if rnd() < 0.15 { -1.0 } else { 1.0 };
-            g.idle_on = if rnd() < 0.5 { Shaft::Primary } else { Shaft::Secondary };
+            g.idle_on = if rnd() < 0.5 {
+                Shaft::Primary
+            } else {
+                Shaft::Secondary
+            };
             g.inertia_kg_m2 = 5e-4 + 8e-3 * rnd();
             g.stiffness_nm_rad = 2e4 + 1.5e5 * rnd();
             g.backlash_rad = 2e-3 * rnd();
@@ -354,22 +456,38 @@ fn random_layouts_never_produce_nan_or_energy() {
         let mut st = GearboxState::new(&gb, &w, &theta);
         let e0 = st.energy(&gb);
         let cap: Vec<f64> = (0..n).map(|_| 100.0 * rnd()).collect();
-        let u = GearboxInputs { c_p_nm: 0.0, c_s_nm: 0.0, capacity_nm: cap };
+        let u = GearboxInputs {
+            c_p_nm: 0.0,
+            c_s_nm: 0.0,
+            capacity_nm: cap,
+        };
         let mut ev = Vec::new();
         let h = gb.resolving_step(H);
         for _ in 0..(0.05 / h) as usize {
             gb.step(&mut st, &u, h, &mut ev);
         }
-        assert!(st.z.iter().chain(st.theta.iter()).all(|x| x.is_finite()), "case {case}: NaN");
-        assert!(!ev.iter().any(|e| matches!(e, Event::Diverged { .. })), "case {case}: diverged");
+        assert!(
+            st.z.iter().chain(st.theta.iter()).all(|x| x.is_finite()),
+            "case {case}: NaN"
+        );
+        assert!(
+            !ev.iter().any(|e| matches!(e, Event::Diverged { .. })),
+            "case {case}: diverged"
+        );
         // No input power: energy may only fall, up to the integration residual.
         let e = st.energy(&gb);
-        assert!(e <= e0 * (1.0 + 1e-4) + 1e-9, "case {case}: energy created {e0} -> {e}");
+        assert!(
+            e <= e0 * (1.0 + 1e-4) + 1e-9,
+            "case {case}: energy created {e0} -> {e}"
+        );
         // Random stiff meshes started off their mesh speeds rattle hard: the
         // semi-implicit step's energy error is a fraction of the impact energy,
         // so the bound is looser here than for the physical scenarios (2e-5).
         let r = energy_residual(&gb, &st, e0);
-        assert!(r.abs() < 1e-3 * e0.max(1e-6), "case {case}: residual {r} of {e0}");
+        assert!(
+            r.abs() < 1e-3 * e0.max(1e-6),
+            "case {case}: residual {r} of {e0}"
+        );
     }
 }
 
@@ -377,5 +495,8 @@ fn random_layouts_never_produce_nan_or_energy() {
 fn invalid_parameters_are_rejected_naming_the_field() {
     let mut p = GearboxParams::default();
     p.gears[3].stiffness_nm_rad = 0.0;
-    assert_eq!(Gearbox::new(&p).expect_err("zero stiffness").field, "gears[3].stiffness_nm_rad");
+    assert_eq!(
+        Gearbox::new(&p).expect_err("zero stiffness").field,
+        "gears[3].stiffness_nm_rad"
+    );
 }

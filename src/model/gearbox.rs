@@ -138,7 +138,9 @@ impl Gearbox {
     pub fn mesh_frequencies(&self) -> Vec<f64> {
         (0..self.n)
             .map(|i| {
-                let inv_m: f64 = (0..self.n + 2).map(|k| self.g[(i, k)].powi(2) / self.j[k]).sum();
+                let inv_m: f64 = (0..self.n + 2)
+                    .map(|k| self.g[(i, k)].powi(2) / self.j[k])
+                    .sum();
                 (self.params.gears[i].stiffness_nm_rad * inv_m).sqrt()
             })
             .collect()
@@ -234,6 +236,8 @@ pub struct GearboxState {
     dir: Vec<f64>,
     pub ledger: EnergyLedger,
     pub t_s: f64,
+    /// Synchronizer friction torques of the last step, N m (positive opposes positive slip).
+    pub sync_torque_nm: DVector<f64>,
 }
 
 /// Inputs held constant over a step.
@@ -268,6 +272,7 @@ impl GearboxState {
             dir: vec![0.0; gb.n],
             ledger: EnergyLedger::default(),
             t_s: 0.0,
+            sync_torque_nm: DVector::zeros(gb.n),
         }
     }
 
@@ -282,7 +287,10 @@ impl GearboxState {
     pub fn energy(&self, gb: &Gearbox) -> f64 {
         let w = self.w(gb);
         let kinetic: f64 = (0..w.len()).map(|i| 0.5 * gb.j[i] * w[i] * w[i]).sum();
-        kinetic + (0..gb.n).map(|i| gb.spring_energy(i, self.theta[i])).sum::<f64>()
+        kinetic
+            + (0..gb.n)
+                .map(|i| gb.spring_energy(i, self.theta[i]))
+                .sum::<f64>()
     }
 
     /// Synchronizer slips `v`, rad/s (exactly 0 while stuck).
@@ -305,7 +313,12 @@ fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
 
 /// Generalized torque `C` (without synchronizer friction) and the mesh
 /// damping torques, at the current state.
-fn torques(gb: &Gearbox, w: &DVector<f64>, theta: &DVector<f64>, u: &GearboxInputs) -> (DVector<f64>, DVector<f64>) {
+fn torques(
+    gb: &Gearbox,
+    w: &DVector<f64>,
+    theta: &DVector<f64>,
+    u: &GearboxInputs,
+) -> (DVector<f64>, DVector<f64>) {
     let thd = &gb.g * w;
     let mut f = DVector::zeros(gb.n);
     let mut fd = DVector::zeros(gb.n);
@@ -333,7 +346,14 @@ fn sub(m: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
 /// Friction torques of the relative dynamics for relative torques `c`:
 /// decides which stuck synchronizers stay stuck (releasing the worst
 /// violator until all hold, model-notes.md) and returns `F`.
-fn friction(gb: &Gearbox, c: &DVector<f64>, cap: &[f64], stuck: &mut [bool], dir: &mut [f64], events: &mut Vec<Event>) -> DVector<f64> {
+fn friction(
+    gb: &Gearbox,
+    c: &DVector<f64>,
+    cap: &[f64],
+    stuck: &mut [bool],
+    dir: &mut [f64],
+    events: &mut Vec<Event>,
+) -> DVector<f64> {
     let n = gb.n;
     for i in 0..n {
         if stuck[i] && cap[i] <= 0.0 {
@@ -402,7 +422,14 @@ impl Gearbox {
                 st.dir[i] = (self.a.row(i) * &c_rel)[0].signum();
             }
         }
-        let f = friction(self, &c_rel, &u.capacity_nm, &mut st.stuck, &mut st.dir, events);
+        let f = friction(
+            self,
+            &c_rel,
+            &u.capacity_nm,
+            &mut st.stuck,
+            &mut st.dir,
+            events,
+        );
         let z_rel_old = st.z.rows(2, n).clone_owned();
         let mut z_rel = &z_rel_old + h * (&self.a * (&c_rel - &f));
         for i in 0..n {
@@ -415,11 +442,16 @@ impl Gearbox {
         // then tested for sticking on the next step.
         let crossed: Vec<usize> = (0..n)
             .filter(|&i| {
-                !st.stuck[i] && u.capacity_nm[i] > 0.0 && z_rel_old[i] != 0.0 && z_rel[i] * z_rel_old[i] <= 0.0
+                !st.stuck[i]
+                    && u.capacity_nm[i] > 0.0
+                    && z_rel_old[i] != 0.0
+                    && z_rel[i] * z_rel_old[i] <= 0.0
             })
             .collect();
         if !crossed.is_empty() {
-            let k_set: Vec<usize> = (0..n).filter(|&i| st.stuck[i] || crossed.contains(&i)).collect();
+            let k_set: Vec<usize> = (0..n)
+                .filter(|&i| st.stuck[i] || crossed.contains(&i))
+                .collect();
             let a_kk = sub(&self.a, &k_set, &k_set);
             if let Some(chol) = a_kk.cholesky() {
                 let target = DVector::from_fn(k_set.len(), |r, _| -z_rel[k_set[r]]);
@@ -441,6 +473,7 @@ impl Gearbox {
         let j_t2 = self.j_t.view((2, 2), (n, n));
         let phi = h * &c_rel - j_t2 * (&z_rel - &z_rel_old);
         st.ledger.friction_j += 0.5 * phi.dot(&(&z_rel + &z_rel_old));
+        st.sync_torque_nm = f;
         st.z.rows_mut(2, n).copy_from(&z_rel);
         let w_new = st.w(self);
         self.finish(st, u, h, &w_old, &w_new, &fd, events);
@@ -448,11 +481,23 @@ impl Gearbox {
 
     /// Bookkeeping shared by both methods: energy flows, deflections, contact events.
     #[allow(clippy::too_many_arguments)] // the pieces of one step
-    fn finish(&self, st: &mut GearboxState, u: &GearboxInputs, h: f64, w_old: &DVector<f64>, w_new: &DVector<f64>, fd: &DVector<f64>, events: &mut Vec<Event>) {
+    fn finish(
+        &self,
+        st: &mut GearboxState,
+        u: &GearboxInputs,
+        h: f64,
+        w_old: &DVector<f64>,
+        w_new: &DVector<f64>,
+        fd: &DVector<f64>,
+        events: &mut Vec<Event>,
+    ) {
         let w_avg = 0.5 * (w_old + w_new);
         let s = self.s();
         st.ledger.input_j += h * (u.c_p_nm * w_avg[P] - u.c_s_nm * w_avg[s]);
-        st.ledger.viscous_j += h * (0..w_avg.len()).map(|k| self.b[k] * w_old[k] * w_avg[k]).sum::<f64>();
+        st.ledger.viscous_j += h
+            * (0..w_avg.len())
+                .map(|k| self.b[k] * w_old[k] * w_avg[k])
+                .sum::<f64>();
         let thd_avg = &self.g * &w_avg;
         st.ledger.mesh_damping_j += h * fd.dot(&thd_avg);
         let thd = &self.g * w_new;
@@ -461,28 +506,47 @@ impl Gearbox {
             st.theta[i] += h * thd[i];
             let after = contact_of(self, i, st.theta[i]);
             if before != after {
-                events.push(Event::ContactChanged { gear: i, contact: after });
+                events.push(Event::ContactChanged {
+                    gear: i,
+                    contact: after,
+                });
             }
         }
         st.t_s += h;
-        if !w_new.iter().chain(st.theta.iter()).all(|x| x.is_finite() && x.abs() < 1e6) {
+        if !w_new
+            .iter()
+            .chain(st.theta.iter())
+            .all(|x| x.is_finite() && x.abs() < 1e6)
+        {
             events.push(Event::Diverged {
-                what: format!("gearbox state left the physical range at t = {:.6} s", st.t_s),
+                what: format!(
+                    "gearbox state left the physical range at t = {:.6} s",
+                    st.t_s
+                ),
             });
         }
     }
 
     /// The naive reference: hard `sgn` friction in w coordinates, explicit
     /// (semi-implicit Euler) fixed step. For comparison only.
-    pub fn step_naive(&self, st: &mut GearboxState, u: &GearboxInputs, h: f64, events: &mut Vec<Event>) {
+    pub fn step_naive(
+        &self,
+        st: &mut GearboxState,
+        u: &GearboxInputs,
+        h: f64,
+        events: &mut Vec<Event>,
+    ) {
         let w_old = st.w(self);
         let (c, fd) = torques(self, &w_old, &st.theta, u);
         let v = &self.d * &w_old;
-        let f = DVector::from_fn(self.n, |i, _| u.capacity_nm[i] * v[i].signum() * f64::from(u8::from(v[i] != 0.0)));
+        let f = DVector::from_fn(self.n, |i, _| {
+            u.capacity_nm[i] * v[i].signum() * f64::from(u8::from(v[i] != 0.0))
+        });
         let acc = (c - self.d.transpose() * &f).component_div(&self.j);
         let w_new = &w_old + h * acc;
         let v_new = &self.d * &w_new;
         st.ledger.friction_j += h * f.dot(&(0.5 * (&v + &v_new)));
+        st.sync_torque_nm = f;
         st.z = &self.t_inv * &w_new;
         for i in 0..self.n {
             st.stuck[i] = false;
@@ -491,7 +555,14 @@ impl Gearbox {
     }
 
     /// Advances `dt` seconds in steps of at most `max_step_s`.
-    pub fn advance(&self, st: &mut GearboxState, u: &GearboxInputs, dt: f64, max_step_s: f64, events: &mut Vec<Event>) {
+    pub fn advance(
+        &self,
+        st: &mut GearboxState,
+        u: &GearboxInputs,
+        dt: f64,
+        max_step_s: f64,
+        events: &mut Vec<Event>,
+    ) {
         let steps = (dt / max_step_s).ceil().max(1.0) as usize;
         let h = dt / steps as f64;
         for _ in 0..steps {

@@ -6,9 +6,15 @@
 //! - [`params`]: layout and parameters with units, defaults, validation.
 //! - [`gearbox`]: equation (1) generalized, the transformation `w = T z`, the
 //!   stick/slip algorithm, and the naive hard-`sgn` reference.
+//! - [`driveline`]: engine, clutch, damper, final drive, axle, wheels, vehicle
+//!   around the gearbox; the clutch is a second stick/slip element.
 
+pub mod driveline;
 pub mod gearbox;
 pub mod params;
 
+pub use driveline::{
+    ClutchState, Driveline, DrivelineInputs, DrivelineParams, DrivelineState, SyncCommand,
+};
 pub use gearbox::{Contact, EnergyLedger, Event, Gearbox, GearboxInputs, GearboxState};
 pub use params::{GearPair, GearboxParams, ParamError, Shaft};

@@ -44,7 +44,7 @@ pub struct GearPair {
 
 /// The gearbox: two shafts and the gear pairs between them.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct GearboxParams {
     /// Primary shaft with its fixed wheels (no clutch disc), kg m^2. Default 0.004.
     pub primary_inertia_kg_m2: f64,
@@ -140,7 +140,10 @@ impl GearboxParams {
         positive("primary_inertia_kg_m2", self.primary_inertia_kg_m2)?;
         positive("secondary_inertia_kg_m2", self.secondary_inertia_kg_m2)?;
         non_negative("primary_viscous_nm_s_rad", self.primary_viscous_nm_s_rad)?;
-        non_negative("secondary_viscous_nm_s_rad", self.secondary_viscous_nm_s_rad)?;
+        non_negative(
+            "secondary_viscous_nm_s_rad",
+            self.secondary_viscous_nm_s_rad,
+        )?;
         non_negative("sync_drag_nm", self.sync_drag_nm)?;
         positive("dog_capacity_nm", self.dog_capacity_nm)?;
         if self.gears.is_empty() {
@@ -183,18 +186,30 @@ mod tests {
         GearboxParams::default().validate().expect("default valid");
         let mut p = GearboxParams::default();
         p.gears[2].ratio = 0.0;
-        assert_eq!(p.validate().expect_err("zero ratio").field, "gears[2].ratio");
+        assert_eq!(
+            p.validate().expect_err("zero ratio").field,
+            "gears[2].ratio"
+        );
         let mut p = GearboxParams::default();
         p.gears[0].backlash_rad = -1e-3;
-        assert_eq!(p.validate().expect_err("negative").field, "gears[0].backlash_rad");
+        assert_eq!(
+            p.validate().expect_err("negative").field,
+            "gears[0].backlash_rad"
+        );
         let mut p = GearboxParams::default();
         p.primary_inertia_kg_m2 = -1.0;
-        assert_eq!(p.validate().expect_err("negative").field, "primary_inertia_kg_m2");
+        assert_eq!(
+            p.validate().expect_err("negative").field,
+            "primary_inertia_kg_m2"
+        );
         let mut p = GearboxParams::default();
         p.gears.clear();
         assert_eq!(p.validate().expect_err("empty").field, "gears");
         let mut p = GearboxParams::default();
         p.gears[1].inertia_kg_m2 = f64::NAN;
-        assert_eq!(p.validate().expect_err("nan").field, "gears[1].inertia_kg_m2");
+        assert_eq!(
+            p.validate().expect_err("nan").field,
+            "gears[1].inertia_kg_m2"
+        );
     }
 }
