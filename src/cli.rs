@@ -29,6 +29,18 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+    /// Run a scripted scenario through the gearbox or driveline model, faster than real time.
+    Simulate {
+        /// Scenario file (TOML), see scenarios/README.md.
+        #[arg(long, value_name = "FILE")]
+        scenario: PathBuf,
+        /// CSV trace to write.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// DBC tools: decode candump logs, encode frames, show a database.
     Dbc {
         #[command(subcommand)]

@@ -16,6 +16,7 @@
 //!   in-memory bus for tests. A leaf.
 //! - [`config`]: the TOML file (raw) resolved into validated settings.
 //! - [`daemon`]: the only owner of the clock and of I/O; joins the above.
+//! - [`sim`]: offline scenarios through the model, CSV out. Simulated time.
 //! - [`cli`], [`tools`]: clap arguments; the `dbc` subcommands.
 //!
 //! Dependency direction: `core <- node <- daemon`; `dbc`, `e2e`, `bus` are
@@ -31,4 +32,5 @@ pub mod e2e;
 pub mod mapping;
 pub mod model;
 pub mod node;
+pub mod sim;
 pub mod tools;

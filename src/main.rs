@@ -83,9 +83,56 @@ fn run_dbc(cmd: DbcCommand) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn simulate(scenario: &std::path::Path, out: &std::path::Path, quiet: bool) -> anyhow::Result<ExitCode> {
+    let text = match std::fs::read_to_string(scenario) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("error: {}: {e}", scenario.display());
+            return Ok(ExitCode::from(2));
+        }
+    };
+    let sc = match tcu_emu::sim::parse(scenario, &text) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(2));
+        }
+    };
+    let file = std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let start = std::time::Instant::now();
+    let mut progress = |f: f64| {
+        if !quiet {
+            let n = (f * 40.0) as usize;
+            eprint!("\r[{}{}] {:5.1} %", "#".repeat(n), " ".repeat(40 - n.min(40)), f * 100.0);
+        }
+    };
+    let s = tcu_emu::sim::run(&sc, &mut w, &mut progress).context("write trace")?;
+    w.flush()?;
+    let wall = start.elapsed().as_secs_f64();
+    if !quiet {
+        eprintln!();
+    }
+    eprintln!(
+        "{} rows, {:.4} s simulated in {wall:.3} s ({:.0}x real time), {} events, energy residual {:.3e} J of {:.3e} J",
+        s.rows,
+        s.simulated_s,
+        s.simulated_s / wall.max(1e-9),
+        s.events,
+        s.energy_residual_j,
+        s.energy_scale_j
+    );
+    if let Some(d) = s.diverged {
+        eprintln!("error: the model diverged: {d}");
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn real_main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Simulate { scenario, out, quiet } => simulate(&scenario, &out, quiet),
         Command::Dbc { command } => run_dbc(command),
         Command::Run { can, dbc, config } => {
             init_logging();

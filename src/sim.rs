@@ -1,0 +1,437 @@
+//! Offline simulation: scripted inputs through the gearbox rig (the paper's
+//! equation (1) alone) or the driveline rig, faster than real time, written
+//! as CSV. Pure apart from the writer it is handed; simulated time only.
+//!
+//! Scenario files (TOML) are described in `scenarios/README.md`.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+
+use nalgebra::DVector;
+use serde::Deserialize;
+
+use crate::model::driveline::{DrivelineInputs, SyncCommand};
+use crate::model::{Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState};
+
+/// A piecewise-linear signal: `[[t_s, value], ...]`, held before the first and after the last point.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(transparent)]
+pub struct Profile(pub Vec<(f64, f64)>);
+
+impl Profile {
+    #[must_use]
+    pub fn at(&self, t: f64) -> f64 {
+        let p = &self.0;
+        match p.len() {
+            0 => 0.0,
+            _ if t <= p[0].0 => p[0].1,
+            _ if t >= p[p.len() - 1].0 => p[p.len() - 1].1,
+            _ => {
+                let i = p.partition_point(|&(x, _)| x <= t);
+                let (a, b) = (p[i - 1], p[i]);
+                if b.0 > a.0 { a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0) } else { b.1 }
+            }
+        }
+    }
+
+    fn validate(&self, field: &str) -> Result<(), String> {
+        if self.0.iter().any(|(t, v)| !t.is_finite() || !v.is_finite()) {
+            return Err(format!("{field}: every point must be finite"));
+        }
+        if self.0.windows(2).any(|w| w[1].0 < w[0].0) {
+            return Err(format!("{field}: times must not decrease"));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    rig: String,
+    duration_s: f64,
+    /// Time between CSV rows, s.
+    output_interval_s: Option<f64>,
+    #[serde(default)]
+    gearbox: Option<GearboxParams>,
+    #[serde(default)]
+    driveline: Option<DrivelineParams>,
+    #[serde(default)]
+    gearbox_rig: GearboxRig,
+    #[serde(default)]
+    driveline_rig: DrivelineRig,
+}
+
+/// Inputs of the gearbox rig.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GearboxRig {
+    /// Integration step, s (default: the resolving step of the meshes, at most 1e-5).
+    step_s: Option<f64>,
+    /// Extra inertia on the secondary shaft (the vehicle seen there), kg m^2.
+    #[serde(default)]
+    extra_secondary_inertia_kg_m2: f64,
+    /// Initial speeds `[w_p, w_1..w_n, w_s]`, rad/s (default 0).
+    w_rad_s: Option<Vec<f64>>,
+    /// Initial mesh deflections, rad (default 0).
+    theta_rad: Option<Vec<f64>>,
+    #[serde(default)]
+    c_p_nm: Profile,
+    #[serde(default)]
+    c_s_nm: Profile,
+    /// Synchronizer capacity per gear name; gears not named get the drag torque.
+    #[serde(default)]
+    capacity_nm: BTreeMap<String, Profile>,
+}
+
+/// Inputs of the driveline rig.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DrivelineRig {
+    /// Period at which inputs are sampled (the daemon's control period), s. Default 0.001.
+    control_period_s: Option<f64>,
+    /// Initial engine speed, rad/s.
+    #[serde(default)]
+    engine_speed_rad_s: f64,
+    #[serde(default)]
+    combustion_torque_nm: Profile,
+    #[serde(default)]
+    clutch_command: Profile,
+    #[serde(default)]
+    brake_torque_nm: Profile,
+    #[serde(default)]
+    grade_rad: Profile,
+    /// `[[t_s, "gear name", "released|synchronizing|engaged"], ...]`
+    #[serde(default)]
+    sync: Vec<(f64, String, SyncCommand)>,
+}
+
+/// A validated scenario.
+pub enum Scenario {
+    Gearbox {
+        gearbox: Gearbox,
+        duration_s: f64,
+        output_interval_s: f64,
+        step_s: f64,
+        w0: DVector<f64>,
+        theta0: DVector<f64>,
+        c_p: Profile,
+        c_s: Profile,
+        capacity: Vec<Option<Profile>>,
+    },
+    Driveline {
+        driveline: Box<Driveline>,
+        duration_s: f64,
+        output_interval_s: f64,
+        control_period_s: f64,
+        engine_speed_rad_s: f64,
+        rig: DrivelineRigResolved,
+    },
+}
+
+/// Driveline rig inputs with gear names resolved.
+pub struct DrivelineRigResolved {
+    combustion_torque_nm: Profile,
+    clutch_command: Profile,
+    brake_torque_nm: Profile,
+    grade_rad: Profile,
+    sync: Vec<(f64, usize, SyncCommand)>,
+}
+
+/// Parses and validates a scenario; errors name the file and the field (or line).
+pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
+    let raw: RawScenario = toml::from_str(text).map_err(|e| {
+        let line = e.span().map_or(1, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        format!("{}:{line}: {}", path.display(), e.message())
+    })?;
+    let err = |m: String| format!("{}: {m}", path.display());
+    if !(raw.duration_s.is_finite() && raw.duration_s > 0.0) {
+        return Err(err(format!("duration_s = {}: must be positive", raw.duration_s)));
+    }
+    match raw.rig.as_str() {
+        "gearbox" => {
+            let mut params = raw.gearbox.or_else(|| raw.driveline.map(|d| d.gearbox)).unwrap_or_default();
+            let r = raw.gearbox_rig;
+            if !(r.extra_secondary_inertia_kg_m2.is_finite() && r.extra_secondary_inertia_kg_m2 >= 0.0) {
+                return Err(err("gearbox_rig.extra_secondary_inertia_kg_m2 must be >= 0".into()));
+            }
+            params.secondary_inertia_kg_m2 += r.extra_secondary_inertia_kg_m2;
+            let gearbox = Gearbox::new(&params).map_err(|e| err(format!("gearbox.{e}")))?;
+            let n = gearbox.n;
+            let w0 = match r.w_rad_s {
+                Some(v) if v.len() == n + 2 => DVector::from_vec(v),
+                Some(v) => return Err(err(format!("gearbox_rig.w_rad_s has {} values, the layout needs {} (w_p, w_1..w_{n}, w_s)", v.len(), n + 2))),
+                None => DVector::zeros(n + 2),
+            };
+            let theta0 = match r.theta_rad {
+                Some(v) if v.len() == n => DVector::from_vec(v),
+                Some(v) => return Err(err(format!("gearbox_rig.theta_rad has {} values, the layout has {n} gears", v.len()))),
+                None => DVector::zeros(n),
+            };
+            r.c_p_nm.validate("gearbox_rig.c_p_nm").map_err(&err)?;
+            r.c_s_nm.validate("gearbox_rig.c_s_nm").map_err(&err)?;
+            let mut capacity = vec![None; n];
+            for (name, prof) in r.capacity_nm {
+                let i = gearbox
+                    .params
+                    .gear_index(&name)
+                    .ok_or_else(|| err(format!("gearbox_rig.capacity_nm: no gear named {name:?}")))?;
+                prof.validate(&format!("gearbox_rig.capacity_nm.{name}")).map_err(&err)?;
+                if prof.0.iter().any(|p| p.1 < 0.0) {
+                    return Err(err(format!("gearbox_rig.capacity_nm.{name}: capacities must be >= 0")));
+                }
+                capacity[i] = Some(prof);
+            }
+            let step_s = r.step_s.unwrap_or_else(|| gearbox.resolving_step(1e-5));
+            if !(step_s > 0.0 && step_s <= 1e-3) {
+                return Err(err(format!("gearbox_rig.step_s = {step_s}: must be in (0, 1e-3]")));
+            }
+            Ok(Scenario::Gearbox {
+                duration_s: raw.duration_s,
+                output_interval_s: raw.output_interval_s.unwrap_or(1e-4).max(step_s),
+                step_s,
+                gearbox,
+                w0,
+                theta0,
+                c_p: r.c_p_nm,
+                c_s: r.c_s_nm,
+                capacity,
+            })
+        }
+        "driveline" => {
+            let params = raw.driveline.unwrap_or_default();
+            let driveline = Driveline::new(&params).map_err(|e| err(format!("driveline.{e}")))?;
+            let r = raw.driveline_rig;
+            for (p, f) in [
+                (&r.combustion_torque_nm, "combustion_torque_nm"),
+                (&r.clutch_command, "clutch_command"),
+                (&r.brake_torque_nm, "brake_torque_nm"),
+                (&r.grade_rad, "grade_rad"),
+            ] {
+                p.validate(&format!("driveline_rig.{f}")).map_err(&err)?;
+            }
+            let mut sync = Vec::new();
+            for (t, name, cmd) in r.sync {
+                let i = driveline
+                    .gearbox
+                    .params
+                    .gear_index(&name)
+                    .ok_or_else(|| err(format!("driveline_rig.sync: no gear named {name:?}")))?;
+                sync.push((t, i, cmd));
+            }
+            sync.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let control_period_s = r.control_period_s.unwrap_or(1e-3);
+            if !(control_period_s > 0.0 && control_period_s <= 0.1) {
+                return Err(err("driveline_rig.control_period_s must be in (0, 0.1]".into()));
+            }
+            Ok(Scenario::Driveline {
+                driveline: Box::new(driveline),
+                duration_s: raw.duration_s,
+                output_interval_s: raw.output_interval_s.unwrap_or(1e-3).max(control_period_s),
+                control_period_s,
+                engine_speed_rad_s: r.engine_speed_rad_s,
+                rig: DrivelineRigResolved {
+                    combustion_torque_nm: r.combustion_torque_nm,
+                    clutch_command: r.clutch_command,
+                    brake_torque_nm: r.brake_torque_nm,
+                    grade_rad: r.grade_rad,
+                    sync,
+                },
+            })
+        }
+        other => Err(err(format!("rig = {other:?}: must be \"gearbox\" or \"driveline\""))),
+    }
+}
+
+/// What a run did.
+#[derive(Clone, Debug, Default)]
+pub struct Summary {
+    pub rows: usize,
+    pub simulated_s: f64,
+    pub energy_residual_j: f64,
+    pub energy_scale_j: f64,
+    pub events: usize,
+    pub diverged: Option<String>,
+}
+
+/// Runs a scenario, writing CSV to `out` and calling `progress(fraction)` now and then.
+pub fn run(sc: &Scenario, out: &mut dyn Write, progress: &mut dyn FnMut(f64)) -> std::io::Result<Summary> {
+    match sc {
+        Scenario::Gearbox { gearbox, duration_s, output_interval_s, step_s, w0, theta0, c_p, c_s, capacity } => {
+            let gb = gearbox;
+            let n = gb.n;
+            let names: Vec<&str> = gb.params.gears.iter().map(|g| g.name.as_str()).collect();
+            let mut header = vec!["t".to_string(), "w_p".into()];
+            header.extend(names.iter().map(|g| format!("w_{g}")));
+            header.push("w_s".into());
+            for prefix in ["theta", "f", "v", "F"] {
+                header.extend(names.iter().map(|g| format!("{prefix}_{g}")));
+            }
+            writeln!(out, "{}", header.join(","))?;
+            let mut st = GearboxState::new(gb, w0, theta0);
+            let e0 = st.energy(gb);
+            let steps = (duration_s / step_s).round() as usize;
+            let every = ((output_interval_s / step_s).round() as usize).max(1);
+            let mut s = Summary::default();
+            let mut ev = Vec::new();
+            let mut u = GearboxInputs { c_p_nm: 0.0, c_s_nm: 0.0, capacity_nm: vec![0.0; n] };
+            let mut row = String::new();
+            for k in 0..=steps {
+                let t = k as f64 * step_s;
+                if k % every == 0 {
+                    row.clear();
+                    let w = st.w(gb);
+                    row.push_str(&format!("{t:.7}"));
+                    for x in w.iter().chain(st.theta.iter()) {
+                        row.push_str(&format!(",{x:.9e}"));
+                    }
+                    for i in 0..n {
+                        row.push_str(&format!(",{:.6e}", gb.spring(i, st.theta[i])));
+                    }
+                    for x in st.slips().iter().chain(st.sync_torque_nm.iter()) {
+                        row.push_str(&format!(",{x:.9e}"));
+                    }
+                    writeln!(out, "{row}")?;
+                    s.rows += 1;
+                    if s.rows % 200 == 0 {
+                        progress(t / duration_s);
+                    }
+                }
+                if k == steps {
+                    break;
+                }
+                u.c_p_nm = c_p.at(t);
+                u.c_s_nm = c_s.at(t);
+                for i in 0..n {
+                    u.capacity_nm[i] = capacity[i].as_ref().map_or(gb.params.sync_drag_nm, |p| p.at(t));
+                }
+                ev.clear();
+                gb.step(&mut st, &u, *step_s, &mut ev);
+                s.events += ev.len();
+                if let Some(crate::model::Event::Diverged { what }) = ev.iter().find(|e| matches!(e, crate::model::Event::Diverged { .. })) {
+                    s.diverged = Some(what.clone());
+                    break;
+                }
+            }
+            s.simulated_s = st.t_s;
+            let l = st.ledger;
+            s.energy_residual_j = st.energy(gb) - e0 - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j);
+            s.energy_scale_j = e0.max(st.energy(gb)).max(l.input_j.abs());
+            progress(1.0);
+            Ok(s)
+        }
+        Scenario::Driveline { driveline, duration_s, output_interval_s, control_period_s, engine_speed_rad_s, rig } => {
+            let dl = driveline;
+            let n = dl.gearbox.n;
+            let names: Vec<&str> = dl.gearbox.params.gears.iter().map(|g| g.name.as_str()).collect();
+            let mut header: Vec<String> = [
+                "t", "w_e", "w_c", "w_p", "w_s", "v_kmh", "c_p_nm", "clutch_torque_nm", "clutch_capacity_nm", "clutch_engagement", "clutch_state", "energy_residual_j",
+            ]
+            .iter()
+            .map(|s| (*s).to_string())
+            .collect();
+            header.extend(names.iter().map(|g| format!("v_{g}")));
+            header.extend(names.iter().map(|g| format!("F_{g}")));
+            writeln!(out, "{}", header.join(","))?;
+            let mut st = dl.rest();
+            st.w_engine_rad_s = *engine_speed_rad_s;
+            let e0 = dl.energy(&st);
+            let steps = (duration_s / control_period_s).round() as usize;
+            let every = ((output_interval_s / control_period_s).round() as usize).max(1);
+            let mut sync = vec![SyncCommand::Released; n];
+            let mut next_sync = 0;
+            let mut s = Summary::default();
+            let mut ev = Vec::new();
+            for k in 0..=steps {
+                let t = k as f64 * control_period_s;
+                if k % every == 0 {
+                    let o = dl.outputs(&st);
+                    let state = match o.clutch {
+                        crate::model::ClutchState::Open => 0,
+                        crate::model::ClutchState::Slipping => 1,
+                        crate::model::ClutchState::Stuck => 2,
+                    };
+                    let mut row = format!(
+                        "{t:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.4},{:.4},{:.4},{:.5},{state},{:.4e}",
+                        o.engine_speed_rad_s,
+                        st.w_disc_rad_s,
+                        o.primary_speed_rad_s,
+                        o.secondary_speed_rad_s,
+                        o.vehicle_speed_m_s * 3.6,
+                        o.c_p_nm,
+                        o.clutch_torque_nm,
+                        dl.params.clutch_capacity_nm(st.clutch_engagement),
+                        st.clutch_engagement,
+                        dl.energy_residual(&st, e0)
+                    );
+                    for x in st.gearbox.slips().iter().chain(st.gearbox.sync_torque_nm.iter()) {
+                        row.push_str(&format!(",{x:.6e}"));
+                    }
+                    writeln!(out, "{row}")?;
+                    s.rows += 1;
+                    if s.rows % 100 == 0 {
+                        progress(t / duration_s);
+                    }
+                }
+                if k == steps {
+                    break;
+                }
+                while next_sync < rig.sync.len() && rig.sync[next_sync].0 <= t + 1e-12 {
+                    sync[rig.sync[next_sync].1] = rig.sync[next_sync].2;
+                    next_sync += 1;
+                }
+                let u = DrivelineInputs {
+                    combustion_torque_nm: rig.combustion_torque_nm.at(t),
+                    clutch_command: rig.clutch_command.at(t),
+                    sync: sync.clone(),
+                    brake_torque_nm: rig.brake_torque_nm.at(t),
+                    grade_rad: rig.grade_rad.at(t),
+                };
+                ev.clear();
+                dl.step(&mut st, &u, *control_period_s, &mut ev);
+                s.events += ev.len();
+                if let Some(crate::model::driveline::Event::Gearbox(crate::model::Event::Diverged { what })) = ev
+                    .iter()
+                    .find(|e| matches!(e, crate::model::driveline::Event::Gearbox(crate::model::Event::Diverged { .. })))
+                {
+                    s.diverged = Some(what.clone());
+                    break;
+                }
+            }
+            s.simulated_s = st.t_s;
+            s.energy_residual_j = dl.energy_residual(&st, e0);
+            s.energy_scale_j = e0.max(st.ledger.combustion_j.abs()).max(dl.energy(&st));
+            progress(1.0);
+            Ok(s)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn profiles_interpolate_and_hold() {
+        let p = Profile(vec![(0.0, 0.0), (1.0, 10.0), (1.0, 20.0), (2.0, 20.0)]);
+        assert!((p.at(-1.0)).abs() < 1e-12);
+        assert!((p.at(0.5) - 5.0).abs() < 1e-12);
+        assert!((p.at(1.5) - 20.0).abs() < 1e-12);
+        assert!((p.at(9.0) - 20.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_scenarios_name_the_problem() {
+        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig]\nw_rad_s = [1.0]\n").err().expect("bad");
+        assert!(e.contains("w_rad_s has 1 values"), "{e}");
+        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig.capacity_nm]\n\"9\" = [[0.0, 1.0]]\n").err().expect("bad");
+        assert!(e.contains("no gear named \"9\""), "{e}");
+        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox]\nprimary_inertia_kg_m2 = -1\n").err().expect("bad");
+        assert!(e.contains("gearbox.primary_inertia_kg_m2"), "{e}");
+        let e = parse(Path::new("s.toml"), "rig = \"boat\"\nduration_s = 1\n").err().expect("bad");
+        assert!(e.contains("rig"), "{e}");
+        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 1\nbogus = 2\n").err().expect("bad");
+        assert!(e.starts_with("s.toml:3:"), "{e}");
+    }
+}
