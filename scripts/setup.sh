@@ -25,7 +25,7 @@ fi
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
-py_pkgs=(python-can==4.6.1 cantools==45.1.0 pytest)
+py_pkgs=(python-can==4.6.1 cantools==45.1.0 pytest matplotlib)
 [ "$need_vm" = 1 ] && py_pkgs+=(virtme-ng)
 .venv/bin/pip install -q --disable-pip-version-check "${py_pkgs[@]}"
 echo "setup: ok (vm needed: $need_vm)" >&2

@@ -38,7 +38,7 @@ pub struct DrivelineParams {
     pub final_drive_ratio: f64,
     /// Axle (both half shafts) stiffness at the wheel, N m/rad. Default 9000.
     pub axle_stiffness_nm_rad: f64,
-    /// Axle damping at the wheel, N m s/rad. Default 40.
+    /// Axle damping at the wheel, N m s/rad (shuffle damping ratio ~0.15). Default 150.
     pub axle_damping_nm_s_rad: f64,
     /// Four wheels with brakes and hubs, kg m^2. Default 1.2.
     pub wheel_inertia_kg_m2: f64,
@@ -76,7 +76,7 @@ impl Default for DrivelineParams {
             damper_damping_nm_s_rad: 3.0,
             final_drive_ratio: 3.9,
             axle_stiffness_nm_rad: 9000.0,
-            axle_damping_nm_s_rad: 40.0,
+            axle_damping_nm_s_rad: 150.0,
             wheel_inertia_kg_m2: 1.2,
             wheel_radius_m: 0.31,
             vehicle_mass_kg: 1400.0,
