@@ -83,7 +83,11 @@ fn run_dbc(cmd: DbcCommand) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn simulate(scenario: &std::path::Path, out: &std::path::Path, quiet: bool) -> anyhow::Result<ExitCode> {
+fn simulate(
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+    quiet: bool,
+) -> anyhow::Result<ExitCode> {
     let text = match std::fs::read_to_string(scenario) {
         Ok(t) => t,
         Err(e) => {
@@ -104,7 +108,12 @@ fn simulate(scenario: &std::path::Path, out: &std::path::Path, quiet: bool) -> a
     let mut progress = |f: f64| {
         if !quiet {
             let n = (f * 40.0) as usize;
-            eprint!("\r[{}{}] {:5.1} %", "#".repeat(n), " ".repeat(40 - n.min(40)), f * 100.0);
+            eprint!(
+                "\r[{}{}] {:5.1} %",
+                "#".repeat(n),
+                " ".repeat(40 - n.min(40)),
+                f * 100.0
+            );
         }
     };
     let s = tcu_emu::sim::run(&sc, &mut w, &mut progress).context("write trace")?;
@@ -132,7 +141,11 @@ fn simulate(scenario: &std::path::Path, out: &std::path::Path, quiet: bool) -> a
 fn real_main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Simulate { scenario, out, quiet } => simulate(&scenario, &out, quiet),
+        Command::Simulate {
+            scenario,
+            out,
+            quiet,
+        } => simulate(&scenario, &out, quiet),
         Command::Dbc { command } => run_dbc(command),
         Command::Run { can, dbc, config } => {
             init_logging();

@@ -12,7 +12,9 @@ use nalgebra::DVector;
 use serde::Deserialize;
 
 use crate::model::driveline::{DrivelineInputs, SyncCommand};
-use crate::model::{Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState};
+use crate::model::{
+    Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState,
+};
 
 /// A piecewise-linear signal: `[[t_s, value], ...]`, held before the first and after the last point.
 #[derive(Clone, Debug, Default, Deserialize)]
@@ -30,7 +32,11 @@ impl Profile {
             _ => {
                 let i = p.partition_point(|&(x, _)| x <= t);
                 let (a, b) = (p[i - 1], p[i]);
-                if b.0 > a.0 { a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0) } else { b.1 }
+                if b.0 > a.0 {
+                    a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0)
+                } else {
+                    b.1
+                }
             }
         }
     }
@@ -142,50 +148,77 @@ pub struct DrivelineRigResolved {
 /// Parses and validates a scenario; errors name the file and the field (or line).
 pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
     let raw: RawScenario = toml::from_str(text).map_err(|e| {
-        let line = e.span().map_or(1, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let line = e.span().map_or(1, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        });
         format!("{}:{line}: {}", path.display(), e.message())
     })?;
     let err = |m: String| format!("{}: {m}", path.display());
     if !(raw.duration_s.is_finite() && raw.duration_s > 0.0) {
-        return Err(err(format!("duration_s = {}: must be positive", raw.duration_s)));
+        return Err(err(format!(
+            "duration_s = {}: must be positive",
+            raw.duration_s
+        )));
     }
     match raw.rig.as_str() {
         "gearbox" => {
-            let mut params = raw.gearbox.or_else(|| raw.driveline.map(|d| d.gearbox)).unwrap_or_default();
+            let mut params = raw
+                .gearbox
+                .or_else(|| raw.driveline.map(|d| d.gearbox))
+                .unwrap_or_default();
             let r = raw.gearbox_rig;
-            if !(r.extra_secondary_inertia_kg_m2.is_finite() && r.extra_secondary_inertia_kg_m2 >= 0.0) {
-                return Err(err("gearbox_rig.extra_secondary_inertia_kg_m2 must be >= 0".into()));
+            if !(r.extra_secondary_inertia_kg_m2.is_finite()
+                && r.extra_secondary_inertia_kg_m2 >= 0.0)
+            {
+                return Err(err(
+                    "gearbox_rig.extra_secondary_inertia_kg_m2 must be >= 0".into(),
+                ));
             }
             params.secondary_inertia_kg_m2 += r.extra_secondary_inertia_kg_m2;
             let gearbox = Gearbox::new(&params).map_err(|e| err(format!("gearbox.{e}")))?;
             let n = gearbox.n;
             let w0 = match r.w_rad_s {
                 Some(v) if v.len() == n + 2 => DVector::from_vec(v),
-                Some(v) => return Err(err(format!("gearbox_rig.w_rad_s has {} values, the layout needs {} (w_p, w_1..w_{n}, w_s)", v.len(), n + 2))),
+                Some(v) => {
+                    return Err(err(format!(
+                        "gearbox_rig.w_rad_s has {} values, the layout needs {} (w_p, w_1..w_{n}, w_s)",
+                        v.len(),
+                        n + 2
+                    )));
+                }
                 None => DVector::zeros(n + 2),
             };
             let theta0 = match r.theta_rad {
                 Some(v) if v.len() == n => DVector::from_vec(v),
-                Some(v) => return Err(err(format!("gearbox_rig.theta_rad has {} values, the layout has {n} gears", v.len()))),
+                Some(v) => {
+                    return Err(err(format!(
+                        "gearbox_rig.theta_rad has {} values, the layout has {n} gears",
+                        v.len()
+                    )));
+                }
                 None => DVector::zeros(n),
             };
             r.c_p_nm.validate("gearbox_rig.c_p_nm").map_err(&err)?;
             r.c_s_nm.validate("gearbox_rig.c_s_nm").map_err(&err)?;
             let mut capacity = vec![None; n];
             for (name, prof) in r.capacity_nm {
-                let i = gearbox
-                    .params
-                    .gear_index(&name)
-                    .ok_or_else(|| err(format!("gearbox_rig.capacity_nm: no gear named {name:?}")))?;
-                prof.validate(&format!("gearbox_rig.capacity_nm.{name}")).map_err(&err)?;
+                let i = gearbox.params.gear_index(&name).ok_or_else(|| {
+                    err(format!("gearbox_rig.capacity_nm: no gear named {name:?}"))
+                })?;
+                prof.validate(&format!("gearbox_rig.capacity_nm.{name}"))
+                    .map_err(&err)?;
                 if prof.0.iter().any(|p| p.1 < 0.0) {
-                    return Err(err(format!("gearbox_rig.capacity_nm.{name}: capacities must be >= 0")));
+                    return Err(err(format!(
+                        "gearbox_rig.capacity_nm.{name}: capacities must be >= 0"
+                    )));
                 }
                 capacity[i] = Some(prof);
             }
             let step_s = r.step_s.unwrap_or_else(|| gearbox.resolving_step(1e-5));
             if !(step_s > 0.0 && step_s <= 1e-3) {
-                return Err(err(format!("gearbox_rig.step_s = {step_s}: must be in (0, 1e-3]")));
+                return Err(err(format!(
+                    "gearbox_rig.step_s = {step_s}: must be in (0, 1e-3]"
+                )));
             }
             Ok(Scenario::Gearbox {
                 duration_s: raw.duration_s,
@@ -213,17 +246,18 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
             }
             let mut sync = Vec::new();
             for (t, name, cmd) in r.sync {
-                let i = driveline
-                    .gearbox
-                    .params
-                    .gear_index(&name)
-                    .ok_or_else(|| err(format!("driveline_rig.sync: no gear named {name:?}")))?;
+                let i =
+                    driveline.gearbox.params.gear_index(&name).ok_or_else(|| {
+                        err(format!("driveline_rig.sync: no gear named {name:?}"))
+                    })?;
                 sync.push((t, i, cmd));
             }
             sync.sort_by(|a, b| a.0.total_cmp(&b.0));
             let control_period_s = r.control_period_s.unwrap_or(1e-3);
             if !(control_period_s > 0.0 && control_period_s <= 0.1) {
-                return Err(err("driveline_rig.control_period_s must be in (0, 0.1]".into()));
+                return Err(err(
+                    "driveline_rig.control_period_s must be in (0, 0.1]".into()
+                ));
             }
             Ok(Scenario::Driveline {
                 driveline: Box::new(driveline),
@@ -240,7 +274,9 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
                 },
             })
         }
-        other => Err(err(format!("rig = {other:?}: must be \"gearbox\" or \"driveline\""))),
+        other => Err(err(format!(
+            "rig = {other:?}: must be \"gearbox\" or \"driveline\""
+        ))),
     }
 }
 
@@ -256,9 +292,23 @@ pub struct Summary {
 }
 
 /// Runs a scenario, writing CSV to `out` and calling `progress(fraction)` now and then.
-pub fn run(sc: &Scenario, out: &mut dyn Write, progress: &mut dyn FnMut(f64)) -> std::io::Result<Summary> {
+pub fn run(
+    sc: &Scenario,
+    out: &mut dyn Write,
+    progress: &mut dyn FnMut(f64),
+) -> std::io::Result<Summary> {
     match sc {
-        Scenario::Gearbox { gearbox, duration_s, output_interval_s, step_s, w0, theta0, c_p, c_s, capacity } => {
+        Scenario::Gearbox {
+            gearbox,
+            duration_s,
+            output_interval_s,
+            step_s,
+            w0,
+            theta0,
+            c_p,
+            c_s,
+            capacity,
+        } => {
             let gb = gearbox;
             let n = gb.n;
             let names: Vec<&str> = gb.params.gears.iter().map(|g| g.name.as_str()).collect();
@@ -275,7 +325,11 @@ pub fn run(sc: &Scenario, out: &mut dyn Write, progress: &mut dyn FnMut(f64)) ->
             let every = ((output_interval_s / step_s).round() as usize).max(1);
             let mut s = Summary::default();
             let mut ev = Vec::new();
-            let mut u = GearboxInputs { c_p_nm: 0.0, c_s_nm: 0.0, capacity_nm: vec![0.0; n] };
+            let mut u = GearboxInputs {
+                c_p_nm: 0.0,
+                c_s_nm: 0.0,
+                capacity_nm: vec![0.0; n],
+            };
             let mut row = String::new();
             for k in 0..=steps {
                 let t = k as f64 * step_s;
@@ -304,29 +358,59 @@ pub fn run(sc: &Scenario, out: &mut dyn Write, progress: &mut dyn FnMut(f64)) ->
                 u.c_p_nm = c_p.at(t);
                 u.c_s_nm = c_s.at(t);
                 for i in 0..n {
-                    u.capacity_nm[i] = capacity[i].as_ref().map_or(gb.params.sync_drag_nm, |p| p.at(t));
+                    u.capacity_nm[i] = capacity[i]
+                        .as_ref()
+                        .map_or(gb.params.sync_drag_nm, |p| p.at(t));
                 }
                 ev.clear();
                 gb.step(&mut st, &u, *step_s, &mut ev);
                 s.events += ev.len();
-                if let Some(crate::model::Event::Diverged { what }) = ev.iter().find(|e| matches!(e, crate::model::Event::Diverged { .. })) {
+                if let Some(crate::model::Event::Diverged { what }) = ev
+                    .iter()
+                    .find(|e| matches!(e, crate::model::Event::Diverged { .. }))
+                {
                     s.diverged = Some(what.clone());
                     break;
                 }
             }
             s.simulated_s = st.t_s;
             let l = st.ledger;
-            s.energy_residual_j = st.energy(gb) - e0 - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j);
+            s.energy_residual_j =
+                st.energy(gb) - e0 - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j);
             s.energy_scale_j = e0.max(st.energy(gb)).max(l.input_j.abs());
             progress(1.0);
             Ok(s)
         }
-        Scenario::Driveline { driveline, duration_s, output_interval_s, control_period_s, engine_speed_rad_s, rig } => {
+        Scenario::Driveline {
+            driveline,
+            duration_s,
+            output_interval_s,
+            control_period_s,
+            engine_speed_rad_s,
+            rig,
+        } => {
             let dl = driveline;
             let n = dl.gearbox.n;
-            let names: Vec<&str> = dl.gearbox.params.gears.iter().map(|g| g.name.as_str()).collect();
+            let names: Vec<&str> = dl
+                .gearbox
+                .params
+                .gears
+                .iter()
+                .map(|g| g.name.as_str())
+                .collect();
             let mut header: Vec<String> = [
-                "t", "w_e", "w_c", "w_p", "w_s", "v_kmh", "c_p_nm", "clutch_torque_nm", "clutch_capacity_nm", "clutch_engagement", "clutch_state", "energy_residual_j",
+                "t",
+                "w_e",
+                "w_c",
+                "w_p",
+                "w_s",
+                "v_kmh",
+                "c_p_nm",
+                "clutch_torque_nm",
+                "clutch_capacity_nm",
+                "clutch_engagement",
+                "clutch_state",
+                "energy_residual_j",
             ]
             .iter()
             .map(|s| (*s).to_string())
@@ -365,7 +449,12 @@ pub fn run(sc: &Scenario, out: &mut dyn Write, progress: &mut dyn FnMut(f64)) ->
                         st.clutch_engagement,
                         dl.energy_residual(&st, e0)
                     );
-                    for x in st.gearbox.slips().iter().chain(st.gearbox.sync_torque_nm.iter()) {
+                    for x in st
+                        .gearbox
+                        .slips()
+                        .iter()
+                        .chain(st.gearbox.sync_torque_nm.iter())
+                    {
                         row.push_str(&format!(",{x:.6e}"));
                     }
                     writeln!(out, "{row}")?;
@@ -391,10 +480,16 @@ pub fn run(sc: &Scenario, out: &mut dyn Write, progress: &mut dyn FnMut(f64)) ->
                 ev.clear();
                 dl.step(&mut st, &u, *control_period_s, &mut ev);
                 s.events += ev.len();
-                if let Some(crate::model::driveline::Event::Gearbox(crate::model::Event::Diverged { what })) = ev
-                    .iter()
-                    .find(|e| matches!(e, crate::model::driveline::Event::Gearbox(crate::model::Event::Diverged { .. })))
-                {
+                if let Some(crate::model::driveline::Event::Gearbox(
+                    crate::model::Event::Diverged { what },
+                )) = ev.iter().find(|e| {
+                    matches!(
+                        e,
+                        crate::model::driveline::Event::Gearbox(
+                            crate::model::Event::Diverged { .. }
+                        )
+                    )
+                }) {
                     s.diverged = Some(what.clone());
                     break;
                 }
@@ -423,15 +518,32 @@ mod tests {
 
     #[test]
     fn bad_scenarios_name_the_problem() {
-        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig]\nw_rad_s = [1.0]\n").err().expect("bad");
+        let e = parse(
+            Path::new("s.toml"),
+            "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig]\nw_rad_s = [1.0]\n",
+        )
+        .err()
+        .expect("bad");
         assert!(e.contains("w_rad_s has 1 values"), "{e}");
         let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig.capacity_nm]\n\"9\" = [[0.0, 1.0]]\n").err().expect("bad");
         assert!(e.contains("no gear named \"9\""), "{e}");
-        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox]\nprimary_inertia_kg_m2 = -1\n").err().expect("bad");
+        let e = parse(
+            Path::new("s.toml"),
+            "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox]\nprimary_inertia_kg_m2 = -1\n",
+        )
+        .err()
+        .expect("bad");
         assert!(e.contains("gearbox.primary_inertia_kg_m2"), "{e}");
-        let e = parse(Path::new("s.toml"), "rig = \"boat\"\nduration_s = 1\n").err().expect("bad");
+        let e = parse(Path::new("s.toml"), "rig = \"boat\"\nduration_s = 1\n")
+            .err()
+            .expect("bad");
         assert!(e.contains("rig"), "{e}");
-        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 1\nbogus = 2\n").err().expect("bad");
+        let e = parse(
+            Path::new("s.toml"),
+            "rig = \"gearbox\"\nduration_s = 1\nbogus = 2\n",
+        )
+        .err()
+        .expect("bad");
         assert!(e.starts_with("s.toml:3:"), "{e}");
     }
 }

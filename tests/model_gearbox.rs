@@ -108,9 +108,9 @@ fn friction_never_enters_the_main_dynamics() {
         &mut Vec::new(),
     );
     // Exactly the same main dynamics whatever the synchronizer torques.
-    assert_eq!(a.z[0], b.z[0]);
-    assert_eq!(a.z[1], b.z[1]);
-    assert_ne!(a.z[2], b.z[2]);
+    assert_eq!(a.z()[0], b.z()[0]);
+    assert_eq!(a.z()[1], b.z()[1]);
+    assert_ne!(a.z()[2], b.z()[2]);
 }
 
 /// Locked gear `k`, others released without drag, constant torque, start at
@@ -129,8 +129,8 @@ fn locked_run(k: usize, c_p: f64, t_end: f64) -> (Gearbox, GearboxState, f64, f6
         gb.step(&mut st, &u, H, &mut ev);
         assert!(st.stuck[k], "the engaged gear must stay stuck");
         // No chattering: the stuck slip is exactly zero at every step.
-        assert_eq!(st.z[2 + k], 0.0);
-        flips += usize::from(st.z[2 + k] != 0.0);
+        assert_eq!(st.z()[2 + k], 0.0);
+        flips += usize::from(st.z()[2 + k] != 0.0);
     }
     assert_eq!(flips, 0);
     // Rigid mode: M w_p' = C_p - beta w_p with M = r^T J r, beta = r^T B r.
@@ -467,7 +467,7 @@ fn random_layouts_never_produce_nan_or_energy() {
             gb.step(&mut st, &u, h, &mut ev);
         }
         assert!(
-            st.z.iter().chain(st.theta.iter()).all(|x| x.is_finite()),
+            st.z().iter().chain(st.theta.iter()).all(|x| x.is_finite()),
             "case {case}: NaN"
         );
         assert!(

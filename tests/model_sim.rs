@@ -5,7 +5,9 @@ use std::path::Path;
 use tcu_emu::sim;
 
 fn run(name: &str) -> (String, sim::Summary) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/scenarios").join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/scenarios")
+        .join(name);
     let text = std::fs::read_to_string(&path).expect("scenario");
     let sc = sim::parse(&path, &text).expect("valid scenario");
     let mut out = Vec::new();
@@ -15,7 +17,11 @@ fn run(name: &str) -> (String, sim::Summary) {
 
 #[test]
 fn gearbox_rig_scenarios() {
-    for name in ["locked_run_up.toml", "sync_1_2.toml", "backlash_reversal.toml"] {
+    for name in [
+        "locked_run_up.toml",
+        "sync_1_2.toml",
+        "backlash_reversal.toml",
+    ] {
         let (csv, s) = run(name);
         let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
         let gears = ["1", "2", "3", "4", "5", "6", "R"];
@@ -30,37 +36,73 @@ fn gearbox_rig_scenarios() {
         assert!(s.rows > 900, "{name}: {} rows", s.rows);
         for line in csv.lines().skip(1) {
             assert_eq!(line.split(',').count(), want.len());
-            assert!(line.split(',').all(|x| x.parse::<f64>().is_ok_and(f64::is_finite)), "{name}: {line}");
+            assert!(
+                line.split(',')
+                    .all(|x| x.parse::<f64>().is_ok_and(f64::is_finite)),
+                "{name}: {line}"
+            );
         }
-        assert!(s.energy_residual_j.abs() < 2e-5 * s.energy_scale_j, "{name}: residual {} of {}", s.energy_residual_j, s.energy_scale_j);
+        assert!(
+            s.energy_residual_j.abs() < 2e-5 * s.energy_scale_j,
+            "{name}: residual {} of {}",
+            s.energy_residual_j,
+            s.energy_scale_j
+        );
     }
 }
 
 #[test]
 fn sync_scenario_locks_2nd_and_holds_it_exactly() {
     let (csv, _) = run("sync_1_2.toml");
-    let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|x| x.parse().expect("num")).collect()).collect();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().expect("num")).collect())
+        .collect();
     // Column of v_2: t, w_p, 7 wheels, w_s, 7 theta, 7 f, then v_1, v_2...
     let v2 = 1 + 1 + 7 + 1 + 7 + 7 + 1;
-    let lock = rows.iter().position(|r| r[0] > 0.012 && r[v2] == 0.0).expect("2nd locks");
+    let lock = rows
+        .iter()
+        .position(|r| r[0] > 0.012 && r[v2] == 0.0)
+        .expect("2nd locks");
     let t_lock = rows[lock][0];
     assert!(t_lock > 0.03 && t_lock < 0.06, "locked at {t_lock}");
     // Backlash rattle right after locking may break the 40 N m cone loose
     // briefly; once the dog clutch is in (t > 0.1 s) the slip is exactly 0.
-    assert!(rows.iter().filter(|r| r[0] > 0.1001).all(|r| r[v2] == 0.0), "dog clutch holds exactly");
+    assert!(
+        rows.iter().filter(|r| r[0] > 0.1001).all(|r| r[v2] == 0.0),
+        "dog clutch holds exactly"
+    );
     let (w_p, w_s) = (rows[rows.len() - 1][1], rows[rows.len() - 1][9]);
-    assert!((w_p / w_s / 2.1 - 1.0).abs() < 1e-3, "in 2nd at the end: {w_p} / {w_s}");
+    assert!(
+        (w_p / w_s / 2.1 - 1.0).abs() < 1e-3,
+        "in 2nd at the end: {w_p} / {w_s}"
+    );
 }
 
 #[test]
 fn driveline_scenario_launches_and_shifts() {
     let (csv, s) = run("launch_shift_1_2.toml");
     assert!(s.diverged.is_none());
-    let rows: Vec<Vec<f64>> = csv.lines().skip(1).map(|l| l.split(',').map(|x| x.parse().expect("num")).collect()).collect();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().expect("num")).collect())
+        .collect();
     let last = &rows[rows.len() - 1];
     // t, w_e, w_c, w_p, w_s, v_kmh, ...: in 2nd with the clutch stuck, moving.
-    assert!((last[3] / last[4] / 2.1 - 1.0).abs() < 1e-2, "in 2nd: {} / {}", last[3], last[4]);
+    assert!(
+        (last[3] / last[4] / 2.1 - 1.0).abs() < 1e-2,
+        "in 2nd: {} / {}",
+        last[3],
+        last[4]
+    );
     assert_eq!(last[10], 2.0, "clutch stuck at the end");
     assert!(last[5] > 15.0, "vehicle speed {} km/h", last[5]);
-    assert!(s.energy_residual_j.abs() < 1e-4 * s.energy_scale_j, "residual {} of {}", s.energy_residual_j, s.energy_scale_j);
+    assert!(
+        s.energy_residual_j.abs() < 1e-4 * s.energy_scale_j,
+        "residual {} of {}",
+        s.energy_residual_j,
+        s.energy_scale_j
+    );
 }

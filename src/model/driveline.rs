@@ -453,12 +453,16 @@ impl Driveline {
             .collect();
         let command = u.clutch_command.clamp(0.0, 1.0);
         let mut gb_events = Vec::new();
+        let mut gu = GearboxInputs {
+            c_p_nm: 0.0,
+            c_s_nm: 0.0,
+            capacity_nm: capacity,
+        };
         for _ in 0..steps {
             // Clutch actuator lag, then capacity.
             st.clutch_engagement += h * (command - st.clutch_engagement) / p.clutch_actuator_lag_s;
             let cap = p.clutch_capacity_nm(st.clutch_engagement);
-            let w_old = st.gearbox.w(&self.gearbox);
-            let (w_p, w_s) = (w_old[0], w_old[self.gearbox.s()]);
+            let (w_p, w_s) = st.gearbox.shaft_speeds(&self.gearbox);
             let t_damper = self.damper_torque(st, w_p);
             let w_fd = w_s / p.final_drive_ratio;
             let t_axle = p.axle_stiffness_nm_rad * st.theta_axle_rad
@@ -513,11 +517,8 @@ impl Driveline {
             }
             st.clutch_torque_nm = t_clutch;
             // Gearbox.
-            let gu = GearboxInputs {
-                c_p_nm: t_damper,
-                c_s_nm: t_axle / p.final_drive_ratio,
-                capacity_nm: capacity.clone(),
-            };
+            gu.c_p_nm = t_damper;
+            gu.c_s_nm = t_axle / p.final_drive_ratio;
             gb_events.clear();
             self.gearbox.step(&mut st.gearbox, &gu, h, &mut gb_events);
             events.extend(gb_events.drain(..).map(Event::Gearbox));
@@ -550,11 +551,11 @@ impl Driveline {
                 }
             }
             // Energy flows with the average speeds of the step.
-            let w_new = st.gearbox.w(&self.gearbox);
+            let (wp_new, ws_new) = st.gearbox.shaft_speeds(&self.gearbox);
             let we_avg = 0.5 * (we0 + st.w_engine_rad_s);
             let wc_avg = 0.5 * (wc0 + st.w_disc_rad_s);
-            let wp_avg = 0.5 * (w_p + w_new[0]);
-            let wfd_avg = 0.5 * (w_fd + w_new[self.gearbox.s()] / p.final_drive_ratio);
+            let wp_avg = 0.5 * (w_p + wp_new);
+            let wfd_avg = 0.5 * (w_fd + ws_new / p.final_drive_ratio);
             let ww_avg = 0.5 * (ww0 + st.w_wheel_rad_s);
             let l = &mut st.ledger;
             l.combustion_j += h * u.combustion_torque_nm * we_avg;
@@ -569,9 +570,8 @@ impl Driveline {
             let dke = 0.5 * self.j_wheel_eff * (st.w_wheel_rad_s.powi(2) - ww0.powi(2));
             l.wheel_friction_j += wheel_work - dke;
             // Springs: semi-implicit (new speeds).
-            st.theta_damper_rad += h * (st.w_disc_rad_s - w_new[0]);
-            st.theta_axle_rad +=
-                h * (w_new[self.gearbox.s()] / p.final_drive_ratio - st.w_wheel_rad_s);
+            st.theta_damper_rad += h * (st.w_disc_rad_s - wp_new);
+            st.theta_axle_rad += h * (ws_new / p.final_drive_ratio - st.w_wheel_rad_s);
             st.t_s += h;
         }
     }

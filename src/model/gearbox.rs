@@ -40,8 +40,9 @@ pub struct Gearbox {
     pub delta2: f64,
     /// `A = J_T2^-1` (n x n).
     pub a: DMatrix<f64>,
-    gt: DMatrix<f64>,
     tt: DMatrix<f64>,
+    /// Mesh `i`: `theta_i' = w[mesh[i].0] - tau_i w[mesh[i].1]`.
+    mesh: Vec<(usize, usize, f64)>,
 }
 
 /// Index of the primary shaft in `w`.
@@ -108,10 +109,17 @@ impl Gearbox {
             field: "gears".into(),
             problem: "J_T2 is singular".into(),
         })?;
+        let mesh = (0..n)
+            .map(|i| {
+                let a = (0..dim).find(|&c| g[(i, c)] == 1.0).unwrap_or(P);
+                let b = (0..dim).find(|&c| c != a && g[(i, c)] != 0.0).unwrap_or(s);
+                (a, b, -g[(i, b)])
+            })
+            .collect();
         Ok(Self {
             params: params.clone(),
             n,
-            gt: g.transpose(),
+            mesh,
             tt: t.transpose(),
             j,
             b,
@@ -227,7 +235,7 @@ pub struct EnergyLedger {
 #[derive(Clone, Debug)]
 pub struct GearboxState {
     /// Transformed velocities `z = T^-1 w`: the integrated variables.
-    pub z: DVector<f64>,
+    z: DVector<f64>,
     /// Mesh deflections, rad.
     pub theta: DVector<f64>,
     /// Synchronizer `i` is stuck (its slip `z[2+i]` is exactly 0).
@@ -238,6 +246,37 @@ pub struct GearboxState {
     pub t_s: f64,
     /// Synchronizer friction torques of the last step, N m (positive opposes positive slip).
     pub sync_torque_nm: DVector<f64>,
+    work: Work,
+}
+
+/// Buffers of one step (no allocation in the common path) and the cached
+/// `A_SS^-1 A_SN` of the stuck sets met so far.
+#[derive(Clone, Debug)]
+struct Work {
+    /// `w = T z`, kept in step with `z`.
+    w: DVector<f64>,
+    w_new: DVector<f64>,
+    c: DVector<f64>,
+    ct: DVector<f64>,
+    fd: DVector<f64>,
+    dz: DVector<f64>,
+    zr_old: DVector<f64>,
+    stick: Vec<(u64, Vec<usize>, Vec<usize>, DMatrix<f64>)>,
+}
+
+impl Work {
+    fn new(dim: usize, n: usize) -> Self {
+        Self {
+            w: DVector::zeros(dim),
+            w_new: DVector::zeros(dim),
+            c: DVector::zeros(dim),
+            ct: DVector::zeros(dim),
+            fd: DVector::zeros(n),
+            dz: DVector::zeros(n),
+            zr_old: DVector::zeros(n),
+            stick: Vec::new(),
+        }
+    }
 }
 
 /// Inputs held constant over a step.
@@ -265,6 +304,8 @@ impl GearboxState {
                 stuck[i] = true;
             }
         }
+        let mut work = Work::new(gb.n + 2, gb.n);
+        work.w = &gb.t * &z;
         Self {
             z,
             theta: theta.clone(),
@@ -273,7 +314,20 @@ impl GearboxState {
             ledger: EnergyLedger::default(),
             t_s: 0.0,
             sync_torque_nm: DVector::zeros(gb.n),
+            work,
         }
+    }
+
+    /// The transformed velocities `z = T^-1 w` (main, then relative).
+    #[must_use]
+    pub fn z(&self) -> &DVector<f64> {
+        &self.z
+    }
+
+    /// Primary and secondary shaft speeds, rad/s (no allocation).
+    #[must_use]
+    pub fn shaft_speeds(&self, gb: &Gearbox) -> (f64, f64) {
+        (self.work.w[P], self.work.w[gb.s()])
     }
 
     /// Physical speeds `w = T z`, rad/s.
@@ -311,95 +365,122 @@ fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
     }
 }
 
-/// Generalized torque `C` (without synchronizer friction) and the mesh
-/// damping torques, at the current state.
-fn torques(
-    gb: &Gearbox,
-    w: &DVector<f64>,
-    theta: &DVector<f64>,
-    u: &GearboxInputs,
-) -> (DVector<f64>, DVector<f64>) {
-    let thd = &gb.g * w;
-    let mut f = DVector::zeros(gb.n);
-    let mut fd = DVector::zeros(gb.n);
-    for i in 0..gb.n {
-        let spring = gb.spring(i, theta[i]);
-        if spring != 0.0 {
-            fd[i] = gb.params.gears[i].mesh_damping_nm_s_rad * thd[i];
-        }
-        f[i] = spring + fd[i];
+/// Generalized torque `C` (without synchronizer friction) into `work.c`, the
+/// mesh damping torques into `work.fd`, at the state's current `w`.
+fn torques(gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) {
+    let wk = &mut st.work;
+    for k in 0..wk.w.len() {
+        wk.c[k] = -gb.b[k] * wk.w[k];
     }
-    let mut c = -(&gb.gt * f);
-    for k in 0..w.len() {
-        c[k] -= gb.b[k] * w[k];
-    }
-    c[P] += u.c_p_nm;
+    wk.c[P] += u.c_p_nm;
     let s = gb.s();
-    c[s] -= u.c_s_nm;
-    (c, fd)
+    wk.c[s] -= u.c_s_nm;
+    for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
+        let spring = gb.spring(i, st.theta[i]);
+        let fd = if spring == 0.0 {
+            0.0
+        } else {
+            gb.params.gears[i].mesh_damping_nm_s_rad * (wk.w[a] - tau * wk.w[b])
+        };
+        wk.fd[i] = fd;
+        let f = spring + fd;
+        // -G^T f
+        wk.c[a] -= f;
+        wk.c[b] += tau * f;
+    }
 }
 
 fn sub(m: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
     DMatrix::from_fn(rows.len(), cols.len(), |r, c| m[(rows[r], cols[c])])
 }
 
-/// Friction torques of the relative dynamics for relative torques `c`:
-/// decides which stuck synchronizers stay stuck (releasing the worst
-/// violator until all hold, model-notes.md) and returns `F`.
-fn friction(
+/// `A_SS^-1 A_SN` for the stuck set `mask`, computed once per set.
+fn stick_solve<'a>(
     gb: &Gearbox,
-    c: &DVector<f64>,
-    cap: &[f64],
-    stuck: &mut [bool],
-    dir: &mut [f64],
-    events: &mut Vec<Event>,
-) -> DVector<f64> {
+    cache: &'a mut Vec<(u64, Vec<usize>, Vec<usize>, DMatrix<f64>)>,
+    mask: u64,
+) -> Option<&'a (u64, Vec<usize>, Vec<usize>, DMatrix<f64>)> {
+    if let Some(pos) = cache.iter().position(|e| e.0 == mask) {
+        return cache.get(pos);
+    }
+    let s_set: Vec<usize> = (0..gb.n).filter(|&i| mask >> i & 1 == 1).collect();
+    let n_set: Vec<usize> = (0..gb.n).filter(|&i| mask >> i & 1 == 0).collect();
+    let chol = sub(&gb.a, &s_set, &s_set).cholesky()?;
+    let m = chol.solve(&sub(&gb.a, &s_set, &n_set));
+    if cache.len() > 64 {
+        cache.clear();
+    }
+    cache.push((mask, s_set, n_set, m));
+    cache.last()
+}
+
+/// Friction torques of the relative dynamics for relative torques
+/// `c = ct[2..]`: decides which stuck synchronizers stay stuck (releasing
+/// the worst violator until all hold, model-notes.md) and writes `F`.
+fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<Event>) {
     let n = gb.n;
     for i in 0..n {
-        if stuck[i] && cap[i] <= 0.0 {
-            stuck[i] = false;
+        if st.stuck[i] && cap[i] <= 0.0 {
+            st.stuck[i] = false;
             events.push(Event::SyncReleased { gear: i });
         }
     }
     loop {
-        let s_set: Vec<usize> = (0..n).filter(|&i| stuck[i]).collect();
-        let n_set: Vec<usize> = (0..n).filter(|&i| !stuck[i]).collect();
-        let mut f = DVector::zeros(n);
-        for &i in &n_set {
-            f[i] = cap[i] * dir[i];
+        let mask = (0..n)
+            .filter(|&i| st.stuck[i])
+            .fold(0u64, |m, i| m | 1 << i);
+        for i in 0..n {
+            st.sync_torque_nm[i] = if st.stuck[i] { 0.0 } else { cap[i] * st.dir[i] };
         }
-        if s_set.is_empty() {
-            return f;
+        if mask == 0 {
+            return;
         }
-        let rhs_n = DVector::from_fn(n_set.len(), |r, _| c[n_set[r]] - f[n_set[r]]);
-        let a_ss = sub(&gb.a, &s_set, &s_set);
-        let a_sn = sub(&gb.a, &s_set, &n_set);
-        let Some(chol) = a_ss.cholesky() else {
+        let ct = &st.work.ct;
+        let Some((_, s_set, n_set, m)) = stick_solve(gb, &mut st.work.stick, mask) else {
             // Cannot happen for an SPD A; release everything rather than panic.
-            for &i in &s_set {
-                stuck[i] = false;
-            }
+            st.stuck.iter_mut().for_each(|x| *x = false);
             continue;
         };
-        let f_s = DVector::from_fn(s_set.len(), |r, _| c[s_set[r]]) + chol.solve(&(a_sn * rhs_n));
-        let worst = s_set
-            .iter()
-            .enumerate()
-            .map(|(r, &i)| (i, f_s[r], (f_s[r].abs() - cap[i]) / cap[i].max(1e-12)))
-            .filter(|x| x.2 > 0.0)
-            .max_by(|a, b| a.2.total_cmp(&b.2));
+        // F_S = c_S + A_SS^-1 A_SN (c_N - F_N)
+        let mut worst: Option<(usize, f64, f64)> = None;
+        let mut f_s = [0.0f64; 64];
+        for (r, &i) in s_set.iter().enumerate() {
+            let mut v = ct[2 + i];
+            for (q, &j) in n_set.iter().enumerate() {
+                v += m[(r, q)] * (ct[2 + j] - st.sync_torque_nm[j]);
+            }
+            f_s[r] = v;
+            let excess = (v.abs() - cap[i]) / cap[i].max(1e-12);
+            if excess > 0.0 && worst.is_none_or(|w| excess > w.2) {
+                worst = Some((i, v, excess));
+            }
+        }
         match worst {
             None => {
                 for (r, &i) in s_set.iter().enumerate() {
-                    f[i] = f_s[r];
+                    st.sync_torque_nm[i] = f_s[r];
                 }
-                return f;
+                return;
             }
             Some((i, fi, _)) => {
-                stuck[i] = false;
-                dir[i] = fi.signum();
+                st.stuck[i] = false;
+                st.dir[i] = fi.signum();
                 events.push(Event::SyncReleased { gear: i });
             }
+        }
+    }
+}
+
+fn contact_change(gb: &Gearbox, st: &mut GearboxState, h: f64, events: &mut Vec<Event>) {
+    for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
+        let before = contact_of(gb, i, st.theta[i]);
+        st.theta[i] += h * (st.work.w_new[a] - tau * st.work.w_new[b]);
+        let after = contact_of(gb, i, st.theta[i]);
+        if before != after {
+            events.push(Event::ContactChanged {
+                gear: i,
+                contact: after,
+            });
         }
     }
 }
@@ -409,57 +490,67 @@ impl Gearbox {
     /// stick/slip algorithm), step `h` seconds.
     pub fn step(&self, st: &mut GearboxState, u: &GearboxInputs, h: f64, events: &mut Vec<Event>) {
         let n = self.n;
-        let w_old = st.w(self);
-        let (c, fd) = torques(self, &w_old, &st.theta, u);
-        let ct = &self.tt * &c;
-        let c_rel = ct.rows(2, n).clone_owned();
+        torques(self, st, u);
+        {
+            let wk = &mut st.work;
+            wk.ct.gemv(1.0, &self.tt, &wk.c, 0.0);
+        }
         for i in 0..n {
             let zi = st.z[2 + i];
             if zi != 0.0 {
                 st.dir[i] = zi.signum();
             } else if !st.stuck[i] {
                 // Sitting at zero without sticking (no capacity): move with the torque.
-                st.dir[i] = (self.a.row(i) * &c_rel)[0].signum();
+                let acc: f64 = (0..n).map(|j| self.a[(i, j)] * st.work.ct[2 + j]).sum();
+                st.dir[i] = acc.signum();
             }
         }
-        let f = friction(
-            self,
-            &c_rel,
-            &u.capacity_nm,
-            &mut st.stuck,
-            &mut st.dir,
-            events,
-        );
-        let z_rel_old = st.z.rows(2, n).clone_owned();
-        let mut z_rel = &z_rel_old + h * (&self.a * (&c_rel - &f));
+        friction(self, st, &u.capacity_nm, events);
+        let wk = &mut st.work;
         for i in 0..n {
-            if st.stuck[i] {
-                z_rel[i] = 0.0;
-            }
+            wk.zr_old[i] = st.z[2 + i];
+            wk.dz[i] = wk.ct[2 + i] - st.sync_torque_nm[i];
+        }
+        for i in 0..n {
+            let acc: f64 = (0..n).map(|j| self.a[(i, j)] * wk.dz[j]).sum();
+            st.z[2 + i] = if st.stuck[i] {
+                0.0
+            } else {
+                wk.zr_old[i] + h * acc
+            };
         }
         // Slipping variables that reach or cross zero: an impulse consistent
         // with A brings them (and keeps the stuck ones) exactly to 0; they are
         // then tested for sticking on the next step.
-        let crossed: Vec<usize> = (0..n)
-            .filter(|&i| {
-                !st.stuck[i]
-                    && u.capacity_nm[i] > 0.0
-                    && z_rel_old[i] != 0.0
-                    && z_rel[i] * z_rel_old[i] <= 0.0
-            })
-            .collect();
-        if !crossed.is_empty() {
+        let crossed = (0..n).any(|i| {
+            !st.stuck[i]
+                && u.capacity_nm[i] > 0.0
+                && wk.zr_old[i] != 0.0
+                && st.z[2 + i] * wk.zr_old[i] <= 0.0
+        });
+        if crossed {
+            let crossed: Vec<usize> = (0..n)
+                .filter(|&i| {
+                    !st.stuck[i]
+                        && u.capacity_nm[i] > 0.0
+                        && wk.zr_old[i] != 0.0
+                        && st.z[2 + i] * wk.zr_old[i] <= 0.0
+                })
+                .collect();
             let k_set: Vec<usize> = (0..n)
                 .filter(|&i| st.stuck[i] || crossed.contains(&i))
                 .collect();
-            let a_kk = sub(&self.a, &k_set, &k_set);
-            if let Some(chol) = a_kk.cholesky() {
-                let target = DVector::from_fn(k_set.len(), |r, _| -z_rel[k_set[r]]);
+            if let Some(chol) = sub(&self.a, &k_set, &k_set).cholesky() {
+                let target = DVector::from_fn(k_set.len(), |r, _| -st.z[2 + k_set[r]]);
                 let p = chol.solve(&target);
-                z_rel += sub(&self.a, &(0..n).collect::<Vec<_>>(), &k_set) * p;
+                let all: Vec<usize> = (0..n).collect();
+                let dzr = sub(&self.a, &all, &k_set) * p;
+                for i in 0..n {
+                    st.z[2 + i] += dzr[i];
+                }
             }
             for &i in &k_set {
-                z_rel[i] = 0.0;
+                st.z[2 + i] = 0.0;
             }
             for &i in &crossed {
                 st.stuck[i] = true;
@@ -467,53 +558,46 @@ impl Gearbox {
             }
         }
         // Main dynamics: no synchronizer friction enters here.
-        st.z[0] += h * ct[0] / self.delta1;
-        st.z[1] += h * ct[1] / self.delta2;
-        // Friction work from the discrete impulse actually applied.
-        let j_t2 = self.j_t.view((2, 2), (n, n));
-        let phi = h * &c_rel - j_t2 * (&z_rel - &z_rel_old);
-        st.ledger.friction_j += 0.5 * phi.dot(&(&z_rel + &z_rel_old));
-        st.sync_torque_nm = f;
-        st.z.rows_mut(2, n).copy_from(&z_rel);
-        let w_new = st.w(self);
-        self.finish(st, u, h, &w_old, &w_new, &fd, events);
+        st.z[0] += h * wk.ct[0] / self.delta1;
+        st.z[1] += h * wk.ct[1] / self.delta2;
+        // Friction work from the discrete impulse actually applied:
+        // phi = h c_rel - J_T2 dz_rel, work = phi . (z_old + z_new) / 2.
+        let mut work = 0.0;
+        for i in 0..n {
+            let mut phi = h * wk.ct[2 + i];
+            for j in 0..n {
+                phi -= self.j_t[(2 + i, 2 + j)] * (st.z[2 + j] - wk.zr_old[j]);
+            }
+            work += phi * 0.5 * (st.z[2 + i] + wk.zr_old[i]);
+        }
+        st.ledger.friction_j += work;
+        wk.w_new.gemv(1.0, &self.t, &st.z, 0.0);
+        self.finish(st, u, h, events);
     }
 
-    /// Bookkeeping shared by both methods: energy flows, deflections, contact events.
-    #[allow(clippy::too_many_arguments)] // the pieces of one step
-    fn finish(
-        &self,
-        st: &mut GearboxState,
-        u: &GearboxInputs,
-        h: f64,
-        w_old: &DVector<f64>,
-        w_new: &DVector<f64>,
-        fd: &DVector<f64>,
-        events: &mut Vec<Event>,
-    ) {
-        let w_avg = 0.5 * (w_old + w_new);
+    /// Bookkeeping shared by both methods: energy flows, deflections, contact
+    /// events; `work.w` (old) and `work.w_new` hold the speeds of the step.
+    fn finish(&self, st: &mut GearboxState, u: &GearboxInputs, h: f64, events: &mut Vec<Event>) {
         let s = self.s();
-        st.ledger.input_j += h * (u.c_p_nm * w_avg[P] - u.c_s_nm * w_avg[s]);
+        let wk = &st.work;
+        let avg = |k: usize| 0.5 * (wk.w[k] + wk.w_new[k]);
+        st.ledger.input_j += h * (u.c_p_nm * avg(P) - u.c_s_nm * avg(s));
         st.ledger.viscous_j += h
-            * (0..w_avg.len())
-                .map(|k| self.b[k] * w_old[k] * w_avg[k])
+            * (0..wk.w.len())
+                .map(|k| self.b[k] * wk.w[k] * avg(k))
                 .sum::<f64>();
-        let thd_avg = &self.g * &w_avg;
-        st.ledger.mesh_damping_j += h * fd.dot(&thd_avg);
-        let thd = &self.g * w_new;
-        for i in 0..self.n {
-            let before = contact_of(self, i, st.theta[i]);
-            st.theta[i] += h * thd[i];
-            let after = contact_of(self, i, st.theta[i]);
-            if before != after {
-                events.push(Event::ContactChanged {
-                    gear: i,
-                    contact: after,
-                });
-            }
-        }
+        st.ledger.mesh_damping_j += h * self
+            .mesh
+            .iter()
+            .enumerate()
+            .map(|(i, &(a, b, tau))| wk.fd[i] * (avg(a) - tau * avg(b)))
+            .sum::<f64>();
+        contact_change(self, st, h, events);
         st.t_s += h;
-        if !w_new
+        std::mem::swap(&mut st.work.w, &mut st.work.w_new);
+        if !st
+            .work
+            .w
             .iter()
             .chain(st.theta.iter())
             .all(|x| x.is_finite() && x.abs() < 1e6)
@@ -536,22 +620,41 @@ impl Gearbox {
         h: f64,
         events: &mut Vec<Event>,
     ) {
-        let w_old = st.w(self);
-        let (c, fd) = torques(self, &w_old, &st.theta, u);
-        let v = &self.d * &w_old;
-        let f = DVector::from_fn(self.n, |i, _| {
-            u.capacity_nm[i] * v[i].signum() * f64::from(u8::from(v[i] != 0.0))
-        });
-        let acc = (c - self.d.transpose() * &f).component_div(&self.j);
-        let w_new = &w_old + h * acc;
-        let v_new = &self.d * &w_new;
-        st.ledger.friction_j += h * f.dot(&(0.5 * (&v + &v_new)));
-        st.sync_torque_nm = f;
-        st.z = &self.t_inv * &w_new;
-        for i in 0..self.n {
+        torques(self, st, u);
+        let s = self.s();
+        let mut work = 0.0;
+        // v = D w; F = K sgn(v); c -= D^T F
+        for (i, g) in self.params.gears.iter().enumerate() {
+            let (a, b) = match g.idle_on {
+                Shaft::Secondary => (i + 1, s),
+                Shaft::Primary => (P, i + 1),
+            };
+            let v = st.work.w[a] - st.work.w[b];
+            let f = if v == 0.0 {
+                0.0
+            } else {
+                u.capacity_nm[i] * v.signum()
+            };
+            st.sync_torque_nm[i] = f;
+            st.work.c[a] -= f;
+            st.work.c[b] += f;
             st.stuck[i] = false;
+            work -= f * v; // completed below with the new speeds
         }
-        self.finish(st, u, h, &w_old, &w_new, &fd, events);
+        let wk = &mut st.work;
+        for k in 0..wk.w.len() {
+            wk.w_new[k] = wk.w[k] + h * wk.c[k] / self.j[k];
+        }
+        for (i, g) in self.params.gears.iter().enumerate() {
+            let (a, b) = match g.idle_on {
+                Shaft::Secondary => (i + 1, s),
+                Shaft::Primary => (P, i + 1),
+            };
+            work -= st.sync_torque_nm[i] * (wk.w_new[a] - wk.w_new[b]);
+        }
+        st.ledger.friction_j -= 0.5 * h * work;
+        st.z.gemv(1.0, &self.t_inv, &wk.w_new, 0.0);
+        self.finish(st, u, h, events);
     }
 
     /// Advances `dt` seconds in steps of at most `max_step_s`.

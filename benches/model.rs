@@ -1,0 +1,211 @@
+//! Model benchmark (not a test): prints
+//! 1. simulated seconds per wall second of the full driveline, meshes and
+//!    backlash resolved, over a 60 s drive with shifts;
+//! 2. the paper's stick/slip method against the naive hard-sgn scheme at
+//!    equal accuracy (step counts and wall time).
+//!
+//! Run: `scripts/bench_model.sh` (or `cargo bench --bench model`).
+
+use std::time::Instant;
+
+use nalgebra::DVector;
+use tcu_emu::model::driveline::DrivelineInputs;
+use tcu_emu::model::{
+    Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState, SyncCommand,
+};
+
+/// A 60 s drive: launch in 1st, upshifts to 4th, cruise, downshifts.
+fn drive_inputs(dl: &Driveline, t: f64) -> DrivelineInputs {
+    // (start of shift, from gear index, to gear index)
+    const SHIFTS: [(f64, usize, usize); 6] = [
+        (6.0, 0, 1),
+        (14.0, 1, 2),
+        (24.0, 2, 3),
+        (40.0, 3, 2),
+        (48.0, 2, 1),
+        (54.0, 1, 0),
+    ];
+    let mut gear = 0;
+    let mut torque: f64 = 110.0;
+    let mut clutch = (t / 1.5).min(1.0);
+    let mut sync = vec![SyncCommand::Released; dl.gearbox.n];
+    for &(ts, from, to) in &SHIFTS {
+        if t >= ts {
+            gear = to;
+        }
+        let dt = t - ts;
+        if (0.0..0.8).contains(&dt) {
+            // Phase I (0-0.15 s): torque and clutch off; II: synchronize; III: close.
+            torque = if dt < 0.15 {
+                110.0 * (1.0 - dt / 0.15)
+            } else if dt < 0.5 {
+                0.0
+            } else {
+                110.0 * (dt - 0.5) / 0.3
+            };
+            clutch = if dt < 0.15 {
+                1.0 - dt / 0.15
+            } else if dt < 0.5 {
+                0.0
+            } else {
+                (dt - 0.5) / 0.3
+            };
+            gear = if dt < 0.2 { from } else { to };
+            if (0.2..0.45).contains(&dt) {
+                sync[to] = SyncCommand::Synchronizing;
+                let brake = if t > 34.0 { 700.0 } else { 0.0 };
+                return DrivelineInputs {
+                    combustion_torque_nm: torque,
+                    clutch_command: clutch,
+                    sync,
+                    brake_torque_nm: brake,
+                    grade_rad: 0.0,
+                };
+            }
+        }
+    }
+    // Cruise from 28 s, then brake down through the downshifts.
+    let mut brake = 0.0;
+    if t > 28.0 {
+        torque = torque.min(35.0);
+    }
+    if t > 34.0 {
+        torque = torque.min(10.0);
+        brake = 700.0;
+    }
+    sync[gear] = SyncCommand::Engaged;
+    DrivelineInputs {
+        combustion_torque_nm: torque,
+        clutch_command: clutch,
+        sync,
+        brake_torque_nm: brake,
+        grade_rad: 0.0,
+    }
+}
+
+fn driveline_speed() {
+    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let mut st = dl.rest();
+    st.w_engine_rad_s = 110.0;
+    let e0 = dl.energy(&st);
+    let mut ev = Vec::new();
+    let start = Instant::now();
+    let steps = 60_000;
+    for k in 0..steps {
+        let t = f64::from(k) * 1e-3;
+        ev.clear();
+        dl.step(&mut st, &drive_inputs(&dl, t), 1e-3, &mut ev);
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let o = dl.outputs(&st);
+    println!(
+        "driveline, 60 s drive with 6 shifts, 1 ms control period: {wall:.2} s wall = {:.1}x real time ({:.2} us per 1 ms period); end speed {:.1} km/h; energy residual {:.2e} of {:.2e} J",
+        60.0 / wall,
+        wall / f64::from(steps) * 1e6,
+        o.vehicle_speed_m_s * 3.6,
+        dl.energy_residual(&st, e0).abs(),
+        st.ledger.combustion_j
+    );
+}
+
+fn locked_state(gb: &Gearbox) -> GearboxState {
+    // Rolling in 1st at w_s = 100 rad/s, every mesh on its flank.
+    let tau = gb.params.gears[0].ratio;
+    let mut w = DVector::zeros(gb.n + 2);
+    w[0] = tau * 100.0;
+    w[gb.s()] = 100.0;
+    for (i, g) in gb.params.gears.iter().enumerate() {
+        w[i + 1] = match g.idle_on {
+            tcu_emu::model::Shaft::Secondary => w[0] / g.ratio,
+            tcu_emu::model::Shaft::Primary => g.ratio * 100.0,
+        };
+    }
+    let theta = DVector::from_fn(gb.n, |i, _| gb.params.gears[i].backlash_rad);
+    let mut st = GearboxState::new(gb, &w, &theta);
+    for i in 0..gb.n {
+        st.stuck[i] = i == 0;
+    }
+    st
+}
+
+fn method_comparison() {
+    let mut p = GearboxParams::default();
+    p.secondary_inertia_kg_m2 += 5.0;
+    let gb = Gearbox::new(&p).expect("valid");
+    let mut cap = vec![p.sync_drag_nm; gb.n];
+    cap[0] = p.dog_capacity_nm;
+    let u = GearboxInputs {
+        c_p_nm: 80.0,
+        c_s_nm: 20.0,
+        capacity_nm: cap,
+    };
+    let t_end = 0.02;
+    let sample = 1e-3;
+    let run = |h: f64, naive: bool| -> (Vec<f64>, f64, f64, f64) {
+        let mut st = locked_state(&gb);
+        let steps = (t_end / h).round() as usize;
+        let every = (sample / h).round() as usize;
+        let mut out = Vec::new();
+        let mut slip_sq = 0.0;
+        let start = Instant::now();
+        let mut ev = Vec::new();
+        for k in 1..=steps {
+            if naive {
+                gb.step_naive(&mut st, &u, h, &mut ev);
+            } else {
+                gb.step(&mut st, &u, h, &mut ev);
+            }
+            ev.clear();
+            slip_sq += st.slips()[0] * st.slips()[0];
+            if k % every == 0 {
+                out.push(st.w(&gb)[0]);
+            }
+        }
+        let wall = start.elapsed().as_secs_f64();
+        (out, (slip_sq / steps as f64).sqrt(), wall, steps as f64)
+    };
+    let (reference, _, _, _) = run(1e-7, false);
+    let err = |w: &[f64]| {
+        w.iter()
+            .zip(&reference)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+    };
+    let (fast, fast_slip, fast_wall, fast_steps) = run(1e-5, false);
+    let fast_err = err(&fast);
+    println!("locked 1st gear, 20 ms: reference = stick/slip method at h = 1e-7 s");
+    println!(
+        "  stick/slip (paper) h = 1e-5 s: {fast_steps:>9.0} steps, {:>8.4} s wall, max |w_p error| {fast_err:.2e} rad/s, rms locked slip {fast_slip:.1e} rad/s",
+        fast_wall
+    );
+    let mut matched = None;
+    for h in [1e-6, 1e-7, 1e-8] {
+        let (w, slip, wall, steps) = run(h, true);
+        let e = err(&w);
+        println!(
+            "  naive hard-sgn     h = {h:.0e} s: {steps:>9.0} steps, {wall:>8.4} s wall, max |w_p error| {e:.2e} rad/s, rms locked slip {slip:.1e} rad/s"
+        );
+        if matched.is_none() && e <= fast_err.max(1e-3) && slip <= 5e-3 {
+            matched = Some((h, steps, wall));
+        }
+    }
+    match matched {
+        Some((h, steps, wall)) => println!(
+            "  equal accuracy reached by the naive scheme at h = {h:.0e} s: {:.0}x more steps, {:.0}x more wall time",
+            steps / fast_steps,
+            wall / fast_wall
+        ),
+        None => println!(
+            "  the naive scheme did not reach the stick/slip method's accuracy down to h = 1e-8 s (> {:.0}x more steps)",
+            1e-5 / 1e-8
+        ),
+    }
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--list") {
+        return;
+    }
+    driveline_speed();
+    method_comparison();
+}
