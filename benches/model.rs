@@ -175,8 +175,7 @@ fn method_comparison() {
     let fast_err = err(&fast);
     println!("locked 1st gear, 20 ms: reference = stick/slip method at h = 1e-7 s");
     println!(
-        "  stick/slip (paper) h = 1e-5 s: {fast_steps:>9.0} steps, {:>8.4} s wall, max |w_p error| {fast_err:.2e} rad/s, rms locked slip {fast_slip:.1e} rad/s",
-        fast_wall
+        "  stick/slip (paper) h = 1e-5 s: {fast_steps:>9.0} steps, {fast_wall:>8.4} s wall, max |w_p error| {fast_err:.2e} rad/s, rms locked slip {fast_slip:.1e} rad/s"
     );
     let mut matched = None;
     for h in [1e-6, 1e-7, 1e-8] {

@@ -20,6 +20,8 @@ case "${1:-}" in
     IF="${2:-vcan0}"
     $SUDO modprobe vcan 2>/dev/null || true
     ip link show "$IF" >/dev/null 2>&1 || $SUDO ip link add dev "$IF" type vcan
+    # MTU 72: CAN FD frames pass too.
+    $SUDO ip link set "$IF" mtu 72 2>/dev/null || true
     $SUDO ip link set up "$IF"
     ;;
   vm)

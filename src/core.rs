@@ -216,14 +216,14 @@ impl Tcu {
         if let Some(req) = inputs
             .get(Input::SelectorRequest)
             .and_then(Selector::from_code)
+            && req != self.selector
+            && !health.driver_missing
         {
-            if req != self.selector && !health.driver_missing {
-                events.push(Event::SelectorChanged {
-                    from: self.selector,
-                    to: req,
-                });
-                self.selector = req;
-            }
+            events.push(Event::SelectorChanged {
+                from: self.selector,
+                to: req,
+            });
+            self.selector = req;
         }
         self.publish();
         events

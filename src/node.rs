@@ -155,7 +155,10 @@ fn e2e_layout(db: &Database, idx: usize, s: &NodeSettings) -> Result<Option<E2e>
         ))
     })?;
     let cs = &m.signals[crc];
-    if cs.size != 8 || cs.start_bit % 8 != 0 || cs.kind != (SignalKind::Integer { signed: false }) {
+    if cs.size != 8
+        || !cs.start_bit.is_multiple_of(8)
+        || cs.kind != (SignalKind::Integer { signed: false })
+    {
         return Err(NodeError::Layout(format!(
             "message {}: CRC signal {} must be an unsigned byte-aligned 8-bit signal",
             m.name, cs.name

@@ -4,7 +4,17 @@
 //!
 //! Scenario files (TOML) are described in `scenarios/README.md`.
 
+// Matrix notation of the paper (w, z, h, a, b, ...), index loops over
+// matrix entries, and stick/slip variables that are exactly 0 by design.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::io::Write;
 use std::path::Path;
 
@@ -114,6 +124,7 @@ struct DrivelineRig {
 }
 
 /// A validated scenario.
+#[allow(clippy::large_enum_variant)] // one value per run
 pub enum Scenario {
     Gearbox {
         gearbox: Gearbox,
@@ -145,6 +156,7 @@ pub struct DrivelineRigResolved {
     sync: Vec<(f64, usize, SyncCommand)>,
 }
 
+#[allow(clippy::too_many_lines)] // two rigs, field by field
 /// Parses and validates a scenario; errors name the file and the field (or line).
 pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
     let raw: RawScenario = toml::from_str(text).map_err(|e| {
@@ -291,6 +303,7 @@ pub struct Summary {
     pub diverged: Option<String>,
 }
 
+#[allow(clippy::too_many_lines)] // two rigs
 /// Runs a scenario, writing CSV to `out` and calling `progress(fraction)` now and then.
 pub fn run(
     sc: &Scenario,
@@ -336,15 +349,15 @@ pub fn run(
                 if k % every == 0 {
                     row.clear();
                     let w = st.w(gb);
-                    row.push_str(&format!("{t:.7}"));
+                    let _ = write!(row, "{t:.7}");
                     for x in w.iter().chain(st.theta.iter()) {
-                        row.push_str(&format!(",{x:.9e}"));
+                        let _ = write!(row, ",{x:.9e}");
                     }
                     for i in 0..n {
-                        row.push_str(&format!(",{:.6e}", gb.spring(i, st.theta[i])));
+                        let _ = write!(row, ",{:.6e}", gb.spring(i, st.theta[i]));
                     }
                     for x in st.slips().iter().chain(st.sync_torque_nm.iter()) {
-                        row.push_str(&format!(",{x:.9e}"));
+                        let _ = write!(row, ",{x:.9e}");
                     }
                     writeln!(out, "{row}")?;
                     s.rows += 1;
@@ -455,7 +468,7 @@ pub fn run(
                         .iter()
                         .chain(st.gearbox.sync_torque_nm.iter())
                     {
-                        row.push_str(&format!(",{x:.6e}"));
+                        let _ = write!(row, ",{x:.6e}");
                     }
                     writeln!(out, "{row}")?;
                     s.rows += 1;

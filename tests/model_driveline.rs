@@ -1,5 +1,14 @@
 //! The driveline on simulated time: launch, shift-like sequences, energy.
 
+// Matrix notation of the paper (w, z, h, a, b, ...), index loops over
+// matrix entries, and stick/slip variables that are exactly 0 by design.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use tcu_emu::model::driveline::Event;
 use tcu_emu::model::{ClutchState, Driveline, DrivelineInputs, DrivelineParams, SyncCommand};
 

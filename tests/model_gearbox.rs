@@ -1,6 +1,15 @@
 //! The gearbox model against exact results and invariants
 //! (../shared/model-notes.md). Tolerances are stated at each assertion.
 
+// Matrix notation of the paper (w, z, h, a, b, ...), index loops over
+// matrix entries, and stick/slip variables that are exactly 0 by design.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use nalgebra::{DMatrix, DVector};
 use tcu_emu::model::{Event, Gearbox, GearboxInputs, GearboxParams, GearboxState, Shaft};
 
@@ -169,7 +178,7 @@ fn locked_gear_accelerates_as_the_rigid_mode() {
 }
 
 /// Secondary cluster given a vehicle-like extra inertia; gear 1 released,
-/// gear 2 synchronizing with the clutch open (C_p = 0).
+/// gear 2 synchronizing with the clutch open (`C_p` = 0).
 fn upshift_1_2() -> (GearboxParams, DVector<f64>) {
     let mut p = six_speed();
     p.secondary_inertia_kg_m2 += 5.0; // vehicle reflected to the secondary
@@ -198,8 +207,8 @@ fn sync_inputs(gb: &Gearbox, target: usize, cone_nm: f64) -> GearboxInputs {
     }
 }
 
-/// The two rigid clusters (primary + wheels idle on the secondary; secondary
-/// + wheels idle on the primary), with viscous and drag torques, integrated
+/// The two rigid clusters (primary with the wheels idle on the secondary;
+/// secondary with the wheels idle on the primary), with viscous and drag torques, integrated
 /// with RK4 at 1e-6 s until the target slip vanishes.
 fn two_cluster_sync_time(gb: &Gearbox, w0: &DVector<f64>, u: &GearboxInputs, target: usize) -> f64 {
     let gears = &gb.params.gears;

@@ -1,5 +1,14 @@
 //! The shipped scenarios run, give the documented CSV columns and balance energy.
 
+// Matrix notation of the paper (w, z, h, a, b, ...), index loops over
+// matrix entries, and stick/slip variables that are exactly 0 by design.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use std::path::Path;
 
 use tcu_emu::sim;

@@ -48,7 +48,7 @@ fn parse_id(text: &str) -> Result<FrameId, ParseError> {
 
 fn parse_hex(text: &str) -> Result<Vec<u8>, ParseError> {
     let clean: String = text.chars().filter(|c| *c != '.').collect();
-    if clean.len() % 2 != 0 {
+    if !clean.len().is_multiple_of(2) {
         return Err(err(format!("odd number of hex digits in {text:?}")));
     }
     (0..clean.len())

@@ -74,7 +74,11 @@ pub fn bit_positions(order: ByteOrder, start_bit: u16, size: u16) -> Vec<u16> {
             let mut pos = start_bit;
             for _ in 0..size {
                 out.push(pos);
-                pos = if pos % 8 == 0 { pos + 15 } else { pos - 1 };
+                pos = if pos.is_multiple_of(8) {
+                    pos + 15
+                } else {
+                    pos - 1
+                };
             }
         }
     }
@@ -306,10 +310,11 @@ impl Message {
         //    first (start values, then given values on top).
         let mut data = vec![0u8; self.size];
         for (i, s) in self.signals.iter().enumerate() {
-            if s.is_multiplexor && given(i).is_none() {
-                if let Some(raw) = s.start_raw() {
-                    insert(&mut data, s, raw);
-                }
+            if s.is_multiplexor
+                && given(i).is_none()
+                && let Some(raw) = s.start_raw()
+            {
+                insert(&mut data, s, raw);
             }
         }
         for (i, s) in self.signals.iter().enumerate() {

@@ -563,10 +563,9 @@ fn resolve(path: &Path, dbc: &Dbc, lines: &LineIndex) -> Result<Database, LoadEr
         for s in &mut signals {
             if let Some(AttributeValue::String(long)) =
                 dbc.signal_attribute(m.id, &s.name, "SystemSignalLongSymbol")
+                && !long.is_empty()
             {
-                if !long.is_empty() {
-                    s.name.clone_from(long);
-                }
+                s.name.clone_from(long);
             }
         }
         let name = match dbc.message_attribute(m.id, "SystemMessageLongSymbol") {
@@ -636,13 +635,13 @@ fn resolve_signal(
         SignalKind::Float64 => Some(64),
         SignalKind::Integer { .. } => None,
     };
-    if let Some(bits) = required {
-        if s.size != bits {
-            return Err(err(format!(
-                "SIG_VALTYPE_ says a {bits}-bit float but the signal has {} bits",
-                s.size
-            )));
-        }
+    if let Some(bits) = required
+        && s.size != bits
+    {
+        return Err(err(format!(
+            "SIG_VALTYPE_ says a {bits}-bit float but the signal has {} bits",
+            s.size
+        )));
     }
     let byte_order = match s.byte_order {
         AstByteOrder::LittleEndian => ByteOrder::LittleEndian,
@@ -771,19 +770,19 @@ fn resolve_multiplexing(
             None
         };
         let mut condition = condition;
-        if let Some(c) = &mut condition {
-            if !signals[c.multiplexor].is_multiplexor {
-                // SG_MUL_VAL_ naming a signal not marked M (vw_pq.dbc has `m`):
-                // like cantools, the dependent is never present.
-                warnings.push((
-                    line,
-                    format!(
-                        "signal {}.{}: its multiplexor {} is not marked M, so it is never decoded",
-                        m.name, s.name, signals[c.multiplexor].name
-                    ),
-                ));
-                c.ranges.clear();
-            }
+        if let Some(c) = &mut condition
+            && !signals[c.multiplexor].is_multiplexor
+        {
+            // SG_MUL_VAL_ naming a signal not marked M (vw_pq.dbc has `m`):
+            // like cantools, the dependent is never present.
+            warnings.push((
+                line,
+                format!(
+                    "signal {}.{}: its multiplexor {} is not marked M, so it is never decoded",
+                    m.name, s.name, signals[c.multiplexor].name
+                ),
+            ));
+            c.ranges.clear();
         }
         signals[i].mux = condition;
     }

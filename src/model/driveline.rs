@@ -8,6 +8,15 @@
 //! output to wheels) and wheel speed `w_v` (vehicle speed `w_v * r`).
 //! The torque sensor value `C_p` is the damper torque on the primary shaft.
 
+// Matrix notation of the paper (w, z, h, a, b, ...), index loops over
+// matrix entries, and stick/slip variables that are exactly 0 by design.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use serde::Deserialize;
 
 use super::gearbox::{Event as GearboxEvent, Gearbox, GearboxInputs, GearboxState};
@@ -431,6 +440,7 @@ impl Driveline {
     }
 
     /// Advances `dt` seconds with inputs held, sub-stepping as the meshes need.
+    #[allow(clippy::too_many_lines)] // one substep of every element, in order
     pub fn step(
         &self,
         st: &mut DrivelineState,
@@ -538,10 +548,10 @@ impl Driveline {
                     st.wheel_stuck = false;
                     events.push(Event::WheelsRolling);
                 }
-                let dir = if ww0 != 0.0 {
-                    ww0.signum()
-                } else {
+                let dir = if ww0 == 0.0 {
                     drive.signum()
+                } else {
+                    ww0.signum()
                 };
                 st.w_wheel_rad_s += h * (drive - hold * dir) / self.j_wheel_eff;
                 if st.w_wheel_rad_s * dir <= 0.0 {

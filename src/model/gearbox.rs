@@ -11,6 +11,15 @@
 //! The relative coordinates are ordered by gear index (the paper orders them
 //! z3..z6 = gears 3..6, z7, z8 = gears 1, 2); `D T = [0 | I]`.
 
+// Matrix notation of the paper (w, z, h, a, b, ...), index loops over
+// matrix entries, and stick/slip variables that are exactly 0 by design.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use nalgebra::{DMatrix, DVector};
 
 use super::params::{GearboxParams, ParamError, Shaft};
@@ -32,7 +41,7 @@ pub struct Gearbox {
     /// `w = T z`.
     pub t: DMatrix<f64>,
     pub t_inv: DMatrix<f64>,
-    /// `J_T = T^T J T` = diag(Delta1, Delta2, J_T2).
+    /// `J_T = T^T J T` = diag(Delta1, Delta2, `J_T2`).
     pub j_t: DMatrix<f64>,
     /// Inertia of the primary cluster (shaft + wheels idle on it), kg m^2.
     pub delta1: f64,
@@ -249,6 +258,9 @@ pub struct GearboxState {
     work: Work,
 }
 
+/// A stuck set (bit mask), its members, the others, and `A_SS^-1 A_SN`.
+type StickEntry = (u64, Vec<usize>, Vec<usize>, DMatrix<f64>);
+
 /// Buffers of one step (no allocation in the common path) and the cached
 /// `A_SS^-1 A_SN` of the stuck sets met so far.
 #[derive(Clone, Debug)]
@@ -261,7 +273,7 @@ struct Work {
     fd: DVector<f64>,
     dz: DVector<f64>,
     zr_old: DVector<f64>,
-    stick: Vec<(u64, Vec<usize>, Vec<usize>, DMatrix<f64>)>,
+    stick: Vec<StickEntry>,
 }
 
 impl Work {
@@ -397,9 +409,9 @@ fn sub(m: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
 /// `A_SS^-1 A_SN` for the stuck set `mask`, computed once per set.
 fn stick_solve<'a>(
     gb: &Gearbox,
-    cache: &'a mut Vec<(u64, Vec<usize>, Vec<usize>, DMatrix<f64>)>,
+    cache: &'a mut Vec<StickEntry>,
     mask: u64,
-) -> Option<&'a (u64, Vec<usize>, Vec<usize>, DMatrix<f64>)> {
+) -> Option<&'a StickEntry> {
     if let Some(pos) = cache.iter().position(|e| e.0 == mask) {
         return cache.get(pos);
     }

@@ -182,6 +182,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::field_reassign_with_default)] // one field broken at a time
     fn default_is_valid_and_bad_fields_are_named() {
         GearboxParams::default().validate().expect("default valid");
         let mut p = GearboxParams::default();

@@ -214,3 +214,40 @@ def test_missing_interface_is_a_clear_error():
     r = subprocess.run([BIN, "run", "--can", "vcan9", "--dbc", DBC], capture_output=True, text=True, timeout=10)
     assert r.returncode == 2
     assert "vcan9" in r.stderr and "ip link add dev vcan9 type vcan" in r.stderr, r.stderr
+
+
+def test_can_fd_message_is_sent_as_fd(tmp_path, candump):
+    """A DBC with a 16-byte CAN FD message: the daemon sends it as an FD frame."""
+    from tcu_ref import ROOT  # noqa: F401
+    fd_dbc = tmp_path / "fd.dbc"
+    fd_dbc.write_text('''VERSION ""
+NS_ :
+BS_:
+BU_: TCU TESTER
+BO_ 1792 TCU_FdTest: 16 TCU
+ SG_ Wide : 0|64@1+ (1,0) [0|0] "" TESTER
+ SG_ Tail : 120|8@1+ (1,0) [0|255] "" TESTER
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
+BA_DEF_ SG_ "GenSigStartValue" INT 0 255;
+BA_DEF_DEF_ "GenMsgCycleTime" 0;
+BA_DEF_DEF_ "GenSigStartValue" 0;
+BA_ "GenMsgCycleTime" BO_ 1792 20;
+BA_ "GenSigStartValue" SG_ 1792 Tail 171;
+''')
+    # A user DBC without our signals: the table maps none of them.
+    import subprocess as sp
+    keys = [l.split('"')[1] for l in (ROOT / "src" / "core.rs").read_text().splitlines()
+            if "=> \"" in l and l.strip()[0].isupper()]
+    cfg = tmp_path / "fd.toml"
+    cfg.write_text("[signals]\n" + "".join(f'{k} = ""\n' for k in keys))
+    dump = candump("fd.log")
+    d = sp.Popen([BIN, "run", "--can", IFACE, "--dbc", fd_dbc, "--config", cfg], stderr=sp.PIPE, text=True)
+    time.sleep(2.0)
+    d.send_signal(2)
+    _, err = d.communicate(timeout=10)
+    lines = dump.stop()
+    assert d.returncode == 0, err
+    fd = [l for l in lines if " 700##" in l]
+    assert len(fd) > 20, (lines[:5], err[-500:])
+    payload = fd[0].split("##")[1][1:]
+    assert len(payload) == 32 and payload.endswith("AB"), payload
