@@ -8,6 +8,10 @@
 //!   turns inputs into outputs. Pure: handed the time. Physics (`model`) and
 //!   shift strategy (`shift`) will plug in here.
 //! - [`model`]: the gearbox of the paper and the driveline. Pure.
+//! - [`shift`]: the TCU strategy: selector, schedule, launch, the paper's
+//!   three-phase shift and clutch law. Pure: handed the time.
+//! - [`engine`]: the simulated engine ECU's control law. Pure.
+//! - [`closed_loop`]: strategy + plant + engine on simulated time. Pure.
 //! - [`mapping`]: the one table between logical inputs/outputs and
 //!   `MESSAGE.SIGNAL` names.
 //! - [`node`]: the TCU as a CAN node: frames in (length, Counter, CRC
@@ -24,13 +28,16 @@
 
 pub mod bus;
 pub mod cli;
+pub mod closed_loop;
 pub mod config;
 pub mod core;
 pub mod daemon;
 pub mod dbc;
 pub mod e2e;
+pub mod engine;
 pub mod mapping;
 pub mod model;
 pub mod node;
+pub mod shift;
 pub mod sim;
 pub mod tools;

@@ -1,0 +1,564 @@
+//! The TCU strategy, pure and handed the time: selector handling, the shift
+//! schedule, launch, and the paper's three-phase gear shift with the clutch
+//! law `r_c = K_p (C_p + b_c - C_r) + f_T(C_r - b_c)`.
+//!
+//! Clutch convention: the actuator command here is an *engagement*
+//! (0 open .. 1 closed). The paper's `r_c` is a release position, so
+//! `engagement = 1 - r_c` with `f_T` the release position that transmits a
+//! torque (`1 - DrivelineParams::clutch_engagement_for`).
+
+pub mod params;
+
+pub use params::StrategyParams;
+
+use crate::core::Selector;
+use crate::engine::TorqueRequest;
+use crate::model::DrivelineParams;
+use crate::model::driveline::SyncCommand;
+
+const RAD_S_PER_RPM: f64 = 2.0 * std::f64::consts::PI / 60.0;
+
+/// What the strategy reads each control period.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+pub struct StrategyInputs {
+    pub selector_request: Option<Selector>,
+    pub brake: bool,
+    pub paddle_up: bool,
+    pub paddle_down: bool,
+    pub pedal_pct: f64,
+    pub kickdown: bool,
+    /// `EngineTorqueActual`, N m.
+    pub engine_torque_nm: f64,
+    /// `EngineTorqueDriverDemand`, N m.
+    pub driver_demand_nm: f64,
+    /// `EngineTorqueLoss` (b_c), N m.
+    pub engine_loss_nm: f64,
+    pub engine_running: bool,
+    pub engine_speed_rad_s: f64,
+    pub primary_speed_rad_s: f64,
+    pub secondary_speed_rad_s: f64,
+    pub vehicle_speed_kmh: f64,
+    /// Torque sensor on the primary shaft (C_p), N m.
+    pub c_p_nm: f64,
+    /// Clutch position sensor, engagement 0..1.
+    pub clutch_engagement: f64,
+}
+
+/// Phases of a shift (the bus coding of `ShiftPhase`).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Phase {
+    None = 0,
+    TorqueOffClutchOpen = 1,
+    Synchronize = 2,
+    ClutchClose = 3,
+}
+
+/// Gear as the strategy sees it: an index into the gearbox's gear pairs.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Gear {
+    Neutral,
+    Forward(usize),
+    Reverse,
+}
+
+impl Gear {
+    /// Bus coding: 0 N, 1..6, 7 R.
+    #[must_use]
+    pub fn code(self) -> u8 {
+        match self {
+            Self::Neutral => 0,
+            Self::Forward(k) => k as u8 + 1,
+            Self::Reverse => 7,
+        }
+    }
+}
+
+/// What the strategy commands.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StrategyOutputs {
+    pub clutch_command: f64,
+    pub sync: Vec<SyncCommand>,
+    pub torque_request: TorqueRequest,
+    pub gear_actual: Gear,
+    pub gear_target: Gear,
+    pub phase: Phase,
+    pub selector: Selector,
+    /// Parking lock engaged (P).
+    pub park: bool,
+    /// The last selector or paddle request was refused (held 1 s).
+    pub refused: bool,
+    /// The reference `w_oby = tau_new * w_s` during a shift, rad/s.
+    pub w_oby_rad_s: f64,
+}
+
+/// Something the strategy decided (returned, not logged).
+#[derive(Clone, Debug, PartialEq)]
+pub enum StrategyEvent {
+    ShiftStarted {
+        from: Gear,
+        to: Gear,
+        t_s: f64,
+    },
+    PhaseEntered {
+        phase: Phase,
+        t_s: f64,
+    },
+    ShiftDone {
+        from: Gear,
+        to: Gear,
+        duration_s: f64,
+    },
+    PhaseTimeout {
+        phase: Phase,
+        t_s: f64,
+    },
+    Refused {
+        what: String,
+        t_s: f64,
+    },
+    SelectorAccepted {
+        to: Selector,
+        t_s: f64,
+    },
+}
+
+#[derive(Copy, Clone, Debug, PartialEq)]
+enum Mode {
+    /// Clutch open, every synchronizer released.
+    Neutral,
+    /// Clutch open, bringing the target gear's synchronizer to zero slip.
+    Engaging { gear: Gear, since: f64 },
+    /// In gear; `launching` while the clutch slips under launch control.
+    Drive { gear: Gear, launching: bool },
+    Shifting {
+        from: Gear,
+        to: Gear,
+        phase: Phase,
+        phase_start: f64,
+        start: f64,
+        torque_start: f64,
+    },
+}
+
+/// The strategy's state.
+#[derive(Clone, Debug)]
+pub struct Strategy {
+    pub params: StrategyParams,
+    clutch: DrivelineParams,
+    n_gears: usize,
+    forward: Vec<usize>,
+    reverse: Option<usize>,
+    ratios: Vec<f64>,
+    mode: Mode,
+    selector: Selector,
+    last_shift_end: f64,
+    refused_until: f64,
+    paddle_up_was: bool,
+    paddle_down_was: bool,
+    kickdown_was: bool,
+}
+
+impl Strategy {
+    /// `plant` gives the gear ratios and the clutch characteristic (`f_T`).
+    pub fn new(params: StrategyParams, plant: &DrivelineParams) -> Result<Self, String> {
+        let gears = &plant.gearbox.gears;
+        let forward: Vec<usize> = (1..=gears.len())
+            .filter_map(|k| plant.gearbox.gear_index(&k.to_string()))
+            .collect();
+        if forward.is_empty() {
+            return Err(
+                "gearbox.gears: the strategy needs forward gears named \"1\", \"2\", ...".into(),
+            );
+        }
+        params.validate(forward.len())?;
+        Ok(Self {
+            params,
+            clutch: plant.clone(),
+            n_gears: gears.len(),
+            reverse: plant.gearbox.gear_index("R"),
+            ratios: gears.iter().map(|g| g.ratio).collect(),
+            forward,
+            mode: Mode::Neutral,
+            selector: Selector::N,
+            last_shift_end: f64::NEG_INFINITY,
+            refused_until: f64::NEG_INFINITY,
+            paddle_up_was: false,
+            paddle_down_was: false,
+            kickdown_was: false,
+        })
+    }
+
+    fn index(&self, g: Gear) -> Option<usize> {
+        match g {
+            Gear::Neutral => None,
+            Gear::Forward(k) => self.forward.get(k).copied(),
+            Gear::Reverse => self.reverse,
+        }
+    }
+
+    fn ratio(&self, g: Gear) -> f64 {
+        self.index(g).map_or(0.0, |i| self.ratios[i])
+    }
+
+    /// Release position `f_T` that transmits `torque_nm`, then as engagement.
+    fn engagement_for(&self, torque_nm: f64) -> f64 {
+        self.clutch.clutch_engagement_for(torque_nm.max(0.0))
+    }
+
+    fn refuse(&mut self, t: f64, what: String, events: &mut Vec<StrategyEvent>) {
+        self.refused_until = t + 1.0;
+        events.push(StrategyEvent::Refused { what, t_s: t });
+    }
+
+    fn selector_logic(&mut self, t: f64, u: &StrategyInputs, events: &mut Vec<StrategyEvent>) {
+        let Some(req) = u.selector_request else {
+            return;
+        };
+        if req == self.selector {
+            return;
+        }
+        let slow = u.vehicle_speed_kmh.abs() < self.params.standstill_kmh;
+        let ok = match req {
+            Selector::P | Selector::R => slow && u.brake,
+            Selector::N => true,
+            // Forward from R only near standstill; D <-> M always.
+            Selector::D | Selector::M => self.selector != Selector::R || slow,
+        };
+        if !ok {
+            if self.refused_until < t {
+                self.refuse(
+                    t,
+                    format!(
+                        "selector {:?} -> {req:?} at {:.1} km/h{}",
+                        self.selector,
+                        u.vehicle_speed_kmh,
+                        if u.brake { "" } else { " without brake" }
+                    ),
+                    events,
+                );
+            }
+            return;
+        }
+        events.push(StrategyEvent::SelectorAccepted { to: req, t_s: t });
+        self.selector = req;
+        match req {
+            Selector::P | Selector::N => self.mode = Mode::Neutral,
+            Selector::R => {
+                self.mode = Mode::Engaging {
+                    gear: Gear::Reverse,
+                    since: t,
+                }
+            }
+            Selector::D | Selector::M => {
+                if !matches!(
+                    self.mode,
+                    Mode::Drive {
+                        gear: Gear::Forward(_),
+                        ..
+                    } | Mode::Shifting { .. }
+                ) {
+                    let g = self.gear_for_speed(u);
+                    self.mode = Mode::Engaging {
+                        gear: Gear::Forward(g),
+                        since: t,
+                    };
+                }
+            }
+        }
+    }
+
+    /// The forward gear whose engine speed suits the current vehicle speed.
+    fn gear_for_speed(&self, u: &StrategyInputs) -> usize {
+        let mut g = 0;
+        while g + 1 < self.forward.len()
+            && u.vehicle_speed_kmh > self.params.upshift_kmh(g, u.pedal_pct)
+        {
+            g += 1;
+        }
+        g
+    }
+
+    fn engine_rpm_in(&self, g: usize, u: &StrategyInputs) -> f64 {
+        self.ratio(Gear::Forward(g)) * u.secondary_speed_rad_s / RAD_S_PER_RPM
+    }
+
+    fn schedule(
+        &mut self,
+        t: f64,
+        gear: usize,
+        u: &StrategyInputs,
+        events: &mut Vec<StrategyEvent>,
+    ) -> Option<usize> {
+        let p = self.params.clone();
+        let up_edge = u.paddle_up && !self.paddle_up_was;
+        let down_edge = u.paddle_down && !self.paddle_down_was;
+        if t - self.last_shift_end < p.min_time_between_shifts_s {
+            return None;
+        }
+        let last = self.forward.len() - 1;
+        if self.selector == Selector::M {
+            if up_edge && gear < last {
+                if self.engine_rpm_in(gear + 1, u) >= p.min_rpm_after_upshift {
+                    return Some(gear + 1);
+                }
+                self.refuse(
+                    t,
+                    format!("upshift to {} would lug the engine", gear + 2),
+                    events,
+                );
+            }
+            if down_edge && gear > 0 {
+                let rpm = self.engine_rpm_in(gear - 1, u);
+                if rpm <= p.max_rpm_after_downshift {
+                    return Some(gear - 1);
+                }
+                self.refuse(
+                    t,
+                    format!(
+                        "downshift to {} would over-rev the engine ({rpm:.0} rpm)",
+                        gear
+                    ),
+                    events,
+                );
+            }
+            return None;
+        }
+        // Kickdown acts when the pedal enters the detent, not while it stays there.
+        if u.kickdown && !self.kickdown_was {
+            // The lowest gear that stays below the over-rev limit.
+            let mut target = gear;
+            while target > 0 && self.engine_rpm_in(target - 1, u) <= p.kickdown_rpm_target {
+                target -= 1;
+            }
+            if target < gear {
+                return Some(target);
+            }
+        }
+        let v = u.vehicle_speed_kmh;
+        if gear < last && v > p.upshift_kmh(gear, u.pedal_pct) {
+            return Some(gear + 1);
+        }
+        if gear > 0 && v < p.downshift_kmh(gear - 1, u.pedal_pct) {
+            return Some(gear - 1);
+        }
+        None
+    }
+
+    /// One control step at time `t_s`.
+    #[allow(clippy::too_many_lines)] // the state machine in one place
+    pub fn step(
+        &mut self,
+        t: f64,
+        u: &StrategyInputs,
+        events: &mut Vec<StrategyEvent>,
+    ) -> StrategyOutputs {
+        self.selector_logic(t, u, events);
+        let p = self.params.clone();
+        let mut sync = vec![SyncCommand::Released; self.n_gears];
+        let mut clutch = 0.0;
+        let mut request = TorqueRequest::None;
+        let mut w_oby = 0.0;
+        let slip_e = u.engine_speed_rad_s - u.primary_speed_rad_s;
+        let idle = p.idle_rpm * RAD_S_PER_RPM;
+        let mode = self.mode;
+        let (gear_actual, gear_target, phase) = match mode {
+            Mode::Neutral => (Gear::Neutral, Gear::Neutral, Phase::None),
+            Mode::Engaging { gear, since } => {
+                let i = self.index(gear).unwrap_or(0);
+                sync[i] = SyncCommand::Synchronizing;
+                let w_target = self.ratio(gear) * u.secondary_speed_rad_s;
+                if (u.primary_speed_rad_s - w_target).abs() < p.sync_tolerance_rad_s
+                    || t - since > p.phase_timeout_s[1]
+                {
+                    sync[i] = SyncCommand::Engaged;
+                    self.mode = Mode::Drive {
+                        gear,
+                        launching: true,
+                    };
+                }
+                (Gear::Neutral, gear, Phase::None)
+            }
+            Mode::Drive { gear, launching } => {
+                let i = self.index(gear).unwrap_or(0);
+                sync[i] = SyncCommand::Engaged;
+                if launching {
+                    // Launch/creep: transmit the engine torque beyond its losses, plus a
+                    // correction that holds the engine at its launch speed.
+                    let w_launch = (p.idle_rpm
+                        + u.pedal_pct / 100.0 * (p.launch_rpm_full_pedal - p.idle_rpm))
+                        * RAD_S_PER_RPM;
+                    let mut c_des = u.engine_torque_nm - u.engine_loss_nm
+                        + p.launch_gain_nm_s_rad * (u.engine_speed_rad_s - w_launch);
+                    if u.pedal_pct < 1.0 {
+                        c_des = if u.brake {
+                            0.0
+                        } else {
+                            c_des.min(p.creep_torque_nm)
+                        };
+                    }
+                    clutch = if c_des > 0.0 {
+                        self.engagement_for(c_des)
+                    } else {
+                        0.0
+                    };
+                    if slip_e.abs() < p.lock_slip_rad_s
+                        && u.engine_speed_rad_s > idle * 0.9
+                        && c_des > 0.0
+                        && u.pedal_pct >= 1.0
+                    {
+                        self.mode = Mode::Drive {
+                            gear,
+                            launching: false,
+                        };
+                        clutch = 1.0;
+                    }
+                } else {
+                    clutch = 1.0;
+                    // Anti-stall: engine pulled below idle -> back to launch control.
+                    if u.engine_speed_rad_s < idle * p.anti_stall_fraction {
+                        self.mode = Mode::Drive {
+                            gear,
+                            launching: true,
+                        };
+                    } else if let Gear::Forward(k) = gear {
+                        if matches!(self.selector, Selector::D | Selector::M) {
+                            if let Some(to) = self.schedule(t, k, u, events) {
+                                self.mode = Mode::Shifting {
+                                    from: gear,
+                                    to: Gear::Forward(to),
+                                    phase: Phase::TorqueOffClutchOpen,
+                                    phase_start: t,
+                                    start: t,
+                                    torque_start: u.engine_torque_nm,
+                                };
+                                events.push(StrategyEvent::ShiftStarted {
+                                    from: gear,
+                                    to: Gear::Forward(to),
+                                    t_s: t,
+                                });
+                                events.push(StrategyEvent::PhaseEntered {
+                                    phase: Phase::TorqueOffClutchOpen,
+                                    t_s: t,
+                                });
+                            }
+                        }
+                    }
+                }
+                (gear, gear, Phase::None)
+            }
+            Mode::Shifting {
+                from,
+                to,
+                phase,
+                phase_start,
+                start,
+                torque_start,
+            } => {
+                let dt = t - phase_start;
+                let (fi, ti) = (self.index(from).unwrap_or(0), self.index(to).unwrap_or(0));
+                w_oby = self.ratio(to) * u.secondary_speed_rad_s;
+                let timeout = dt > p.phase_timeout_s[phase as usize - 1];
+                let mut next = None;
+                match phase {
+                    Phase::TorqueOffClutchOpen => {
+                        // Torque down as a ramp; the clutch follows the actual torque so
+                        // the engine neither flares nor jerks the driveline.
+                        let c_lim =
+                            torque_start.max(0.0) * (1.0 - dt / p.torque_ramp_down_s).max(0.0);
+                        request = TorqueRequest::Limit(c_lim);
+                        sync[fi] = SyncCommand::Engaged;
+                        let transmitted = (u.engine_torque_nm - u.engine_loss_nm).max(0.0);
+                        clutch = if transmitted > p.torque_zero_nm {
+                            self.engagement_for(transmitted * 1.2 + p.clutch_margin_nm)
+                        } else {
+                            0.0
+                        };
+                        if (u.engine_torque_nm.abs() < p.torque_zero_nm
+                            && self.clutch.clutch_capacity_nm(u.clutch_engagement) < 0.5)
+                            || timeout
+                        {
+                            next = Some(Phase::Synchronize);
+                        }
+                    }
+                    Phase::Synchronize => {
+                        request = TorqueRequest::Speed(w_oby / RAD_S_PER_RPM);
+                        sync[ti] = SyncCommand::Synchronizing;
+                        if (u.primary_speed_rad_s - w_oby).abs() < p.sync_tolerance_rad_s || timeout
+                        {
+                            sync[ti] = SyncCommand::Engaged;
+                            next = Some(Phase::ClutchClose);
+                        }
+                    }
+                    Phase::ClutchClose => {
+                        sync[ti] = SyncCommand::Engaged;
+                        // C_r ramps back to the driver's demand; the paper's law.
+                        let c_r = u.driver_demand_nm.max(0.0) * (dt / p.torque_ramp_up_s).min(1.0);
+                        request = TorqueRequest::Limit(c_r.max(u.engine_loss_nm));
+                        let b_c = u.engine_loss_nm;
+                        let c_x = c_r + p.slip_gain_nm_s_rad * slip_e.max(0.0);
+                        let f_t = 1.0 - self.engagement_for(c_x - b_c);
+                        let r_c = p.clutch_kp_per_nm * (u.c_p_nm + b_c - c_x) + f_t;
+                        clutch = (1.0 - r_c).clamp(0.0, 1.0);
+                        if dt > 0.02 && slip_e.abs() < p.lock_slip_rad_s || timeout {
+                            next = Some(Phase::None);
+                        }
+                    }
+                    Phase::None => {}
+                }
+                if timeout {
+                    events.push(StrategyEvent::PhaseTimeout { phase, t_s: t });
+                }
+                match next {
+                    Some(Phase::None) => {
+                        self.mode = Mode::Drive {
+                            gear: to,
+                            launching: false,
+                        };
+                        self.last_shift_end = t;
+                        events.push(StrategyEvent::ShiftDone {
+                            from,
+                            to,
+                            duration_s: t - start,
+                        });
+                        clutch = 1.0;
+                    }
+                    Some(ph) => {
+                        self.mode = Mode::Shifting {
+                            from,
+                            to,
+                            phase: ph,
+                            phase_start: t,
+                            start,
+                            torque_start,
+                        };
+                        events.push(StrategyEvent::PhaseEntered { phase: ph, t_s: t });
+                    }
+                    None => {}
+                }
+                let actual = if matches!(phase, Phase::TorqueOffClutchOpen) {
+                    from
+                } else if matches!(phase, Phase::ClutchClose) {
+                    to
+                } else {
+                    Gear::Neutral
+                };
+                (actual, to, phase)
+            }
+        };
+        self.paddle_up_was = u.paddle_up;
+        self.paddle_down_was = u.paddle_down;
+        self.kickdown_was = u.kickdown;
+        StrategyOutputs {
+            clutch_command: clutch,
+            sync,
+            torque_request: request,
+            gear_actual,
+            gear_target,
+            phase,
+            selector: self.selector,
+            park: self.selector == Selector::P,
+            refused: t < self.refused_until,
+            w_oby_rad_s: w_oby,
+        }
+    }
+}

@@ -1,0 +1,195 @@
+//! Strategy parameters: every threshold, gain and time limit, with units and
+//! defaults. The shift schedule is two tables over accelerator pedal.
+
+use serde::Deserialize;
+
+/// Strategy parameters.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StrategyParams {
+    /// Upshift speeds, km/h: row k is the shift k+1 -> k+2 as `[at 0 % pedal, at 100 % pedal]`.
+    pub upshift_kmh: Vec<[f64; 2]>,
+    /// Downshift speeds, km/h: row k is the shift k+2 -> k+1, same layout; each
+    /// must lie below its upshift by at least `min_hysteresis_kmh`.
+    pub downshift_kmh: Vec<[f64; 2]>,
+    /// Smallest allowed gap between an upshift and the matching downshift, km/h. Default 4.
+    pub min_hysteresis_kmh: f64,
+    /// No new shift sooner than this after one ends, s. Default 1.0.
+    pub min_time_between_shifts_s: f64,
+    /// Manual mode refuses a downshift that would put the engine above this, rpm. Default 6000.
+    pub max_rpm_after_downshift: f64,
+    /// Manual mode refuses an upshift that would put the engine below this, rpm. Default 1100.
+    pub min_rpm_after_upshift: f64,
+    /// Kickdown picks the lowest gear that keeps the engine below this, rpm. Default 5000.
+    pub kickdown_rpm_target: f64,
+    /// Idle speed the strategy assumes, rpm. Default 800.
+    pub idle_rpm: f64,
+    /// Engine speed held during a launch at full pedal, rpm (linear from idle). Default 2200.
+    pub launch_rpm_full_pedal: f64,
+    /// Launch controller gain on engine speed error, N m per rad/s. Default 4.
+    pub launch_gain_nm_s_rad: f64,
+    /// Clutch torque at idle with the brake released (creep), N m. Default 25.
+    pub creep_torque_nm: f64,
+    /// Clutch counts as locked below this slip, rad/s. Default 3.
+    pub lock_slip_rad_s: f64,
+    /// Leave a locked clutch (anti-stall) below this fraction of idle. Default 0.85.
+    pub anti_stall_fraction: f64,
+    /// Below this speed the vehicle counts as standing for P and R, km/h. Default 2.
+    pub standstill_kmh: f64,
+    /// Phase I: time to ramp the torque limit to zero, s. Default 0.12.
+    pub torque_ramp_down_s: f64,
+    /// Phase I ends once the actual torque is below this, N m. Default 4.
+    pub torque_zero_nm: f64,
+    /// Phase I: clutch capacity kept above the transmitted torque, N m. Default 10.
+    pub clutch_margin_nm: f64,
+    /// Phase II: the new synchronizer engages when |w_p - w_oby| is below this, rad/s. Default 2.
+    pub sync_tolerance_rad_s: f64,
+    /// Phase III: time for C_r to ramp back to the driver's demand, s. Default 0.25.
+    pub torque_ramp_up_s: f64,
+    /// Phase III feedback gain K_p of the clutch law, release position per N m. Default 0.002.
+    pub clutch_kp_per_nm: f64,
+    /// Phase III: extra clutch torque per rad/s of clutch slip, so the engine
+    /// meets the primary shaft (the paper's `C_r` becomes `C_r + K_s slip` in
+    /// the clutch law; the engine is still limited to `C_r`), N m s/rad. Default 1.5.
+    pub slip_gain_nm_s_rad: f64,
+    /// Time limit of phases I, II, III, s. Default [0.4, 0.6, 0.8].
+    pub phase_timeout_s: [f64; 3],
+}
+
+impl Default for StrategyParams {
+    fn default() -> Self {
+        Self {
+            upshift_kmh: vec![
+                [15.0, 32.0],
+                [28.0, 60.0],
+                [42.0, 90.0],
+                [55.0, 120.0],
+                [70.0, 150.0],
+            ],
+            downshift_kmh: vec![
+                [8.0, 20.0],
+                [18.0, 42.0],
+                [30.0, 65.0],
+                [42.0, 90.0],
+                [55.0, 115.0],
+            ],
+            min_hysteresis_kmh: 4.0,
+            min_time_between_shifts_s: 1.0,
+            max_rpm_after_downshift: 6000.0,
+            min_rpm_after_upshift: 1100.0,
+            kickdown_rpm_target: 5000.0,
+            idle_rpm: 800.0,
+            launch_rpm_full_pedal: 2200.0,
+            launch_gain_nm_s_rad: 4.0,
+            creep_torque_nm: 25.0,
+            lock_slip_rad_s: 3.0,
+            anti_stall_fraction: 0.85,
+            standstill_kmh: 2.0,
+            torque_ramp_down_s: 0.12,
+            torque_zero_nm: 4.0,
+            clutch_margin_nm: 10.0,
+            sync_tolerance_rad_s: 2.0,
+            torque_ramp_up_s: 0.25,
+            clutch_kp_per_nm: 0.002,
+            slip_gain_nm_s_rad: 1.5,
+            phase_timeout_s: [0.4, 0.6, 0.8],
+        }
+    }
+}
+
+fn lerp(row: [f64; 2], pedal_pct: f64) -> f64 {
+    let x = (pedal_pct / 100.0).clamp(0.0, 1.0);
+    row[0] + (row[1] - row[0]) * x
+}
+
+impl StrategyParams {
+    /// Upshift speed from forward gear index `k` (0 = 1st), km/h.
+    #[must_use]
+    pub fn upshift_kmh(&self, k: usize, pedal_pct: f64) -> f64 {
+        self.upshift_kmh
+            .get(k)
+            .map_or(f64::INFINITY, |r| lerp(*r, pedal_pct))
+    }
+
+    /// Downshift speed into forward gear index `k` (from `k + 1`), km/h.
+    #[must_use]
+    pub fn downshift_kmh(&self, k: usize, pedal_pct: f64) -> f64 {
+        self.downshift_kmh
+            .get(k)
+            .map_or(f64::NEG_INFINITY, |r| lerp(*r, pedal_pct))
+    }
+
+    /// Checks the tables against `forward` gears; errors name the table.
+    pub fn validate(&self, forward: usize) -> Result<(), String> {
+        let rows = forward.saturating_sub(1);
+        if self.upshift_kmh.len() != rows || self.downshift_kmh.len() != rows {
+            return Err(format!(
+                "strategy.upshift_kmh / strategy.downshift_kmh: {rows} rows needed for {forward} forward gears, got {} and {}",
+                self.upshift_kmh.len(),
+                self.downshift_kmh.len()
+            ));
+        }
+        for (k, (up, down)) in self.upshift_kmh.iter().zip(&self.downshift_kmh).enumerate() {
+            for j in 0..2 {
+                if !(up[j].is_finite() && down[j].is_finite() && down[j] >= 0.0) {
+                    return Err(format!(
+                        "strategy.upshift_kmh[{k}] / downshift_kmh[{k}]: values must be finite and >= 0"
+                    ));
+                }
+                if down[j] + self.min_hysteresis_kmh > up[j] {
+                    return Err(format!(
+                        "strategy.downshift_kmh[{k}] = {down:?} is not below strategy.upshift_kmh[{k}] = {up:?} by {} km/h: the schedule would hunt or never shift",
+                        self.min_hysteresis_kmh
+                    ));
+                }
+            }
+            if k > 0 && (up[0] < self.upshift_kmh[k - 1][0] || up[1] < self.upshift_kmh[k - 1][1]) {
+                return Err(format!(
+                    "strategy.upshift_kmh[{k}]: upshift speeds must grow with the gear"
+                ));
+            }
+        }
+        for (name, v) in [
+            ("strategy.torque_ramp_down_s", self.torque_ramp_down_s),
+            ("strategy.torque_ramp_up_s", self.torque_ramp_up_s),
+            ("strategy.sync_tolerance_rad_s", self.sync_tolerance_rad_s),
+            ("strategy.lock_slip_rad_s", self.lock_slip_rad_s),
+            ("strategy.idle_rpm", self.idle_rpm),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} = {v}: must be positive"));
+            }
+        }
+        if self
+            .phase_timeout_s
+            .iter()
+            .any(|t| !(t.is_finite() && *t > 0.0))
+        {
+            return Err("strategy.phase_timeout_s: every limit must be positive".into());
+        }
+        if !(self.clutch_kp_per_nm.is_finite() && self.clutch_kp_per_nm >= 0.0) {
+            return Err("strategy.clutch_kp_per_nm must be >= 0".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unreachable_schedule_is_rejected_naming_the_table() {
+        StrategyParams::default()
+            .validate(6)
+            .expect("default valid");
+        let mut p = StrategyParams::default();
+        p.downshift_kmh[2] = [50.0, 95.0];
+        let e = p.validate(6).expect_err("upshift below downshift");
+        assert!(
+            e.contains("strategy.downshift_kmh[2]") && e.contains("strategy.upshift_kmh[2]"),
+            "{e}"
+        );
+        assert!(StrategyParams::default().validate(5).is_err(), "row count");
+    }
+}
