@@ -38,7 +38,7 @@ pub struct EngineParams {
     pub intervention_time_constant_s: f64,
     /// Below this speed a running engine stalls, rpm. Default 450.
     pub stall_rpm: f64,
-    /// Friction model reported as `EngineTorqueLoss` (b_c): at zero speed, N m. Default 8.
+    /// Friction model reported as `EngineTorqueLoss` (`b_c)`: at zero speed, N m. Default 8.
     pub friction_nm: f64,
     /// Friction growth with speed, N m per rad/s. Default 0.02.
     pub friction_nm_s_rad: f64,

@@ -17,8 +17,16 @@ fn run(
     duration_s: f64,
     driver: impl Fn(f64, &Sample) -> Driver,
 ) -> (Vec<Sample>, Vec<StrategyEvent>) {
-    let mut cl = ClosedLoop::new(&DrivelineParams::default(), EngineParams::default(), params)
-        .expect("valid");
+    run_with(&DrivelineParams::default(), params, duration_s, driver)
+}
+
+fn run_with(
+    plant: &DrivelineParams,
+    params: StrategyParams,
+    duration_s: f64,
+    driver: impl Fn(f64, &Sample) -> Driver,
+) -> (Vec<Sample>, Vec<StrategyEvent>) {
+    let mut cl = ClosedLoop::new(plant, EngineParams::default(), params).expect("valid");
     let mut events = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
     let idle = Driver {
@@ -54,7 +62,7 @@ fn shifts(events: &[StrategyEvent]) -> Vec<(Gear, Gear, f64, f64, Vec<Phase>)> {
     for e in events {
         match e {
             StrategyEvent::ShiftStarted { from, to, t_s } => {
-                cur = Some((*from, *to, *t_s, Vec::new()))
+                cur = Some((*from, *to, *t_s, Vec::new()));
             }
             StrategyEvent::PhaseEntered { phase, .. } => {
                 if let Some(c) = cur.as_mut() {
@@ -133,4 +141,262 @@ fn full_throttle_launch_and_upshifts_to_sixth() {
         "60 s full throttle: {:.0} km/h, max engine speed {max_rpm:.0} rpm",
         last.vehicle_kmh
     );
+}
+
+#[test]
+fn kickdown_downshifts_at_once() {
+    // Cruise at 30 % pedal until in a high gear, then floor it.
+    let (samples, events) = run(StrategyParams::default(), 40.0, |t, _| Driver {
+        pedal_pct: if t < 0.5 {
+            0.0
+        } else if t < 30.0 {
+            35.0
+        } else {
+            100.0
+        },
+        brake: t < 0.5,
+        selector: if t < 0.2 { Selector::N } else { Selector::D },
+        paddle_up: false,
+        paddle_down: false,
+    });
+    let before = samples
+        .iter()
+        .find(|s| s.t_s >= 29.99)
+        .expect("sample")
+        .strategy
+        .gear_actual
+        .code();
+    let sh = shifts(&events);
+    let kick = sh
+        .iter()
+        .find(|s| s.2 >= 30.0)
+        .expect("a shift after the kickdown");
+    assert!(
+        kick.1.code() < before,
+        "kickdown from {before} went to {:?}",
+        kick.1
+    );
+    assert!(
+        kick.2 - 30.0 < 0.05,
+        "kickdown started {} s late",
+        kick.2 - 30.0
+    );
+    println!(
+        "kickdown: {before} -> {} after {:.0} ms, shift {:.0} ms",
+        kick.1.code(),
+        (kick.2 - 30.0) * 1e3,
+        (kick.3 - kick.2) * 1e3
+    );
+    assert!(
+        samples
+            .iter()
+            .all(|s| s.engine_rpm < 6500.0 && s.engine.running)
+    );
+}
+
+#[test]
+fn manual_paddles_shift_one_gear_per_pull() {
+    // M: accelerate in 1st/2nd by paddles, then pull down twice at speed.
+    let (samples, events) = run(StrategyParams::default(), 24.0, |t, _| Driver {
+        pedal_pct: if t < 0.5 {
+            0.0
+        } else if t < 18.0 {
+            70.0
+        } else {
+            0.0
+        },
+        brake: t < 0.5,
+        selector: if t < 0.2 { Selector::N } else { Selector::M },
+        paddle_up: [4.0, 7.0, 10.0, 13.0]
+            .iter()
+            .any(|p| t >= *p && t < p + 0.1),
+        paddle_down: [20.0, 21.5].iter().any(|p| t >= *p && t < p + 0.1),
+    });
+    let sh = shifts(&events);
+    let ups: Vec<u8> = sh
+        .iter()
+        .filter(|s| s.2 < 18.0)
+        .map(|s| s.1.code())
+        .collect();
+    assert_eq!(
+        ups,
+        vec![2, 3, 4, 5],
+        "one upshift per paddle pull, none automatic"
+    );
+    // At ~120 km/h a downshift to 3rd would exceed 6000 rpm: refused and reported.
+    let refused = events
+        .iter()
+        .any(|e| matches!(e, StrategyEvent::Refused { what, .. } if what.contains("over-rev")));
+    let down: Vec<u8> = sh
+        .iter()
+        .filter(|s| s.2 >= 18.0)
+        .map(|s| s.1.code())
+        .collect();
+    println!(
+        "manual: ups {ups:?}, downs {down:?}, refused {refused}, v {:.0} km/h at 20 s",
+        samples[20_000].vehicle_kmh
+    );
+    assert!(
+        refused || down.len() == 2,
+        "either refused or both downshifts were safe"
+    );
+    assert!(
+        samples.iter().all(|s| s.engine_rpm < 6100.0),
+        "never over-revved"
+    );
+    assert!(
+        samples.iter().any(|s| s.strategy.refused) == refused,
+        "refusal visible in the outputs (TCU_Status)"
+    );
+}
+
+#[test]
+fn over_rev_downshift_is_refused() {
+    // Flat out in M to 5th, then a paddle-down burst: 5->4 fine, 4->3, 3->2 refused.
+    let (_, events) = run(StrategyParams::default(), 30.0, |t, _| Driver {
+        pedal_pct: if t < 0.5 { 0.0 } else { 100.0 },
+        brake: t < 0.5,
+        selector: if t < 0.2 { Selector::N } else { Selector::M },
+        paddle_up: [3.0, 6.0, 10.0, 15.0]
+            .iter()
+            .any(|p| t >= *p && t < p + 0.1),
+        paddle_down: [26.0, 27.5, 29.0].iter().any(|p| t >= *p && t < p + 0.1),
+    });
+    let refused = events
+        .iter()
+        .filter(|e| matches!(e, StrategyEvent::Refused { what, .. } if what.contains("over-rev")))
+        .count();
+    assert!(
+        refused >= 1,
+        "a downshift into 2nd/3rd at speed must be refused: {events:?}"
+    );
+}
+
+#[test]
+fn pedal_sweep_does_not_hunt() {
+    // Slow pedal sweeps 20 -> 60 -> 20 % around the 3rd/4th thresholds.
+    let (_, events) = run(StrategyParams::default(), 60.0, |t, _| {
+        let phase = (t / 10.0).fract();
+        let tri = if phase < 0.5 {
+            phase * 2.0
+        } else {
+            2.0 - phase * 2.0
+        };
+        Driver {
+            pedal_pct: if t < 0.5 { 0.0 } else { 20.0 + 40.0 * tri },
+            brake: t < 0.5,
+            selector: if t < 0.2 { Selector::N } else { Selector::D },
+            paddle_up: false,
+            paddle_down: false,
+        }
+    });
+    let sh = shifts(&events);
+    let mut reversals = 0;
+    for w in sh.windows(2) {
+        if w[1].1 == w[0].0 && w[1].2 - w[0].3 < 2.0 {
+            reversals += 1;
+        }
+    }
+    println!(
+        "pedal sweep: {} shifts, {reversals} quick reversals",
+        sh.len()
+    );
+    assert!(sh.len() <= 14, "{} shifts in 60 s", sh.len());
+    assert!(reversals <= 1, "{reversals} shift reversals within 2 s");
+}
+
+#[test]
+fn reverse_and_park_are_refused_at_speed_and_accepted_at_rest() {
+    let (samples, events) = run(StrategyParams::default(), 12.0, |t, s| Driver {
+        pedal_pct: if !(0.5..=6.0).contains(&t) { 0.0 } else { 40.0 },
+        brake: !(0.5..=6.0).contains(&t),
+        selector: if t < 0.2 {
+            Selector::N
+        } else if t < 5.0 || s.vehicle_kmh > 1.0 && t > 6.0 {
+            Selector::D
+        } else if t < 6.0 {
+            Selector::R
+        } else {
+            Selector::R
+        },
+        paddle_up: false,
+        paddle_down: false,
+    });
+    let refused_r = events
+        .iter()
+        .any(|e| matches!(e, StrategyEvent::Refused { what, .. } if what.contains("-> R")));
+    assert!(refused_r, "R at speed is refused");
+    let accepted_r = events.iter().any(|e| {
+        matches!(
+            e,
+            StrategyEvent::SelectorAccepted {
+                to: Selector::R,
+                ..
+            }
+        )
+    });
+    assert!(accepted_r, "R at rest with the brake pressed is accepted");
+    let last = samples.last().expect("samples");
+    assert_eq!(last.strategy.selector, Selector::R);
+    assert_eq!(last.strategy.gear_actual, Gear::Reverse);
+}
+
+/// Phase III quality: jerk (derivative of the vehicle acceleration) and
+/// engine-speed overshoot below the primary speed, over every upshift.
+/// The plant's clutch grips `grip` times its nominal characteristic (the
+/// TCU's `f_T` knows only the nominal one).
+fn phase3_quality(kp: f64, grip: f64) -> (f64, f64, f64) {
+    let p = StrategyParams {
+        clutch_kp_per_nm: kp,
+        clutch_capacity_table: Some(DrivelineParams::default().clutch_capacity_table),
+        ..StrategyParams::default()
+    };
+    let mut plant = DrivelineParams::default();
+    for pt in &mut plant.clutch_capacity_table {
+        pt.1 *= grip;
+    }
+    let (samples, _) = run_with(&plant, p, 20.0, drive(60.0));
+    let (mut jerk_rms, mut n, mut overshoot, mut peak_jerk) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for w in samples.windows(2) {
+        if w[1].strategy.phase == Phase::ClutchClose {
+            let j = (w[1].vehicle_accel_m_s2 - w[0].vehicle_accel_m_s2) / DT;
+            jerk_rms += j * j;
+            n += 1.0;
+            peak_jerk = peak_jerk.max(j.abs());
+            overshoot = overshoot.max(w[1].primary_rad_s - w[1].engine_rad_s);
+        }
+    }
+    ((jerk_rms / n.max(1.0)).sqrt(), peak_jerk, overshoot)
+}
+
+/// The paper (Fig. 9) finds the torque feedback smoother. In this model it
+/// is not yet: with a 30 ms clutch actuator the proportional feedback on the
+/// damper torque excites the driveline (see `kp_study`). The test keeps the
+/// comparison measured and both variants working; it does not claim the
+/// paper's result.
+#[test]
+fn torque_feedback_comparison_is_measured() {
+    let (j_fb, pk_fb, os_fb) = phase3_quality(StrategyParams::default().clutch_kp_per_nm, 1.3);
+    let (j_ff, pk_ff, os_ff) = phase3_quality(0.0, 1.3);
+    println!(
+        "phase III with K_p: rms jerk {j_fb:.1} m/s^3, peak {pk_fb:.0}, engine dip below w_p {os_fb:.2} rad/s"
+    );
+    println!(
+        "phase III K_p = 0 : rms jerk {j_ff:.1} m/s^3, peak {pk_ff:.0}, engine dip below w_p {os_ff:.2} rad/s"
+    );
+    for v in [j_fb, pk_fb, os_fb, j_ff, pk_ff, os_ff] {
+        assert!(v.is_finite());
+    }
+    assert!(j_fb > 0.0 && j_ff > 0.0, "phase III happened in both runs");
+}
+
+#[test]
+#[ignore = "parameter study: cargo test --test strategy kp_study -- --ignored --nocapture"]
+fn kp_study() {
+    for grip in [0.8, 1.0, 1.3] {
+        for kp in [0.0, 0.0005, 0.001, 0.002, 0.004] {
+            let (j, pk, os) = phase3_quality(kp, grip);
+            println!("grip {grip} K_p {kp}: rms jerk {j:.2}, peak {pk:.1}, dip {os:.2}");
+        }
+    }
 }

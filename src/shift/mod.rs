@@ -31,14 +31,14 @@ pub struct StrategyInputs {
     pub engine_torque_nm: f64,
     /// `EngineTorqueDriverDemand`, N m.
     pub driver_demand_nm: f64,
-    /// `EngineTorqueLoss` (b_c), N m.
+    /// `EngineTorqueLoss` (`b_c`), N m.
     pub engine_loss_nm: f64,
     pub engine_running: bool,
     pub engine_speed_rad_s: f64,
     pub primary_speed_rad_s: f64,
     pub secondary_speed_rad_s: f64,
     pub vehicle_speed_kmh: f64,
-    /// Torque sensor on the primary shaft (C_p), N m.
+    /// Torque sensor on the primary shaft (`C_p`), N m.
     pub c_p_nm: f64,
     /// Clutch position sensor, engagement 0..1.
     pub clutch_engagement: f64,
@@ -171,9 +171,14 @@ impl Strategy {
             );
         }
         params.validate(forward.len())?;
+        let mut clutch = plant.clone();
+        if let Some(t) = &params.clutch_capacity_table {
+            clutch.clutch_capacity_table.clone_from(t);
+            clutch.validate().map_err(|e| format!("strategy.{e}"))?;
+        }
         Ok(Self {
             params,
-            clutch: plant.clone(),
+            clutch,
             n_gears: gears.len(),
             reverse: plant.gearbox.gear_index("R"),
             ratios: gears.iter().map(|g| g.ratio).collect(),
@@ -292,7 +297,9 @@ impl Strategy {
         let p = self.params.clone();
         let up_edge = u.paddle_up && !self.paddle_up_was;
         let down_edge = u.paddle_down && !self.paddle_down_was;
-        if t - self.last_shift_end < p.min_time_between_shifts_s {
+        // The dwell time keeps the automatic schedule from hunting; paddles are
+        // explicit requests and are served at once.
+        if self.selector != Selector::M && t - self.last_shift_end < p.min_time_between_shifts_s {
             return None;
         }
         let last = self.forward.len() - 1;
@@ -315,8 +322,7 @@ impl Strategy {
                 self.refuse(
                     t,
                     format!(
-                        "downshift to {} would over-rev the engine ({rpm:.0} rpm)",
-                        gear
+                        "downshift to {gear} would over-rev the engine ({rpm:.0} rpm)"
                     ),
                     events,
                 );
@@ -420,9 +426,9 @@ impl Strategy {
                             gear,
                             launching: true,
                         };
-                    } else if let Gear::Forward(k) = gear {
-                        if matches!(self.selector, Selector::D | Selector::M) {
-                            if let Some(to) = self.schedule(t, k, u, events) {
+                    } else if let Gear::Forward(k) = gear
+                        && matches!(self.selector, Selector::D | Selector::M)
+                            && let Some(to) = self.schedule(t, k, u, events) {
                                 self.mode = Mode::Shifting {
                                     from: gear,
                                     to: Gear::Forward(to),
@@ -441,8 +447,6 @@ impl Strategy {
                                     t_s: t,
                                 });
                             }
-                        }
-                    }
                 }
                 (gear, gear, Phase::None)
             }

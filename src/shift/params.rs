@@ -42,11 +42,11 @@ pub struct StrategyParams {
     pub torque_zero_nm: f64,
     /// Phase I: clutch capacity kept above the transmitted torque, N m. Default 10.
     pub clutch_margin_nm: f64,
-    /// Phase II: the new synchronizer engages when |w_p - w_oby| is below this, rad/s. Default 2.
+    /// Phase II: the new synchronizer engages when |`w_p` - `w_oby`| is below this, rad/s. Default 2.
     pub sync_tolerance_rad_s: f64,
-    /// Phase III: time for C_r to ramp back to the driver's demand, s. Default 0.25.
+    /// Phase III: time for `C_r` to ramp back to the driver's demand, s. Default 0.25.
     pub torque_ramp_up_s: f64,
-    /// Phase III feedback gain K_p of the clutch law, release position per N m. Default 0.002.
+    /// Phase III feedback gain `K_p` of the clutch law, release position per N m. Default 0.0005.
     pub clutch_kp_per_nm: f64,
     /// Phase III: extra clutch torque per rad/s of clutch slip, so the engine
     /// meets the primary shaft (the paper's `C_r` becomes `C_r + K_s slip` in
@@ -54,6 +54,10 @@ pub struct StrategyParams {
     pub slip_gain_nm_s_rad: f64,
     /// Time limit of phases I, II, III, s. Default [0.4, 0.6, 0.8].
     pub phase_timeout_s: [f64; 3],
+    /// The TCU's model of the clutch characteristic (engagement, N m), whose
+    /// inverse is `f_T`. Default: the plant's nominal table. A real clutch
+    /// drifts from it (temperature, wear).
+    pub clutch_capacity_table: Option<Vec<(f64, f64)>>,
 }
 
 impl Default for StrategyParams {
@@ -90,9 +94,10 @@ impl Default for StrategyParams {
             clutch_margin_nm: 10.0,
             sync_tolerance_rad_s: 2.0,
             torque_ramp_up_s: 0.25,
-            clutch_kp_per_nm: 0.002,
+            clutch_kp_per_nm: 0.0005,
             slip_gain_nm_s_rad: 1.5,
             phase_timeout_s: [0.4, 0.6, 0.8],
+            clutch_capacity_table: None,
         }
     }
 }
