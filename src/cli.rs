@@ -31,15 +31,40 @@ pub enum Command {
     },
     /// Run a scripted scenario through the gearbox or driveline model, faster than real time.
     Simulate {
-        /// Scenario file (TOML), see scenarios/README.md.
+        /// Scenario file (TOML), see tests/scenarios/README.md.
+        #[arg(
+            long,
+            value_name = "FILE",
+            conflicts_with = "drive",
+            required_unless_present = "drive"
+        )]
+        scenario: Option<PathBuf>,
+        /// Closed loop instead: a driving cycle through strategy, plant and engine, no CAN.
         #[arg(long, value_name = "FILE")]
-        scenario: PathBuf,
+        drive: Option<PathBuf>,
         /// CSV trace to write.
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+    },
+    /// The simulated engine ECU: an independent CAN node of the contract.
+    Ecm {
+        #[arg(long = "can", value_name = "IFACE")]
+        can: String,
+        #[arg(long, value_name = "FILE", default_value = "dbc/tcu.dbc")]
+        dbc: PathBuf,
+    },
+    /// Replay a driving cycle (pedal, brake, selector, paddles) on the bus.
+    Drive {
+        #[arg(long = "can", value_name = "IFACE")]
+        can: String,
+        /// Cycle file (TOML), see tests/cycles/.
+        #[arg(long, value_name = "FILE")]
+        cycle: PathBuf,
+        #[arg(long, value_name = "FILE", default_value = "dbc/tcu.dbc")]
+        dbc: PathBuf,
     },
     /// DBC tools: decode candump logs, encode frames, show a database.
     Dbc {

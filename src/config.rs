@@ -39,6 +39,10 @@ struct RawConfig {
     daemon: RawDaemon,
     #[serde(default)]
     signals: BTreeMap<String, String>,
+    /// The plant (gearbox and driveline), `DrivelineParams`.
+    driveline: Option<crate::model::DrivelineParams>,
+    /// The strategy, `StrategyParams`.
+    strategy: Option<crate::shift::StrategyParams>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -180,6 +184,18 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         )));
     }
     let mut core = defaults.core;
+    if let Some(d) = raw.driveline {
+        d.validate()
+            .map_err(|e| invalid(format!("driveline.{e}")))?;
+        core.driveline = d;
+    }
+    if let Some(st) = raw.strategy {
+        let forward = (1..=core.driveline.gearbox.gears.len())
+            .filter(|k| core.driveline.gearbox.gear_index(&k.to_string()).is_some())
+            .count();
+        st.validate(forward).map_err(invalid)?;
+        core.strategy = st;
+    }
     if let Some(t) = raw.node.oil_temp_degc {
         if !(-40.0..=200.0).contains(&t) {
             return Err(invalid(format!(

@@ -1,10 +1,16 @@
 //! The TCU's logical inputs, outputs and state. Pure: the caller hands in the
 //! time and the inputs; nothing here knows DBC names, sockets or clocks.
 //!
-//! This is the seam where the physics (`model`) and the shift strategy
-//! (`shift`) plug in. Today the core holds the gearbox in neutral with the
-//! shafts at rest, follows the selector, and supervises its CAN peers: an
-//! engine ECU that falls silent puts the TCU in limp-home mode.
+//! The core joins the shift strategy (`shift`) and the plant (`model`): each
+//! step the strategy decides from the latest CAN inputs and the plant's
+//! sensors, and the plant advances to the time the daemon hands in. It also
+//! supervises the CAN peers: an engine ECU that falls silent puts the TCU in
+//! limp-home mode (and the plant sees no combustion torque).
+
+use crate::engine::TorqueRequest;
+use crate::model::driveline::DrivelineInputs;
+use crate::model::{ClutchState, Driveline, DrivelineParams, DrivelineState};
+use crate::shift::{Phase, Strategy, StrategyEvent, StrategyInputs, StrategyParams};
 
 /// Logical inputs, named after what they mean, not after a DBC signal.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -37,6 +43,7 @@ pub enum Output {
     SelectorPosition,
     ClutchState,
     LimpHome,
+    SelectorRefused,
     InputShaftSpeedRpm,
     OutputShaftSpeedRpm,
     VehicleSpeedKmh,
@@ -87,6 +94,7 @@ names!(Output {
     SelectorPosition => "selector_position",
     ClutchState => "clutch_state",
     LimpHome => "limp_home",
+    SelectorRefused => "selector_refused",
     InputShaftSpeedRpm => "input_shaft_speed_rpm",
     OutputShaftSpeedRpm => "output_shaft_speed_rpm",
     VehicleSpeedKmh => "vehicle_speed_kmh",
@@ -155,16 +163,21 @@ pub struct PeerHealth {
 }
 
 /// Parameters of the core.
-#[derive(Copy, Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct CoreParams {
     /// Transmission oil temperature reported while no thermal model runs, degC. Default 60.
     pub oil_temp_degc: f64,
+    /// The plant: gearbox and driveline.
+    pub driveline: DrivelineParams,
+    pub strategy: StrategyParams,
 }
 
 impl Default for CoreParams {
     fn default() -> Self {
         Self {
             oil_temp_degc: 60.0,
+            driveline: DrivelineParams::default(),
+            strategy: StrategyParams::default(),
         }
     }
 }
@@ -175,32 +188,68 @@ pub enum Event {
     LimpHomeEntered { reason: &'static str },
     LimpHomeLeft,
     SelectorChanged { from: Selector, to: Selector },
+    Strategy(StrategyEvent),
 }
 
-/// The TCU's state.
-#[derive(Clone, Debug)]
+const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
+/// Brake torque at the wheels while the brake switch is on, N m.
+const BRAKE_TORQUE_NM: f64 = 3000.0;
+/// Parking lock, N m at the wheels.
+const PARK_TORQUE_NM: f64 = 20_000.0;
+
+/// The TCU's state: the strategy and the plant it controls.
 pub struct Tcu {
     params: CoreParams,
-    selector: Selector,
     limp_home: bool,
     outputs: Vec<f64>,
+    plant: Driveline,
+    state: DrivelineState,
+    strategy: Strategy,
+    last_now_s: Option<f64>,
+    selector: Selector,
 }
 
+/// The core could not be built from its parameters.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct CoreError(pub String);
+
 impl Tcu {
-    #[must_use]
-    pub fn new(params: CoreParams) -> Self {
+    /// The plant starts at rest with the engine at idle and the box in neutral.
+    pub fn new(params: CoreParams) -> Result<Self, CoreError> {
+        let plant =
+            Driveline::new(&params.driveline).map_err(|e| CoreError(format!("driveline.{e}")))?;
+        let strategy =
+            Strategy::new(params.strategy.clone(), &params.driveline).map_err(CoreError)?;
+        let mut state = plant.rest();
+        state.w_engine_rad_s = params.strategy.idle_rpm / RPM_PER_RAD_S;
         let mut tcu = Self {
             params,
-            selector: Selector::N,
             limp_home: false,
             outputs: vec![0.0; Output::ALL.len()],
+            plant,
+            state,
+            strategy,
+            last_now_s: None,
+            selector: Selector::N,
         };
-        tcu.publish();
-        tcu
+        tcu.set(Output::OilTempDegc, tcu.params.oil_temp_degc);
+        tcu.set(Output::ClutchTempDegc, tcu.params.oil_temp_degc);
+        tcu.set(Output::SelectorPosition, f64::from(Selector::N as u8));
+        tcu.set(
+            Output::EngineSpeedRpm,
+            tcu.state.w_engine_rad_s * RPM_PER_RAD_S,
+        );
+        Ok(tcu)
     }
 
-    /// One control step at time `now_s` (seconds, monotonic, from the daemon).
-    pub fn step(&mut self, _now_s: f64, inputs: &InputSet, health: PeerHealth) -> Vec<Event> {
+    fn set(&mut self, o: Output, v: f64) {
+        self.outputs[o as usize] = v;
+    }
+
+    /// One control step at time `now_s` (seconds, monotonic, from the daemon):
+    /// the strategy decides from the latest inputs, the plant advances to `now_s`.
+    pub fn step(&mut self, now_s: f64, inputs: &InputSet, health: PeerHealth) -> Vec<Event> {
         let mut events = Vec::new();
         let limp = health.engine_missing;
         if limp != self.limp_home {
@@ -213,43 +262,104 @@ impl Tcu {
                 Event::LimpHomeLeft
             });
         }
-        if let Some(req) = inputs
-            .get(Input::SelectorRequest)
-            .and_then(Selector::from_code)
-            && req != self.selector
-            && !health.driver_missing
-        {
+        let dt = self.last_now_s.map_or(0.0, |l| (now_s - l).clamp(0.0, 0.1));
+        self.last_now_s = Some(now_s);
+        let get = |i: Input, d: f64| inputs.get(i).unwrap_or(d);
+        let flag = |i: Input| inputs.get(i).is_some_and(|v| v > 0.5);
+        let o = self.plant.outputs(&self.state);
+        // A silent engine ECU is a stopped engine for the plant and the strategy.
+        let engine_torque = if limp {
+            0.0
+        } else {
+            get(Input::EngineTorqueActualNm, 0.0)
+        };
+        let selector_request = if health.driver_missing {
+            None
+        } else {
+            inputs
+                .get(Input::SelectorRequest)
+                .and_then(Selector::from_code)
+        };
+        let u = StrategyInputs {
+            selector_request,
+            brake: flag(Input::BrakePressed),
+            paddle_up: flag(Input::PaddleUp),
+            paddle_down: flag(Input::PaddleDown),
+            pedal_pct: get(Input::AcceleratorPedalPct, 0.0),
+            kickdown: flag(Input::Kickdown),
+            engine_torque_nm: engine_torque,
+            driver_demand_nm: get(Input::EngineTorqueDriverDemandNm, 0.0),
+            engine_loss_nm: get(Input::EngineTorqueLossNm, 0.0),
+            engine_running: !limp && flag(Input::EngineRunning),
+            engine_speed_rad_s: o.engine_speed_rad_s,
+            primary_speed_rad_s: o.primary_speed_rad_s,
+            secondary_speed_rad_s: o.secondary_speed_rad_s,
+            vehicle_speed_kmh: o.vehicle_speed_m_s * 3.6,
+            c_p_nm: o.c_p_nm,
+            clutch_engagement: self.state.clutch_engagement,
+        };
+        let mut sev = Vec::new();
+        let s = self.strategy.step(now_s, &u, &mut sev);
+        events.extend(sev.into_iter().map(Event::Strategy));
+        if s.selector != self.selector {
             events.push(Event::SelectorChanged {
                 from: self.selector,
-                to: req,
+                to: s.selector,
             });
-            self.selector = req;
+            self.selector = s.selector;
         }
-        self.publish();
+        if dt > 0.0 {
+            let brake = if u.brake { BRAKE_TORQUE_NM } else { 0.0 }
+                + if s.park { PARK_TORQUE_NM } else { 0.0 };
+            let pi = DrivelineInputs {
+                combustion_torque_nm: engine_torque,
+                clutch_command: s.clutch_command,
+                sync: s.sync.clone(),
+                brake_torque_nm: brake,
+                grade_rad: 0.0,
+            };
+            self.plant.step(&mut self.state, &pi, dt, &mut Vec::new());
+        }
+        let o = self.plant.outputs(&self.state);
+        let (mode, limit, speed) = match s.torque_request {
+            TorqueRequest::None => (0.0, 0.0, 0.0),
+            TorqueRequest::Limit(l) => (1.0, l, 0.0),
+            TorqueRequest::Speed(r) => (2.0, 0.0, r),
+        };
+        self.set(Output::TorqueRequestMode, mode);
+        self.set(Output::TorqueRequestLimitNm, limit);
+        self.set(Output::EngineSpeedRequestRpm, speed);
+        self.set(Output::GearActual, f64::from(s.gear_actual.code()));
+        self.set(Output::GearTarget, f64::from(s.gear_target.code()));
+        self.set(
+            Output::ShiftActive,
+            f64::from(u8::from(s.phase != Phase::None)),
+        );
+        self.set(Output::ShiftPhase, f64::from(s.phase as u8));
+        self.set(Output::SelectorPosition, f64::from(s.selector as u8));
+        self.set(Output::SelectorRefused, f64::from(u8::from(s.refused)));
+        let clutch = match o.clutch {
+            ClutchState::Open => 0.0,
+            ClutchState::Slipping => 1.0,
+            ClutchState::Stuck => 2.0,
+        };
+        self.set(Output::ClutchState, clutch);
+        self.set(Output::LimpHome, f64::from(u8::from(self.limp_home)));
+        self.set(
+            Output::InputShaftSpeedRpm,
+            o.primary_speed_rad_s.abs() * RPM_PER_RAD_S,
+        );
+        self.set(
+            Output::OutputShaftSpeedRpm,
+            o.secondary_speed_rad_s.abs() * RPM_PER_RAD_S,
+        );
+        self.set(Output::VehicleSpeedKmh, o.vehicle_speed_m_s.abs() * 3.6);
+        self.set(Output::ClutchTorqueNm, o.c_p_nm);
+        self.set(
+            Output::EngineSpeedRpm,
+            o.engine_speed_rad_s.max(0.0) * RPM_PER_RAD_S,
+        );
         events
-    }
-
-    fn publish(&mut self) {
-        let mut set = |o: Output, v: f64| self.outputs[o as usize] = v;
-        // Gearbox in neutral, shafts at rest, clutch open: the physics and
-        // shift strategy fill these in.
-        set(Output::GearActual, 0.0);
-        set(Output::GearTarget, 0.0);
-        set(Output::ShiftActive, 0.0);
-        set(Output::ShiftPhase, 0.0);
-        set(Output::ClutchState, 0.0);
-        set(Output::TorqueRequestMode, 0.0);
-        set(Output::TorqueRequestLimitNm, 0.0);
-        set(Output::EngineSpeedRequestRpm, 0.0);
-        set(Output::InputShaftSpeedRpm, 0.0);
-        set(Output::OutputShaftSpeedRpm, 0.0);
-        set(Output::VehicleSpeedKmh, 0.0);
-        set(Output::ClutchTorqueNm, 0.0);
-        set(Output::EngineSpeedRpm, 0.0);
-        set(Output::OilTempDegc, self.params.oil_temp_degc);
-        set(Output::ClutchTempDegc, self.params.oil_temp_degc);
-        set(Output::SelectorPosition, f64::from(self.selector as u8));
-        set(Output::LimpHome, f64::from(u8::from(self.limp_home)));
     }
 
     #[must_use]
@@ -274,7 +384,7 @@ mod tests {
 
     #[test]
     fn limp_home_follows_engine_presence() {
-        let mut tcu = Tcu::new(CoreParams::default());
+        let mut tcu = Tcu::new(CoreParams::default()).expect("core");
         let inputs = InputSet::default();
         let ev = tcu.step(
             0.0,
@@ -293,7 +403,7 @@ mod tests {
 
     #[test]
     fn selector_follows_request_and_ignores_garbage() {
-        let mut tcu = Tcu::new(CoreParams::default());
+        let mut tcu = Tcu::new(CoreParams::default()).expect("core");
         let mut inputs = InputSet::default();
         inputs.set(Input::SelectorRequest, 3.0);
         tcu.step(0.0, &inputs, PeerHealth::default());

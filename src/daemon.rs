@@ -21,7 +21,7 @@ use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use tracing::{error, info, warn};
 
 use crate::bus::socketcan::{SocketTx, convert, explain_open_error, open_rx};
-use crate::bus::{Frame, FrameSink};
+use crate::bus::{Frame, FrameSink, Peer};
 use crate::config::{Settings, TimerKind};
 use crate::core::Event;
 use crate::dbc::Database;
@@ -43,9 +43,68 @@ pub enum DaemonError {
     Runtime(String),
 }
 
-fn lock(node: &Mutex<Node>) -> MutexGuard<'_, Node> {
+fn lock<P>(node: &Mutex<P>) -> MutexGuard<'_, P> {
     node.lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+impl Peer for Node {
+    fn rx_ids(&self) -> Vec<crate::dbc::FrameId> {
+        Node::rx_ids(self)
+    }
+
+    fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<String> {
+        match Node::on_frame(self, now_s, frame.id, &frame.data) {
+            RxOutcome::Dropped {
+                message,
+                why,
+                log: true,
+            } => Some(format!("dropped {message} ({}): {why:?}", frame.id)),
+            _ => None,
+        }
+    }
+
+    fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>) {
+        for e in self.step(now_s) {
+            log_event(e);
+        }
+        self.due_frames(now_s, out);
+    }
+
+    fn send_failed(&mut self, id: crate::dbc::FrameId) {
+        self.count_send_failure(id);
+    }
+
+    fn summary(&self) -> String {
+        Node::summary(self)
+    }
+}
+
+fn log_event(e: Event) {
+    match e {
+        Event::LimpHomeEntered { reason } => warn!("limp-home: {reason}"),
+        Event::LimpHomeLeft => info!("limp-home left: peers present"),
+        Event::SelectorChanged { from, to } => info!("selector {from:?} -> {to:?}"),
+        Event::Strategy(ev) => match ev {
+            crate::shift::StrategyEvent::Refused { what, .. } => warn!("refused: {what}"),
+            crate::shift::StrategyEvent::ShiftDone {
+                from,
+                to,
+                duration_s,
+            } => {
+                info!(
+                    "shift {} -> {} done in {:.0} ms",
+                    from.code(),
+                    to.code(),
+                    duration_s * 1e3
+                );
+            }
+            crate::shift::StrategyEvent::PhaseTimeout { phase, .. } => {
+                warn!("shift phase {phase:?} hit its time limit")
+            }
+            other => tracing::debug!("{other:?}"),
+        },
+    }
 }
 
 /// Seconds on the monotonic clock since `origin`.
@@ -60,7 +119,7 @@ pub fn build_node(settings: &Settings) -> Result<Node, DaemonError> {
     Ok(Node::new(db, &map, &settings.node)?)
 }
 
-/// Runs until SIGINT/SIGTERM. Returns the per-message summary.
+/// Runs the TCU until SIGINT/SIGTERM. Returns the per-message summary.
 pub fn run(settings: &Settings) -> Result<String, DaemonError> {
     let mut node = build_node(settings)?;
     if let Some(p) = node.min_period_s() {
@@ -73,7 +132,26 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
             );
         }
     }
-    let iface = settings.interface.clone();
+    for (name, period) in node.tx_messages() {
+        info!("transmitting {name} every {:.0} ms", period * 1e3);
+    }
+    node.start_schedule(0.0);
+    run_peer(
+        node,
+        &settings.interface,
+        settings.control_period_s,
+        settings.timer,
+    )
+}
+
+/// Runs any peer on `iface` until SIGINT/SIGTERM or until it is finished.
+pub fn run_peer<P: Peer>(
+    peer: P,
+    iface: &str,
+    period_s: f64,
+    timer: TimerKind,
+) -> Result<String, DaemonError> {
+    let iface = iface.to_string();
     let tx = SocketTx::open(&iface)
         .map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?;
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -81,24 +159,19 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         .enable_all()
         .build()
         .map_err(|e| DaemonError::Runtime(format!("tokio runtime: {e}")))?;
-    let rx_ids = node.rx_ids();
+    let rx_ids = peer.rx_ids();
     let rx_socket = {
         let _guard = rt.enter();
         open_rx(&iface, &rx_ids)
             .map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?
     };
-    for (name, period) in node.tx_messages() {
-        info!("transmitting {name} every {:.0} ms", period * 1e3);
-    }
     info!(
-        "receiving {} message IDs on {iface}; timer {:?}, control period {:.3} ms",
+        "receiving {} message IDs on {iface}; timer {timer:?}, control period {:.3} ms",
         rx_ids.len(),
-        settings.timer,
-        settings.control_period_s * 1e3
+        period_s * 1e3
     );
     let origin = Instant::now();
-    node.start_schedule(0.0);
-    let node = Arc::new(Mutex::new(node));
+    let node = Arc::new(Mutex::new(peer));
     let stop = Arc::new(AtomicBool::new(false));
 
     let summary = rt.block_on(async {
@@ -109,13 +182,12 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
             Arc::clone(&node),
             origin,
         ));
-        let period = settings.control_period_s;
-        let scheduler: tokio::task::JoinHandle<()> = match settings.timer {
+        let scheduler: tokio::task::JoinHandle<()> = match timer {
             TimerKind::Thread => {
                 let (node, stop) = (Arc::clone(&node), Arc::clone(&stop));
                 let handle = std::thread::Builder::new()
                     .name("tcu-scheduler".into())
-                    .spawn(move || thread_scheduler(&node, tx, period, origin, &stop))
+                    .spawn(move || thread_scheduler(&node, tx, period_s, origin, &stop))
                     .map_err(|e| DaemonError::Runtime(format!("scheduler thread: {e}")))?;
                 tokio::task::spawn_blocking(move || {
                     let _ = handle.join();
@@ -124,13 +196,38 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
             TimerKind::Tokio => tokio::spawn(tokio_scheduler(
                 Arc::clone(&node),
                 tx,
-                period,
+                period_s,
                 origin,
                 Arc::clone(&stop),
             )),
         };
-        wait_for_signal().await;
-        info!("stopping: finishing the current cycle");
+        let finished = {
+            let node = Arc::clone(&node);
+            async move {
+                let mut k = 0u32;
+                loop {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    k += 1;
+                    let (done, status) = {
+                        let n = lock(&node);
+                        (n.finished(), if k % 4 == 0 { n.status() } else { None })
+                    };
+                    if let Some(line) = status {
+                        use std::io::Write as _;
+                        let mut out = std::io::stdout().lock();
+                        let _ = writeln!(out, "{line}");
+                        let _ = out.flush();
+                    }
+                    if done {
+                        break;
+                    }
+                }
+            }
+        };
+        tokio::select! {
+            () = wait_for_signal() => info!("stopping: finishing the current cycle"),
+            () = finished => info!("finished"),
+        }
         stop.store(true, Ordering::SeqCst);
         let _ = scheduler.await;
         rx_task.abort();
@@ -169,11 +266,11 @@ impl Throttle {
     }
 }
 
-async fn receive_loop(
+async fn receive_loop<P: Peer>(
     mut socket: socketcan::tokio::CanFdSocket,
     iface: String,
     ids: Vec<crate::dbc::FrameId>,
-    node: Arc<Mutex<Node>>,
+    node: Arc<Mutex<P>>,
     origin: Instant,
 ) {
     let mut throttle = Throttle(None);
@@ -183,14 +280,8 @@ async fn receive_loop(
             Ok(any) => {
                 failing_since = None;
                 let Some(frame) = convert(&any) else { continue };
-                let outcome = lock(&node).on_frame(since(origin), frame.id, &frame.data);
-                if let RxOutcome::Dropped {
-                    message,
-                    why,
-                    log: true,
-                } = outcome
-                {
-                    warn!("dropped {message} ({}): {why:?}", frame.id);
+                if let Some(line) = lock(&node).on_frame(since(origin), &frame) {
+                    warn!("{line}");
                 }
             }
             Err(e) => {
@@ -213,30 +304,18 @@ async fn receive_loop(
 }
 
 /// One scheduler cycle: step the core, send what is due.
-fn cycle(
-    node: &Mutex<Node>,
+fn cycle<P: Peer>(
+    node: &Mutex<P>,
     sink: &mut dyn FrameSink,
     now_s: f64,
     frames: &mut Vec<Frame>,
     down: &mut Throttle,
 ) {
     frames.clear();
-    let events = {
-        let mut n = lock(node);
-        let events = n.step(now_s);
-        n.due_frames(now_s, frames);
-        events
-    };
-    for e in events {
-        match e {
-            Event::LimpHomeEntered { reason } => warn!("limp-home: {reason}"),
-            Event::LimpHomeLeft => info!("limp-home left: peers present"),
-            Event::SelectorChanged { from, to } => info!("selector {from:?} -> {to:?}"),
-        }
-    }
+    lock(node).tick(now_s, frames);
     for f in frames.iter() {
         if let Err(e) = sink.send(f) {
-            lock(node).count_send_failure(f.id);
+            lock(node).send_failed(f.id);
             if down.ready() {
                 warn!("send {} failed: {e} (interface down?); continuing", f.id);
             }
@@ -244,8 +323,8 @@ fn cycle(
     }
 }
 
-fn thread_scheduler(
-    node: &Mutex<Node>,
+fn thread_scheduler<P: Peer>(
+    node: &Mutex<P>,
     mut sink: SocketTx,
     period_s: f64,
     origin: Instant,
@@ -280,8 +359,8 @@ fn thread_scheduler(
     }
 }
 
-async fn tokio_scheduler(
-    node: Arc<Mutex<Node>>,
+async fn tokio_scheduler<P: Peer>(
+    node: Arc<Mutex<P>>,
     mut sink: SocketTx,
     period_s: f64,
     origin: Instant,

@@ -12,6 +12,7 @@
 //!   three-phase shift and clutch law. Pure: handed the time.
 //! - [`engine`]: the simulated engine ECU's control law. Pure.
 //! - [`closed_loop`]: strategy + plant + engine on simulated time. Pure.
+//! - [`peers`]: the simulated engine ECU and the driver tool as CAN nodes. Pure.
 //! - [`mapping`]: the one table between logical inputs/outputs and
 //!   `MESSAGE.SIGNAL` names.
 //! - [`node`]: the TCU as a CAN node: frames in (length, Counter, CRC
@@ -38,6 +39,7 @@ pub mod engine;
 pub mod mapping;
 pub mod model;
 pub mod node;
+pub mod peers;
 pub mod shift;
 pub mod sim;
 pub mod tools;

@@ -138,14 +138,176 @@ fn simulate(
     Ok(ExitCode::SUCCESS)
 }
 
+fn peer_exit(r: Result<String, DaemonError>) -> anyhow::Result<ExitCode> {
+    match r {
+        Ok(summary) => {
+            for line in summary.lines() {
+                tracing::info!("summary: {line}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(e @ DaemonError::Runtime(_)) => Err(e.into()),
+        Err(e) => {
+            eprintln!("error: {e}");
+            Ok(ExitCode::from(2))
+        }
+    }
+}
+
+/// `simulate --drive`: the closed loop on simulated time, CSV of the bus-level signals.
+fn simulate_drive(cycle: &std::path::Path, out: &std::path::Path) -> anyhow::Result<ExitCode> {
+    use tcu_emu::closed_loop::{ClosedLoop, Cycle};
+    let cyc = match std::fs::read_to_string(cycle)
+        .map_err(|e| e.to_string())
+        .and_then(|t| Cycle::parse(&t))
+    {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {}: {e}", cycle.display());
+            return Ok(ExitCode::from(2));
+        }
+    };
+    let mut cl = ClosedLoop::new(
+        &tcu_emu::model::DrivelineParams::default(),
+        tcu_emu::engine::EngineParams::default(),
+        tcu_emu::shift::StrategyParams::default(),
+    )
+    .map_err(anyhow::Error::msg)?;
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?,
+    );
+    writeln!(
+        w,
+        "t,gear_actual,gear_target,shift_phase,selector,engine_rpm,input_rpm,output_rpm,vehicle_kmh,engine_torque_nm,c_p_nm,w_oby_rpm,refused"
+    )?;
+    let mut events = Vec::new();
+    let start = std::time::Instant::now();
+    let steps = (cyc.duration_s / 0.001) as usize;
+    let rpm = 60.0 / (2.0 * std::f64::consts::PI);
+    for k in 0..steps {
+        let d = cyc.at(k as f64 * 0.001);
+        let s = cl.step(&d, 0.001, &mut events);
+        if k % 10 == 0 {
+            writeln!(
+                w,
+                "{:.3},{},{},{},{},{:.1},{:.1},{:.1},{:.2},{:.1},{:.1},{:.1},{}",
+                s.t_s,
+                s.strategy.gear_actual.code(),
+                s.strategy.gear_target.code(),
+                s.strategy.phase as u8,
+                s.strategy.selector as u8,
+                s.engine_rpm,
+                s.primary_rad_s * rpm,
+                s.secondary_rad_s * rpm,
+                s.vehicle_kmh,
+                s.engine.torque_actual_nm,
+                s.c_p_nm,
+                s.strategy.w_oby_rad_s * rpm,
+                u8::from(s.strategy.refused)
+            )?;
+        }
+    }
+    w.flush()?;
+    let shifts: Vec<String> = events
+        .iter()
+        .filter_map(|e| match e {
+            tcu_emu::shift::StrategyEvent::ShiftDone {
+                from,
+                to,
+                duration_s,
+            } => Some(format!(
+                "{}->{} {:.0} ms",
+                from.code(),
+                to.code(),
+                duration_s * 1e3
+            )),
+            _ => None,
+        })
+        .collect();
+    eprintln!(
+        "{:.1} s simulated in {:.2} s; shifts: {}",
+        cyc.duration_s,
+        start.elapsed().as_secs_f64(),
+        shifts.join(", ")
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 fn real_main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
         Command::Simulate {
-            scenario,
+            scenario: Some(scenario),
             out,
             quiet,
+            ..
         } => simulate(&scenario, &out, quiet),
+        Command::Simulate {
+            drive: Some(cycle),
+            out,
+            ..
+        } => simulate_drive(&cycle, &out),
+        Command::Simulate { .. } => {
+            eprintln!("error: give --scenario or --drive");
+            Ok(ExitCode::from(2))
+        }
+        Command::Ecm { can, dbc } => {
+            init_logging();
+            let db = match Database::load_strict(&dbc) {
+                Ok(d) => std::sync::Arc::new(d),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            let peer =
+                match tcu_emu::peers::EcmPeer::new(db, tcu_emu::engine::EngineParams::default()) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return Ok(ExitCode::from(2));
+                    }
+                };
+            peer_exit(daemon::run_peer(
+                peer,
+                &can,
+                0.001,
+                tcu_emu::config::TimerKind::Thread,
+            ))
+        }
+        Command::Drive { can, cycle, dbc } => {
+            init_logging();
+            let db = match Database::load_strict(&dbc) {
+                Ok(d) => std::sync::Arc::new(d),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            let cyc = match std::fs::read_to_string(&cycle)
+                .map_err(|e| e.to_string())
+                .and_then(|t| tcu_emu::closed_loop::Cycle::parse(&t))
+            {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("error: {}: {e}", cycle.display());
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            let peer = match tcu_emu::peers::DriverPeer::new(db, cyc) {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            peer_exit(daemon::run_peer(
+                peer,
+                &can,
+                0.001,
+                tcu_emu::config::TimerKind::Thread,
+            ))
+        }
         Command::Dbc { command } => run_dbc(command),
         Command::Run { can, dbc, config } => {
             init_logging();

@@ -48,6 +48,7 @@ pub const DEFAULT_OUTPUTS: &[(Output, &str)] = &[
     (Output::SelectorPosition, "TCU_Status.SelectorPosition"),
     (Output::ClutchState, "TCU_Status.ClutchState"),
     (Output::LimpHome, "TCU_Status.LimpHome"),
+    (Output::SelectorRefused, "TCU_Status.SelectorRefused"),
     (Output::InputShaftSpeedRpm, "TCU_Speeds.InputShaftSpeed"),
     (Output::OutputShaftSpeedRpm, "TCU_Speeds.OutputShaftSpeed"),
     (Output::VehicleSpeedKmh, "TCU_Speeds.VehicleSpeed"),

@@ -241,7 +241,7 @@ impl Node {
             rx_by_id,
             tx,
             inputs: InputSet::default(),
-            core: Tcu::new(settings.core),
+            core: Tcu::new(settings.core.clone()).map_err(|e| NodeError::Layout(e.0))?,
             max_delta_counter: settings.max_delta_counter,
         })
     }

@@ -321,9 +321,7 @@ impl Strategy {
                 }
                 self.refuse(
                     t,
-                    format!(
-                        "downshift to {gear} would over-rev the engine ({rpm:.0} rpm)"
-                    ),
+                    format!("downshift to {gear} would over-rev the engine ({rpm:.0} rpm)"),
                     events,
                 );
             }
@@ -407,6 +405,21 @@ impl Strategy {
                     } else {
                         0.0
                     };
+                    // Coasting or braking with the clutch open: follow the vehicle
+                    // speed down through the gears (no torque to interrupt).
+                    if let Gear::Forward(k) = gear {
+                        let want = self.gear_for_speed(u);
+                        if u.pedal_pct < 1.0
+                            && want < k
+                            && t - self.last_shift_end > p.min_time_between_shifts_s * 0.5
+                        {
+                            self.mode = Mode::Engaging {
+                                gear: Gear::Forward(k - 1),
+                                since: t,
+                            };
+                            self.last_shift_end = t;
+                        }
+                    }
                     if slip_e.abs() < p.lock_slip_rad_s
                         && u.engine_speed_rad_s > idle * 0.9
                         && c_des > 0.0
@@ -428,25 +441,26 @@ impl Strategy {
                         };
                     } else if let Gear::Forward(k) = gear
                         && matches!(self.selector, Selector::D | Selector::M)
-                            && let Some(to) = self.schedule(t, k, u, events) {
-                                self.mode = Mode::Shifting {
-                                    from: gear,
-                                    to: Gear::Forward(to),
-                                    phase: Phase::TorqueOffClutchOpen,
-                                    phase_start: t,
-                                    start: t,
-                                    torque_start: u.engine_torque_nm,
-                                };
-                                events.push(StrategyEvent::ShiftStarted {
-                                    from: gear,
-                                    to: Gear::Forward(to),
-                                    t_s: t,
-                                });
-                                events.push(StrategyEvent::PhaseEntered {
-                                    phase: Phase::TorqueOffClutchOpen,
-                                    t_s: t,
-                                });
-                            }
+                        && let Some(to) = self.schedule(t, k, u, events)
+                    {
+                        self.mode = Mode::Shifting {
+                            from: gear,
+                            to: Gear::Forward(to),
+                            phase: Phase::TorqueOffClutchOpen,
+                            phase_start: t,
+                            start: t,
+                            torque_start: u.engine_torque_nm,
+                        };
+                        events.push(StrategyEvent::ShiftStarted {
+                            from: gear,
+                            to: Gear::Forward(to),
+                            t_s: t,
+                        });
+                        events.push(StrategyEvent::PhaseEntered {
+                            phase: Phase::TorqueOffClutchOpen,
+                            t_s: t,
+                        });
+                    }
                 }
                 (gear, gear, Phase::None)
             }
