@@ -63,6 +63,10 @@ pub struct DrivelineParams {
     pub air_density_kg_m3: f64,
     /// Largest internal integration step, s (the gearbox meshes need ~1e-5). Default 1e-5.
     pub max_substep_s: f64,
+    /// Phase advance of the stiffest mesh oscillation per step, rad (stable
+    /// below 2). 0.1 resolves the rattle; up to ~1 trades that accuracy for
+    /// speed on slow machines. Default 0.1.
+    pub mesh_step_rad: f64,
     pub gearbox: GearboxParams,
 }
 
@@ -93,6 +97,7 @@ impl Default for DrivelineParams {
             drag_area_m2: 0.65,
             air_density_kg_m3: 1.2,
             max_substep_s: 1e-5,
+            mesh_step_rad: 0.1,
             gearbox: GearboxParams::default(),
         }
     }
@@ -193,6 +198,11 @@ impl DrivelineParams {
             "max_substep_s",
             self.max_substep_s > 0.0 && self.max_substep_s <= 1e-3,
             self.max_substep_s,
+        )?;
+        check(
+            "mesh_step_rad",
+            self.mesh_step_rad > 0.0 && self.mesh_step_rad <= 1.5,
+            self.mesh_step_rad,
         )?;
         let t = &self.clutch_capacity_table;
         if t.len() < 2
@@ -354,7 +364,7 @@ impl Driveline {
         params.validate()?;
         let gearbox = Gearbox::new(&params.gearbox)?;
         let r = params.wheel_radius_m;
-        let h = gearbox.resolving_step(params.max_substep_s);
+        let h = gearbox.step_for(params.max_substep_s, params.mesh_step_rad);
         Ok(Self {
             j_wheel_eff: params.wheel_inertia_kg_m2 + params.vehicle_mass_kg * r * r,
             params: params.clone(),

@@ -169,8 +169,15 @@ impl Gearbox {
     /// energy), capped at `cap_s`.
     #[must_use]
     pub fn resolving_step(&self, cap_s: f64) -> f64 {
+        self.step_for(cap_s, 0.1)
+    }
+
+    /// The step that advances the stiffest mesh by `rad_per_step` of its
+    /// oscillation (stable below 2), capped at `cap_s`.
+    #[must_use]
+    pub fn step_for(&self, cap_s: f64, rad_per_step: f64) -> f64 {
         let w = self.mesh_frequencies().into_iter().fold(0.0, f64::max);
-        if w > 0.0 { (0.1 / w).min(cap_s) } else { cap_s }
+        if w > 0.0 { (rad_per_step / w).min(cap_s) } else { cap_s }
     }
 
     /// Mesh torque `f_i(theta)`: spring with backlash, N m (no damping).
