@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# The main job: the emulator on vcan0 with scripted engine ECU and driver
-# peers, a live status line, a candump log and its decoded JSON trace in out/.
+# The main job: the emulator, the simulated engine ECU and the driver tool on
+# vcan0 driving 1->6 and back, with a live status line; writes a candump log,
+# the decoded trace (JSON lines and CSV) and shift.png into out/.
 # Uses native vcan where the host has it, else a virtme-ng VM.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DURATION="${DEMO_SECONDS:-15}"
+export MPLCONFIGDIR="${TMPDIR:-/tmp}/tcu-emu-mpl"
 
 if [ "${1:-}" != "--inside" ]; then
   scripts/setup.sh
@@ -17,7 +18,7 @@ if [ "${1:-}" != "--inside" ]; then
   fi
   echo "host kernel has no vcan: running the demo in a VM (QEMU/TCG, ~20 s to boot)" >&2
   mkdir -p out
-  scripts/vcan.sh vm "$0 --inside" 2>&1 | cat
+  scripts/vcan.sh vm "TCU_IN_VM=1 $0 --inside" 2>&1 | cat
   cp -r target/vm-out/demo/. out/
   echo "results in out/" >&2
   exit 0
@@ -29,12 +30,21 @@ res=target/vm-out/demo
 mkdir -p "$res"
 candump -L vcan0 > "$res/candump.log" &
 dump=$!
-./target/release/tcu-emu run --can vcan0 --dbc dbc/tcu.dbc 2> "$res/tcu-emu.log" &
+# Under QEMU/TCG the plant needs the coarser mesh step to keep real time.
+cfg=()
+[ -n "${TCU_IN_VM:-}" ] && cfg=(--config scripts/vm-plant.toml)
+./target/release/tcu-emu run --can vcan0 --dbc dbc/tcu.dbc "${cfg[@]}" 2> "$res/tcu-emu.log" &
 tcu=$!
+./target/release/tcu-emu ecm --can vcan0 --dbc dbc/tcu.dbc 2> "$res/ecm.log" &
+ecm=$!
 until grep -q receiving "$res/tcu-emu.log" 2>/dev/null; do sleep 0.2; done
-.venv/bin/python scripts/demo_peers.py vcan0 "$DURATION"
-kill -INT $tcu; wait $tcu || true
+# The driver replays the cycle and shows the live status line.
+./target/release/tcu-emu drive --can vcan0 --dbc dbc/tcu.dbc --cycle "${DEMO_CYCLE:-tests/cycles/demo.toml}" 2> "$res/drive.log"
+echo
+kill -INT $tcu $ecm; wait $tcu $ecm || true
 kill -INT $dump; wait $dump || true
 ./target/release/tcu-emu dbc decode dbc/tcu.dbc < "$res/candump.log" > "$res/trace.jsonl"
-grep "summary" "$res/tcu-emu.log" | sed 's/.*summary: /  /' >&2
-echo "$(wc -l < "$res/candump.log") frames: candump.log, decoded trace.jsonl, daemon log tcu-emu.log" >&2
+.venv/bin/python scripts/jsonl_to_csv.py "$res/trace.jsonl" "$res/trace.csv"
+.venv/bin/python scripts/plot_shift.py "$res/trace.jsonl" "$res/shift.png" >/dev/null
+grep -E "shift .* done|refused|limp" "$res/tcu-emu.log" | sed 's/.*daemon[^ ]* //' >&2 || true
+echo "$(wc -l < "$res/candump.log") frames: candump.log, trace.jsonl, trace.csv, shift.png, logs" >&2

@@ -6,6 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=never
+export MPLCONFIGDIR="${TMPDIR:-/tmp}/tcu-emu-mpl"
 
 scripts/setup.sh
 

@@ -215,7 +215,8 @@ pub fn run_peer<P: Peer>(
                     if let Some(line) = status {
                         use std::io::Write as _;
                         let mut out = std::io::stdout().lock();
-                        let _ = writeln!(out, "{line}");
+                        // One live line: carriage return, erase to the end of the line.
+                        let _ = write!(out, "\r{line}\x1b[K");
                         let _ = out.flush();
                     }
                     if done {

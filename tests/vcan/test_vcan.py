@@ -251,3 +251,65 @@ BA_ "GenSigStartValue" SG_ 1792 Tail 171;
     assert len(fd) > 20, (lines[:5], err[-500:])
     payload = fd[0].split("##")[1][1:]
     assert len(payload) == 32 and payload.endswith("AB"), payload
+
+
+def _gear_sequence(codes):
+    """Consecutive distinct gears, neutral (during phase II) left out."""
+    seq = []
+    for c in codes:
+        if c != 0 and (not seq or seq[-1] != c):
+            seq.append(c)
+    return seq
+
+
+def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path):
+    """tcu-emu run + tcu-emu ecm + tcu-emu drive on vcan0: the TCU reaches 6th
+    and comes back to 1st, seen in candump decoded by cantools; torque
+    requests come before the ECM executes them; the gear sequence equals the
+    offline closed loop (simulate --drive) on the same cycle."""
+    import subprocess as sp
+    from tcu_ref import ROOT
+    cycle = ROOT / "tests" / "cycles" / "demo.toml"
+    # Under QEMU/TCG the full-resolution plant cannot keep real time; the
+    # coarser mesh step keeps it (scripts/vm-plant.toml). Native hosts too.
+    cfg = ROOT / "scripts" / "vm-plant.toml"
+    dump = candump("loop.log")
+    tcu = sp.Popen([BIN, "run", "--can", IFACE, "--dbc", DBC, "--config", cfg], stderr=sp.PIPE, text=True)
+    ecm = sp.Popen([BIN, "ecm", "--can", IFACE, "--dbc", DBC], stderr=sp.PIPE, text=True)
+    time.sleep(1.0)
+    drv = sp.run([BIN, "drive", "--can", IFACE, "--dbc", DBC, "--cycle", cycle], capture_output=True, text=True, timeout=300)
+    for p in (tcu, ecm):
+        p.send_signal(2)
+    tcu_err = tcu.communicate(timeout=20)[1]
+    ecm.communicate(timeout=20)
+    lines = dump.stop()
+    assert drv.returncode == 0, drv.stderr[-2000:]
+    (OUT / "loop.log").write_text("\n".join(lines) + "\n")
+    frames = parse_log(lines)
+    st = DB.get_message_by_name("TCU_Status")
+    req = DB.get_message_by_name("TCU_TorqueRequest")
+    ecm_t = DB.get_message_by_name("ECM_Torque")
+    gears = [DB.decode_message(i, d, decode_choices=False)["GearActual"] for _, i, d in frames if i == st.frame_id]
+    seq = _gear_sequence(gears)
+    print(f"\ngear sequence on the bus: {seq}")
+    assert seq[:6] == [1, 2, 3, 4, 5, 6], (seq, tcu_err[-3000:])
+    assert seq[-1] == 1 and 6 in seq, seq
+    # Torque intervention: a limit request to (nearly) zero comes first, then the
+    # ECM's actual torque falls below it.
+    first_cut = next(t for t, i, d in frames if i == req.frame_id
+                     and DB.decode_message(i, d, decode_choices=False)["TorqueRequestMode"] == 1
+                     and DB.decode_message(i, d, decode_choices=False)["TorqueRequestLimit"] < 5.0)
+    executed = next(t for t, i, d in frames if i == ecm_t.frame_id and t > first_cut
+                    and DB.decode_message(i, d, decode_choices=False)["EngineTorqueActual"] < 5.0)
+    assert 0.0 < executed - first_cut < 0.5, (first_cut, executed)
+    speed_req = [t for t, i, d in frames if i == req.frame_id
+                 and DB.decode_message(i, d, decode_choices=False)["TorqueRequestMode"] == 2]
+    assert speed_req, "rev matching requests (mode 2) seen on the bus"
+    assert speed_req[0] > first_cut, "speed control follows the torque cut (phase II after phase I)"
+    # Same gear sequence as the closed loop on simulated time.
+    offline = tmp_path / "offline.csv"
+    sp.run([BIN, "simulate", "--drive", cycle, "--out", offline], check=True, capture_output=True)
+    rows = offline.read_text().splitlines()[1:]
+    off_seq = _gear_sequence([int(r.split(",")[1]) for r in rows])
+    print(f"gear sequence offline:    {off_seq}")
+    assert off_seq == seq, (off_seq, seq)
