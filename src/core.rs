@@ -192,6 +192,8 @@ pub enum Event {
 }
 
 const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
+/// Most simulated time the plant advances in one control step, s.
+const MAX_PLANT_STEP_S: f64 = 0.005;
 /// Brake torque at the wheels while the brake switch is on, N m.
 const BRAKE_TORQUE_NM: f64 = 3000.0;
 /// Parking lock, N m at the wheels.
@@ -247,6 +249,7 @@ impl Tcu {
         self.outputs[o as usize] = v;
     }
 
+    #[allow(clippy::too_many_lines)] // inputs, strategy, plant, outputs: one step in order
     /// One control step at time `now_s` (seconds, monotonic, from the daemon):
     /// the strategy decides from the latest inputs, the plant advances to `now_s`.
     pub fn step(&mut self, now_s: f64, inputs: &InputSet, health: PeerHealth) -> Vec<Event> {
@@ -262,7 +265,12 @@ impl Tcu {
                 Event::LimpHomeLeft
             });
         }
-        let dt = self.last_now_s.map_or(0.0, |l| (now_s - l).clamp(0.0, 0.1));
+        // On a machine too slow for the plant, simulated time falls behind
+        // rather than piling a long catch-up into one tick (which would delay
+        // every frame after it).
+        let dt = self
+            .last_now_s
+            .map_or(0.0, |l| (now_s - l).clamp(0.0, MAX_PLANT_STEP_S));
         self.last_now_s = Some(now_s);
         let get = |i: Input, d: f64| inputs.get(i).unwrap_or(d);
         let flag = |i: Input| inputs.get(i).is_some_and(|v| v > 0.5);

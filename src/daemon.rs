@@ -100,7 +100,7 @@ fn log_event(e: Event) {
                 );
             }
             crate::shift::StrategyEvent::PhaseTimeout { phase, .. } => {
-                warn!("shift phase {phase:?} hit its time limit")
+                warn!("shift phase {phase:?} hit its time limit");
             }
             other => tracing::debug!("{other:?}"),
         },
@@ -210,7 +210,14 @@ pub fn run_peer<P: Peer>(
                     k += 1;
                     let (done, status) = {
                         let n = lock(&node);
-                        (n.finished(), if k % 4 == 0 { n.status() } else { None })
+                        (
+                            n.finished(),
+                            if k.is_multiple_of(4) {
+                                n.status()
+                            } else {
+                                None
+                            },
+                        )
                     };
                     if let Some(line) = status {
                         use std::io::Write as _;

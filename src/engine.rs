@@ -262,8 +262,10 @@ mod tests {
 
     #[test]
     fn bad_full_load_curve_is_rejected() {
-        let mut p = EngineParams::default();
-        p.full_load = vec![(1000.0, 100.0), (900.0, 120.0)];
+        let p = EngineParams {
+            full_load: vec![(1000.0, 100.0), (900.0, 120.0)],
+            ..EngineParams::default()
+        };
         assert!(p.validate().expect_err("bad").contains("engine.full_load"));
     }
 }

@@ -233,6 +233,7 @@ fn simulate_drive(cycle: &std::path::Path, out: &std::path::Path) -> anyhow::Res
     Ok(ExitCode::SUCCESS)
 }
 
+#[allow(clippy::too_many_lines)] // one arm per subcommand
 fn real_main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {

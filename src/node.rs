@@ -119,6 +119,20 @@ pub enum RxOutcome {
     },
 }
 
+/// Contradictory ECM input made consistent: a pedal outside 0..100 %, a
+/// torque above the engine's own reported maximum, a negative loss.
+fn plausible(input: Input, x: f64, known: &InputSet) -> f64 {
+    match input {
+        Input::AcceleratorPedalPct => x.clamp(0.0, 100.0),
+        Input::EngineTorqueActualNm | Input::EngineTorqueDriverDemandNm => known
+            .get(Input::EngineTorqueMaxNm)
+            .filter(|m| *m > 0.0)
+            .map_or(x, |m| x.min(m)),
+        Input::EngineTorqueLossNm | Input::EngineTorqueMaxNm => x.max(0.0),
+        _ => x,
+    }
+}
+
 /// The node.
 pub struct Node {
     db: Arc<Database>,
@@ -319,11 +333,15 @@ impl Node {
                     for (sig, input) in &rx.inputs {
                         if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
                             let x = v.as_f64();
-                            if x.is_finite() {
-                                self.inputs.set(*input, x);
-                            } else {
+                            if !x.is_finite() {
+                                rx.stats.clamped += 1;
+                                continue;
+                            }
+                            let sane = plausible(*input, x, &self.inputs);
+                            if (sane - x).abs() > 0.0 {
                                 rx.stats.clamped += 1;
                             }
+                            self.inputs.set(*input, sane);
                         }
                     }
                     return RxOutcome::Accepted;

@@ -3,6 +3,7 @@
 //! frames and time in, frames out; the daemon's runner owns the socket.
 
 use std::collections::HashMap;
+use std::fmt::Write as _;
 use std::sync::Arc;
 
 use crate::bus::{Frame, Peer};
@@ -113,17 +114,17 @@ impl Counts {
             .collect();
         names.sort();
         names.dedup();
-        names
-            .iter()
-            .map(|n| {
-                format!(
-                    "{n}: sent {} received {} dropped {}\n",
-                    self.sent.get(*n).unwrap_or(&0),
-                    self.received.get(*n).unwrap_or(&0),
-                    self.dropped.get(*n).unwrap_or(&0)
-                )
-            })
-            .collect()
+        let mut out = String::new();
+        for n in names {
+            let _ = writeln!(
+                out,
+                "{n}: sent {} received {} dropped {}",
+                self.sent.get(n).unwrap_or(&0),
+                self.received.get(n).unwrap_or(&0),
+                self.dropped.get(n).unwrap_or(&0)
+            );
+        }
+        out
     }
 }
 
@@ -249,10 +250,10 @@ impl Peer for EcmPeer {
             if frame.data.len() != size {
                 return self.drop_frame(now_s, "TCU_TorqueRequest", "wrong length");
             }
-            if let Some(did) = self.request_msg.data_id {
-                if frame.data[0] != e2e::crc8(did, &frame.data, 0) {
-                    return self.drop_frame(now_s, "TCU_TorqueRequest", "bad CRC");
-                }
+            if let Some(did) = self.request_msg.data_id
+                && frame.data[0] != e2e::crc8(did, &frame.data, 0)
+            {
+                return self.drop_frame(now_s, "TCU_TorqueRequest", "bad CRC");
             }
             let Some(v) = decode(&self.db, &self.request_msg, &frame.data) else {
                 return self.drop_frame(now_s, "TCU_TorqueRequest", "cannot decode");

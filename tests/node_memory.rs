@@ -161,3 +161,60 @@ fn bad_frames_are_counted_and_dropped_and_silence_means_limp_home() {
     node.step(0.21);
     assert!(node.core().output(Output::LimpHome) < 0.5);
 }
+
+#[test]
+fn contradictory_engine_input_is_clamped_and_counted() {
+    let (db, mut node) = setup();
+    let limits = db.message_by_name("ECM_Limits").expect("m");
+    let vals = [
+        ("Counter", Value::Int(0)),
+        ("EngineTorqueMax", Value::Float(150.0)),
+    ]
+    .iter()
+    .map(|(k, v)| ((*k).to_string(), *v))
+    .collect();
+    let mut data = limits
+        .encode(
+            &vals,
+            EncodeOptions {
+                check_physical_range: true,
+                fill_missing: true,
+            },
+        )
+        .expect("encodes");
+    data[0] = e2e::crc8(0x1118, &data, 0);
+    assert_eq!(node.on_frame(0.0, limits.id, &data), RxOutcome::Accepted);
+    // 80 N m actual is fine; then 200 N m claimed against a 150 N m maximum.
+    let id = db.message_by_name("ECM_Torque").expect("m").id;
+    assert_eq!(
+        node.on_frame(0.001, id, &ecm_torque(&db, 0)),
+        RxOutcome::Accepted
+    );
+    let m = db.message_by_name("ECM_Torque").expect("m");
+    let vals = [
+        ("Counter", Value::Int(1)),
+        ("EngineRunning", Value::Int(1)),
+        ("EngineTorqueActual", Value::Float(200.0)),
+    ]
+    .iter()
+    .map(|(k, v)| ((*k).to_string(), *v))
+    .collect();
+    let mut data = m
+        .encode(
+            &vals,
+            EncodeOptions {
+                check_physical_range: true,
+                fill_missing: true,
+            },
+        )
+        .expect("encodes");
+    data[0] = e2e::crc8(0x1110, &data, 0);
+    assert_eq!(node.on_frame(0.011, id, &data), RxOutcome::Accepted);
+    let st = node
+        .stats()
+        .find(|(n, d, _)| *n == "ECM_Torque" && *d == "rx")
+        .expect("stats")
+        .2
+        .clone();
+    assert_eq!(st.clamped, 1, "the implausible torque is counted");
+}

@@ -2,7 +2,9 @@
 //! upshifts through 6th, kickdown, paddles, refusals, no hunting, and the
 //! paper's clutch law with and without its torque feedback.
 
-#![allow(clippy::float_cmp)]
+#![allow(clippy::float_cmp, clippy::similar_names)] // exact codes; j_fb, j_ff, ... pairs
+
+use std::fmt::Write as _;
 
 use tcu_emu::closed_loop::{ClosedLoop, Driver, Sample};
 use tcu_emu::core::Selector;
@@ -101,12 +103,13 @@ fn full_throttle_launch_and_upshifts_to_sixth() {
             "{from:?}->{to:?} took {} s",
             end - start
         );
-        report.push_str(&format!(
+        let _ = write!(
+            report,
             " {}->{} {:.0} ms,",
             from.code(),
             to.code(),
             (end - start) * 1e3
-        ));
+        );
     }
     println!("shift times:{report}");
     let ups: Vec<u8> = sh
@@ -308,14 +311,12 @@ fn pedal_sweep_does_not_hunt() {
 #[test]
 fn reverse_and_park_are_refused_at_speed_and_accepted_at_rest() {
     let (samples, events) = run(StrategyParams::default(), 12.0, |t, s| Driver {
-        pedal_pct: if !(0.5..=6.0).contains(&t) { 0.0 } else { 40.0 },
+        pedal_pct: if (0.5..=6.0).contains(&t) { 40.0 } else { 0.0 },
         brake: !(0.5..=6.0).contains(&t),
         selector: if t < 0.2 {
             Selector::N
         } else if t < 5.0 || s.vehicle_kmh > 1.0 && t > 6.0 {
             Selector::D
-        } else if t < 6.0 {
-            Selector::R
         } else {
             Selector::R
         },
@@ -399,4 +400,37 @@ fn kp_study() {
             println!("grip {grip} K_p {kp}: rms jerk {j:.2}, peak {pk:.1}, dip {os:.2}");
         }
     }
+}
+
+#[test]
+fn creeps_at_idle_with_the_brake_released_and_never_stalls() {
+    let (samples, _) = run(StrategyParams::default(), 15.0, |t, _| Driver {
+        pedal_pct: 0.0,
+        brake: t < 1.0,
+        selector: if t < 0.2 { Selector::N } else { Selector::D },
+        paddle_up: false,
+        paddle_down: false,
+    });
+    let last = samples.last().expect("samples");
+    assert!(
+        last.vehicle_kmh > 1.0 && last.vehicle_kmh < 15.0,
+        "creep speed {} km/h",
+        last.vehicle_kmh
+    );
+    assert!(
+        samples
+            .iter()
+            .all(|s| s.engine.running && s.engine_rpm > 600.0),
+        "no stall while creeping"
+    );
+    // Brake held: standstill in gear, clutch open, engine at idle.
+    let held = samples
+        .iter()
+        .find(|s| s.t_s > 0.9 && s.t_s < 1.0)
+        .expect("sample");
+    assert!(held.vehicle_kmh.abs() < 0.1);
+    println!(
+        "creep: {:.1} km/h after 14 s, engine {:.0} rpm",
+        last.vehicle_kmh, last.engine_rpm
+    );
 }

@@ -117,6 +117,7 @@ fn check(field: &str, ok: bool, v: f64) -> Result<(), ParamError> {
 }
 
 impl DrivelineParams {
+    #[allow(clippy::too_many_lines)] // one check per field
     pub fn validate(&self) -> Result<(), ParamError> {
         check(
             "engine_inertia_kg_m2",

@@ -177,7 +177,11 @@ impl Gearbox {
     #[must_use]
     pub fn step_for(&self, cap_s: f64, rad_per_step: f64) -> f64 {
         let w = self.mesh_frequencies().into_iter().fold(0.0, f64::max);
-        if w > 0.0 { (rad_per_step / w).min(cap_s) } else { cap_s }
+        if w > 0.0 {
+            (rad_per_step / w).min(cap_s)
+        } else {
+            cap_s
+        }
     }
 
     /// Mesh torque `f_i(theta)`: spring with backlash, N m (no damping).

@@ -19,6 +19,7 @@ use crate::model::driveline::SyncCommand;
 const RAD_S_PER_RPM: f64 = 2.0 * std::f64::consts::PI / 60.0;
 
 /// What the strategy reads each control period.
+#[allow(clippy::struct_excessive_bools)] // the driver's switches, as on the bus
 #[derive(Copy, Clone, Debug, Default, PartialEq)]
 pub struct StrategyInputs {
     pub selector_request: Option<Selector>,
@@ -394,10 +395,13 @@ impl Strategy {
                     let mut c_des = u.engine_torque_nm - u.engine_loss_nm
                         + p.launch_gain_nm_s_rad * (u.engine_speed_rad_s - w_launch);
                     if u.pedal_pct < 1.0 {
+                        // Creep: a fixed clutch torque that the idle controller carries,
+                        // backed off if the engine sags toward a stall.
                         c_des = if u.brake {
                             0.0
                         } else {
-                            c_des.min(p.creep_torque_nm)
+                            let sag = (idle - u.engine_speed_rad_s).max(0.0);
+                            (p.creep_torque_nm - p.launch_gain_nm_s_rad * sag).max(0.0)
                         };
                     }
                     clutch = if c_des > 0.0 {

@@ -14,11 +14,19 @@ IFACE = os.environ.get("TCU_VCAN", "vcan0")
 OUT = ROOT / "target" / "vm-out"
 
 
+# The plant at full mesh resolution cannot keep real time under QEMU/TCG:
+# every daemon in these tests uses the coarser mesh step of vm-plant.toml.
+VM_PLANT = (ROOT / "scripts" / "vm-plant.toml").read_text()
+
+
 class Daemon:
     def __init__(self, *extra, config=None):
+        import tempfile
         args = [str(BIN), "run", "--can", IFACE, "--dbc", str(DBC)]
-        if config:
-            args += ["--config", str(config)]
+        cfg = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
+        cfg.write((pathlib.Path(config).read_text() if config else "") + "\n" + VM_PLANT)
+        cfg.close()
+        args += ["--config", cfg.name]
         self.proc = subprocess.Popen(args + list(extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         # Ready once it logs its receive set-up (start-up is slow under QEMU/TCG).
         self.head = []

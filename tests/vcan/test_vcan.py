@@ -239,7 +239,8 @@ BA_ "GenSigStartValue" SG_ 1792 Tail 171;
     keys = [l.split('"')[1] for l in (ROOT / "src" / "core.rs").read_text().splitlines()
             if "=> \"" in l and l.strip()[0].isupper()]
     cfg = tmp_path / "fd.toml"
-    cfg.write_text("[signals]\n" + "".join(f'{k} = ""\n' for k in keys))
+    from conftest import VM_PLANT
+    cfg.write_text("[signals]\n" + "".join(f'{k} = ""\n' for k in keys) + VM_PLANT)
     dump = candump("fd.log")
     d = sp.Popen([BIN, "run", "--can", IFACE, "--dbc", fd_dbc, "--config", cfg], stderr=sp.PIPE, text=True)
     time.sleep(2.0)
