@@ -4,6 +4,7 @@
 
 use std::io::{BufReader, Write};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use anyhow::Context as _;
 use clap::Parser as _;
@@ -138,6 +139,25 @@ fn simulate(
     Ok(ExitCode::SUCCESS)
 }
 
+/// Runs a bench peer (ECM, driver) or reports why it cannot start (exit 2).
+fn start_peer<P: tcu_emu::bus::Peer>(
+    peer: Result<P, String>,
+    can: &str,
+) -> anyhow::Result<ExitCode> {
+    match peer {
+        Ok(p) => peer_exit(daemon::run_peer(
+            p,
+            can,
+            0.001,
+            tcu_emu::config::TimerKind::Thread,
+        )),
+        Err(e) => {
+            eprintln!("error: {e}");
+            Ok(ExitCode::from(2))
+        }
+    }
+}
+
 fn peer_exit(r: Result<String, DaemonError>) -> anyhow::Result<ExitCode> {
     match r {
         Ok(summary) => {
@@ -254,60 +274,28 @@ fn real_main() -> anyhow::Result<ExitCode> {
         }
         Command::Ecm { can, dbc } => {
             init_logging();
-            let db = match Database::load_strict(&dbc) {
-                Ok(d) => std::sync::Arc::new(d),
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return Ok(ExitCode::from(2));
-                }
-            };
-            let peer =
-                match tcu_emu::peers::EcmPeer::new(db, tcu_emu::engine::EngineParams::default()) {
-                    Ok(p) => p,
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return Ok(ExitCode::from(2));
-                    }
-                };
-            peer_exit(daemon::run_peer(
-                peer,
-                &can,
-                0.001,
-                tcu_emu::config::TimerKind::Thread,
-            ))
+            let peer = Database::load_strict(&dbc)
+                .map_err(|e| e.to_string())
+                .and_then(|db| {
+                    tcu_emu::peers::EcmPeer::new(
+                        Arc::new(db),
+                        tcu_emu::engine::EngineParams::default(),
+                    )
+                });
+            start_peer(peer, &can)
         }
         Command::Drive { can, cycle, dbc } => {
             init_logging();
-            let db = match Database::load_strict(&dbc) {
-                Ok(d) => std::sync::Arc::new(d),
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return Ok(ExitCode::from(2));
-                }
-            };
-            let cyc = match std::fs::read_to_string(&cycle)
+            let peer = Database::load_strict(&dbc)
                 .map_err(|e| e.to_string())
-                .and_then(|t| tcu_emu::closed_loop::Cycle::parse(&t))
-            {
-                Ok(c) => c,
-                Err(e) => {
-                    eprintln!("error: {}: {e}", cycle.display());
-                    return Ok(ExitCode::from(2));
-                }
-            };
-            let peer = match tcu_emu::peers::DriverPeer::new(db, cyc) {
-                Ok(p) => p,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return Ok(ExitCode::from(2));
-                }
-            };
-            peer_exit(daemon::run_peer(
-                peer,
-                &can,
-                0.001,
-                tcu_emu::config::TimerKind::Thread,
-            ))
+                .and_then(|db| {
+                    let c = std::fs::read_to_string(&cycle)
+                        .map_err(|e| e.to_string())
+                        .and_then(|t| tcu_emu::closed_loop::Cycle::parse(&t))
+                        .map_err(|e| format!("{}: {e}", cycle.display()))?;
+                    tcu_emu::peers::DriverPeer::new(Arc::new(db), c)
+                });
+            start_peer(peer, &can)
         }
         Command::Dbc { command } => run_dbc(command),
         Command::Run { can, dbc, config } => {

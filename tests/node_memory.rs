@@ -22,27 +22,31 @@ fn setup() -> (Arc<Database>, Node) {
     (db, node)
 }
 
-fn ecm_torque(db: &Database, counter: u8) -> Vec<u8> {
-    let m = db.message_by_name("ECM_Torque").expect("message");
-    let vals = [
-        ("Counter", Value::Int(i128::from(counter))),
-        ("EngineRunning", Value::Int(1)),
-        ("EngineTorqueActual", Value::Float(80.0)),
-    ]
-    .iter()
-    .map(|(k, v)| ((*k).to_string(), *v))
-    .collect();
-    let mut data = m
-        .encode(
-            &vals,
-            EncodeOptions {
-                check_physical_range: true,
-                fill_missing: true,
-            },
-        )
-        .expect("encodes");
-    data[0] = e2e::crc8(0x1110, &data, 0);
+/// A frame of `name` with `values`, its CRC set with `data_id`.
+fn protected(db: &Database, name: &str, data_id: u16, values: &[(&str, Value)]) -> Vec<u8> {
+    let m = db.message_by_name(name).expect("message");
+    let vals = values.iter().map(|(k, v)| ((*k).to_string(), *v)).collect();
+    let opts = EncodeOptions {
+        check_physical_range: true,
+        fill_missing: true,
+    };
+    let mut data = m.encode(&vals, opts).expect("encodes");
+    data[0] = e2e::crc8(data_id, &data, 0);
     data
+}
+
+fn ecm_torque(db: &Database, counter: u8) -> Vec<u8> {
+    let c = Value::Int(i128::from(counter));
+    protected(
+        db,
+        "ECM_Torque",
+        0x1110,
+        &[
+            ("Counter", c),
+            ("EngineRunning", Value::Int(1)),
+            ("EngineTorqueActual", Value::Float(80.0)),
+        ],
+    )
 }
 
 #[test]
@@ -165,50 +169,33 @@ fn bad_frames_are_counted_and_dropped_and_silence_means_limp_home() {
 #[test]
 fn contradictory_engine_input_is_clamped_and_counted() {
     let (db, mut node) = setup();
-    let limits = db.message_by_name("ECM_Limits").expect("m");
-    let vals = [
-        ("Counter", Value::Int(0)),
-        ("EngineTorqueMax", Value::Float(150.0)),
-    ]
-    .iter()
-    .map(|(k, v)| ((*k).to_string(), *v))
-    .collect();
-    let mut data = limits
-        .encode(
-            &vals,
-            EncodeOptions {
-                check_physical_range: true,
-                fill_missing: true,
-            },
-        )
-        .expect("encodes");
-    data[0] = e2e::crc8(0x1118, &data, 0);
-    assert_eq!(node.on_frame(0.0, limits.id, &data), RxOutcome::Accepted);
+    let limits = protected(
+        &db,
+        "ECM_Limits",
+        0x1118,
+        &[
+            ("Counter", Value::Int(0)),
+            ("EngineTorqueMax", Value::Float(150.0)),
+        ],
+    );
+    let limits_id = db.message_by_name("ECM_Limits").expect("m").id;
+    assert_eq!(node.on_frame(0.0, limits_id, &limits), RxOutcome::Accepted);
     // 80 N m actual is fine; then 200 N m claimed against a 150 N m maximum.
     let id = db.message_by_name("ECM_Torque").expect("m").id;
     assert_eq!(
         node.on_frame(0.001, id, &ecm_torque(&db, 0)),
         RxOutcome::Accepted
     );
-    let m = db.message_by_name("ECM_Torque").expect("m");
-    let vals = [
-        ("Counter", Value::Int(1)),
-        ("EngineRunning", Value::Int(1)),
-        ("EngineTorqueActual", Value::Float(200.0)),
-    ]
-    .iter()
-    .map(|(k, v)| ((*k).to_string(), *v))
-    .collect();
-    let mut data = m
-        .encode(
-            &vals,
-            EncodeOptions {
-                check_physical_range: true,
-                fill_missing: true,
-            },
-        )
-        .expect("encodes");
-    data[0] = e2e::crc8(0x1110, &data, 0);
+    let data = protected(
+        &db,
+        "ECM_Torque",
+        0x1110,
+        &[
+            ("Counter", Value::Int(1)),
+            ("EngineRunning", Value::Int(1)),
+            ("EngineTorqueActual", Value::Float(200.0)),
+        ],
+    );
     assert_eq!(node.on_frame(0.011, id, &data), RxOutcome::Accepted);
     let st = node
         .stats()
