@@ -347,8 +347,13 @@ fn reverse_and_park_are_refused_at_speed_and_accepted_at_rest() {
 /// The plant's clutch grips `grip` times its nominal characteristic (the
 /// TCU's `f_T` knows only the nominal one).
 fn phase3_quality(kp: f64, grip: f64) -> (f64, f64, f64) {
+    phase3_quality_with(kp, grip, StrategyParams::default().slip_gain_nm_s_rad)
+}
+
+fn phase3_quality_with(kp: f64, grip: f64, slip_gain: f64) -> (f64, f64, f64) {
     let p = StrategyParams {
         clutch_kp_per_nm: kp,
+        slip_gain_nm_s_rad: slip_gain,
         clutch_capacity_table: Some(DrivelineParams::default().clutch_capacity_table),
         ..StrategyParams::default()
     };
@@ -370,34 +375,40 @@ fn phase3_quality(kp: f64, grip: f64) -> (f64, f64, f64) {
     ((jerk_rms / n.max(1.0)).sqrt(), peak_jerk, overshoot)
 }
 
-/// The paper (Fig. 9) finds the torque feedback smoother. In this model it
-/// is not yet: with a 30 ms clutch actuator the proportional feedback on the
-/// damper torque excites the driveline (see `kp_study`). The test keeps the
-/// comparison measured and both variants working; it does not claim the
-/// paper's result.
+/// The paper's Fig. 9: the torque feedback makes phase III smoother. It
+/// does so here where it has something to correct: the real clutch grips 30 %
+/// more than the TCU's model of it (`f_T` is built from the nominal table).
+/// With an exact model the feed-forward alone is as good (`kp_study` prints
+/// both). The engine-speed overshoot (engine below the primary shaft) is
+/// reported too.
 #[test]
-fn torque_feedback_comparison_is_measured() {
+fn torque_feedback_makes_phase_three_smoother_when_the_clutch_drifts() {
     let (j_fb, pk_fb, os_fb) = phase3_quality(StrategyParams::default().clutch_kp_per_nm, 1.3);
     let (j_ff, pk_ff, os_ff) = phase3_quality(0.0, 1.3);
     println!(
-        "phase III with K_p: rms jerk {j_fb:.1} m/s^3, peak {pk_fb:.0}, engine dip below w_p {os_fb:.2} rad/s"
+        "phase III with K_p: rms jerk {j_fb:.2} m/s^3, peak {pk_fb:.0}, engine dip below w_p {os_fb:.2} rad/s"
     );
     println!(
-        "phase III K_p = 0 : rms jerk {j_ff:.1} m/s^3, peak {pk_ff:.0}, engine dip below w_p {os_ff:.2} rad/s"
+        "phase III K_p = 0 : rms jerk {j_ff:.2} m/s^3, peak {pk_ff:.0}, engine dip below w_p {os_ff:.2} rad/s"
     );
-    for v in [j_fb, pk_fb, os_fb, j_ff, pk_ff, os_ff] {
-        assert!(v.is_finite());
-    }
-    assert!(j_fb > 0.0 && j_ff > 0.0, "phase III happened in both runs");
+    assert!(
+        j_fb < 0.97 * j_ff,
+        "feedback must cut the phase III rms jerk by 3 % or more ({j_fb} vs {j_ff})"
+    );
+    assert!(os_fb <= os_ff + 0.5, "and not add engine-speed overshoot");
 }
 
 #[test]
 #[ignore = "parameter study: cargo test --test strategy kp_study -- --ignored --nocapture"]
 fn kp_study() {
-    for grip in [0.8, 1.0, 1.3] {
-        for kp in [0.0, 0.0005, 0.001, 0.002, 0.004] {
-            let (j, pk, os) = phase3_quality(kp, grip);
-            println!("grip {grip} K_p {kp}: rms jerk {j:.2}, peak {pk:.1}, dip {os:.2}");
+    for slip in [1.5, 0.5, 0.2] {
+        for grip in [1.0, 1.3] {
+            for kp in [0.0, 0.0005, 0.002] {
+                let (j, pk, os) = phase3_quality_with(kp, grip, slip);
+                println!(
+                    "slip gain {slip} grip {grip} K_p {kp}: rms jerk {j:.2}, peak {pk:.1}, dip {os:.2}"
+                );
+            }
         }
     }
 }

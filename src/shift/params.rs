@@ -46,11 +46,11 @@ pub struct StrategyParams {
     pub sync_tolerance_rad_s: f64,
     /// Phase III: time for `C_r` to ramp back to the driver's demand, s. Default 0.25.
     pub torque_ramp_up_s: f64,
-    /// Phase III feedback gain `K_p` of the clutch law, release position per N m. Default 0.0005.
+    /// Phase III feedback gain `K_p` of the clutch law, release position per N m. Default 0.002.
     pub clutch_kp_per_nm: f64,
     /// Phase III: extra clutch torque per rad/s of clutch slip, so the engine
     /// meets the primary shaft (the paper's `C_r` becomes `C_r + K_s slip` in
-    /// the clutch law; the engine is still limited to `C_r`), N m s/rad. Default 1.5.
+    /// the clutch law; the engine is still limited to `C_r`), N m s/rad. Default 0.25.
     pub slip_gain_nm_s_rad: f64,
     /// Time limit of phases I, II, III, s. Default [0.4, 0.6, 0.8].
     pub phase_timeout_s: [f64; 3],
@@ -94,8 +94,8 @@ impl Default for StrategyParams {
             clutch_margin_nm: 10.0,
             sync_tolerance_rad_s: 2.0,
             torque_ramp_up_s: 0.25,
-            clutch_kp_per_nm: 0.0005,
-            slip_gain_nm_s_rad: 1.5,
+            clutch_kp_per_nm: 0.002,
+            slip_gain_nm_s_rad: 0.25,
             phase_timeout_s: [0.4, 0.6, 0.8],
             clutch_capacity_table: None,
         }
