@@ -46,5 +46,9 @@ kill -INT $dump; wait $dump || true
 ./target/release/tcu-emu dbc decode dbc/tcu.dbc < "$res/candump.log" > "$res/trace.jsonl"
 .venv/bin/python scripts/jsonl_to_csv.py "$res/trace.jsonl" "$res/trace.csv"
 .venv/bin/python scripts/plot_shift.py "$res/trace.jsonl" "$res/shift.png" >/dev/null
+# The same cycle through the same strategy and plant offline: its trace also
+# has the synchronizer torques, which are internal to the plant.
+./target/release/tcu-emu simulate --drive "${DEMO_CYCLE:-tests/cycles/demo.toml}" --out "$res/offline.csv" 2>/dev/null
+.venv/bin/python scripts/plot_shift.py "$res/offline.csv" "$res/shift_offline.png" >/dev/null
 grep -E "shift .* done|refused|limp" "$res/tcu-emu.log" | sed 's/.*daemon[^ ]* //' >&2 || true
-echo "$(wc -l < "$res/candump.log") frames: candump.log, trace.jsonl, trace.csv, shift.png, logs" >&2
+echo "$(wc -l < "$res/candump.log") frames: candump.log, trace.jsonl, trace.csv, shift.png; offline.csv, shift_offline.png; logs" >&2

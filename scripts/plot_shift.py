@@ -6,7 +6,10 @@ torques with the TCU's torque limit; w_oby (the engine speed request of
 phase II) against w_p.
 
 usage: scripts/plot_shift.py trace.jsonl [shift.png] [--shift N]
-(N: which upshift to zoom on, default 1)
+       scripts/plot_shift.py offline.csv [shift.png] [--shift N]
+(N: which shift to zoom on, default 1). The second form reads a
+`tcu-emu simulate --drive` CSV, which also has the synchronizer torques
+(internal to the plant, not on the bus).
 """
 import json
 import sys
@@ -21,6 +24,24 @@ def series(rows, msg, sig):
     return [(r["t"], r["signals"][sig]) for r in rows if r.get("message") == msg and sig in r.get("signals", {})]
 
 
+def offline_rows(path):
+    """A simulate --drive CSV as bus-like rows (same message/signal names)."""
+    import csv
+    names = {"engine_rpm": ("PLANT_Engine", "EngineSpeed"), "input_rpm": ("TCU_Speeds", "InputShaftSpeed"),
+             "output_rpm": ("TCU_Speeds", "OutputShaftSpeed"), "shift_phase": ("TCU_Status", "ShiftPhase"),
+             "c_p_nm": ("TCU_Speeds", "ClutchTorque"), "engine_torque_nm": ("ECM_Torque", "EngineTorqueActual")}
+    rows = []
+    for r in csv.DictReader(open(path)):
+        t = float(r["t"])
+        for col, (msg, sig) in names.items():
+            rows.append({"t": t, "message": msg, "signals": {sig: float(r[col])}})
+        phase = int(r["shift_phase"])
+        rows.append({"t": t, "message": "TCU_TorqueRequest", "signals": {
+            "TorqueRequestMode": 2 if phase == 2 else 0, "EngineSpeedRequest": float(r["w_oby_rpm"])}})
+        rows.append({"t": t, "message": "SYNC", "signals": {k: float(v) for k, v in r.items() if k.startswith("F_")}})
+    return rows
+
+
 def main():
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
     if not args:
@@ -30,7 +51,10 @@ def main():
     if "--shift" in sys.argv:
         which = int(sys.argv[sys.argv.index("--shift") + 1])
     src, out = args[0], (args[1] if len(args) > 1 else "shift.png")
-    rows = [json.loads(l) for l in open(src) if l.strip()]
+    if src.endswith(".csv"):
+        rows = offline_rows(src)
+    else:
+        rows = [json.loads(l) for l in open(src) if l.strip()]
     rows = [r for r in rows if r.get("t") is not None and "error" not in r]
     t0 = rows[0]["t"] if rows else 0.0
     for r in rows:
@@ -60,6 +84,11 @@ def main():
                               ("TCU_TorqueRequest", "TorqueRequestLimit", "TCU torque limit")]:
         xs = win(series(rows, msg, sig))
         ax[1].plot([t for t, _ in xs], [v for _, v in xs], label=label)
+    syncs = sorted({k for r in rows if r.get("message") == "SYNC" for k in r["signals"]})
+    for k in syncs:
+        xs = win(series(rows, "SYNC", k))
+        if any(abs(v) > 1.0 and abs(v) < 1000 for _, v in xs):
+            ax[1].plot([t for t, _ in xs], [max(-150, min(150, v)) for _, v in xs], lw=0.8, label=f"synchronizer {k[2:]} (clipped)")
     ax[1].set_ylabel("N m")
     mode = dict(win(series(rows, "TCU_TorqueRequest", "TorqueRequestMode")))
     oby = [(t, v) for t, v in win(series(rows, "TCU_TorqueRequest", "EngineSpeedRequest")) if mode.get(t) == 2]

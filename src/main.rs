@@ -196,9 +196,17 @@ fn simulate_drive(cycle: &std::path::Path, out: &std::path::Path) -> anyhow::Res
     let mut w = std::io::BufWriter::new(
         std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?,
     );
+    let sync_cols: String = cl
+        .plant
+        .gearbox
+        .params
+        .gears
+        .iter()
+        .map(|g| format!(",F_{}", g.name))
+        .collect();
     writeln!(
         w,
-        "t,gear_actual,gear_target,shift_phase,selector,engine_rpm,input_rpm,output_rpm,vehicle_kmh,engine_torque_nm,c_p_nm,w_oby_rpm,refused"
+        "t,gear_actual,gear_target,shift_phase,selector,engine_rpm,input_rpm,output_rpm,vehicle_kmh,engine_torque_nm,c_p_nm,w_oby_rpm,refused{sync_cols}"
     )?;
     let mut events = Vec::new();
     let start = std::time::Instant::now();
@@ -208,7 +216,7 @@ fn simulate_drive(cycle: &std::path::Path, out: &std::path::Path) -> anyhow::Res
         let d = cyc.at(k as f64 * 0.001);
         let s = cl.step(&d, 0.001, &mut events);
         if k % 10 == 0 {
-            writeln!(
+            write!(
                 w,
                 "{:.3},{},{},{},{},{:.1},{:.1},{:.1},{:.2},{:.1},{:.1},{:.1},{}",
                 s.t_s,
@@ -225,6 +233,10 @@ fn simulate_drive(cycle: &std::path::Path, out: &std::path::Path) -> anyhow::Res
                 s.strategy.w_oby_rad_s * rpm,
                 u8::from(s.strategy.refused)
             )?;
+            for f in &s.sync_torque_nm {
+                write!(w, ",{f:.2}")?;
+            }
+            writeln!(w)?;
         }
     }
     w.flush()?;
