@@ -328,19 +328,7 @@ fn real_main() -> anyhow::Result<ExitCode> {
                     return Ok(ExitCode::from(2));
                 }
             };
-            match daemon::run(&settings) {
-                Ok(summary) => {
-                    for line in summary.lines() {
-                        tracing::info!("summary: {line}");
-                    }
-                    Ok(ExitCode::SUCCESS)
-                }
-                Err(e @ DaemonError::Runtime(_)) => Err(e.into()),
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    Ok(ExitCode::from(2))
-                }
-            }
+            peer_exit(daemon::run(&settings))
         }
     }
 }
