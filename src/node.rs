@@ -142,6 +142,9 @@ pub struct Node {
     inputs: InputSet,
     core: Tcu,
     max_delta_counter: u8,
+    /// Receive slots of the engine ECU's torque message and the driver controls.
+    engine_slot: Option<usize>,
+    driver_slot: Option<usize>,
 }
 
 /// Error building a node from a database and settings.
@@ -251,12 +254,14 @@ impl Node {
         }
         Ok(Self {
             db,
-            rx,
             rx_by_id,
             tx,
             inputs: InputSet::default(),
             core: Tcu::new(settings.core.clone()).map_err(|e| NodeError::Layout(e.0))?,
             max_delta_counter: settings.max_delta_counter,
+            engine_slot: Self::slot_of(&rx, Input::EngineTorqueActualNm),
+            driver_slot: Self::slot_of(&rx, Input::SelectorRequest),
+            rx,
         })
     }
 
@@ -359,11 +364,17 @@ impl Node {
         }
     }
 
-    fn missing(&self, now_s: f64, message: &str) -> bool {
-        self.rx.iter().any(|r| {
-            self.db.messages[r.message].name == message
-                && r.timeout_s
-                    .is_some_and(|t| r.last_rx_s.is_none_or(|l| now_s - l > t))
+    /// The receive slot that carries `input`, found once at construction.
+    fn slot_of(rx: &[RxMessage], input: Input) -> Option<usize> {
+        rx.iter()
+            .position(|r| r.inputs.iter().any(|(_, i)| *i == input))
+    }
+
+    fn missing(&self, now_s: f64, slot: Option<usize>) -> bool {
+        slot.is_some_and(|i| {
+            let r = &self.rx[i];
+            r.timeout_s
+                .is_some_and(|t| r.last_rx_s.is_none_or(|l| now_s - l > t))
         })
     }
 
@@ -371,17 +382,9 @@ impl Node {
     /// cyclic message has not arrived within `timeout_cycles` cycles.
     #[must_use]
     pub fn health(&self, now_s: f64) -> PeerHealth {
-        let by_input = |input: Input| {
-            self.rx
-                .iter()
-                .find(|r| r.inputs.iter().any(|(_, i)| *i == input))
-                .map(|r| self.db.messages[r.message].name.clone())
-        };
         PeerHealth {
-            engine_missing: by_input(Input::EngineTorqueActualNm)
-                .is_some_and(|m| self.missing(now_s, &m)),
-            driver_missing: by_input(Input::SelectorRequest)
-                .is_some_and(|m| self.missing(now_s, &m)),
+            engine_missing: self.missing(now_s, self.engine_slot),
+            driver_missing: self.missing(now_s, self.driver_slot),
         }
     }
 

@@ -144,7 +144,8 @@ enum Mode {
 /// The strategy's state.
 #[derive(Clone, Debug)]
 pub struct Strategy {
-    pub params: StrategyParams,
+    /// Shared so that a step can read it while the state changes (no copy per step).
+    pub params: std::sync::Arc<StrategyParams>,
     clutch: DrivelineParams,
     n_gears: usize,
     forward: Vec<usize>,
@@ -178,7 +179,7 @@ impl Strategy {
             clutch.validate().map_err(|e| format!("strategy.{e}"))?;
         }
         Ok(Self {
-            params,
+            params: std::sync::Arc::new(params),
             clutch,
             n_gears: gears.len(),
             reverse: plant.gearbox.gear_index("R"),
@@ -295,7 +296,7 @@ impl Strategy {
         u: &StrategyInputs,
         events: &mut Vec<StrategyEvent>,
     ) -> Option<usize> {
-        let p = self.params.clone();
+        let p = std::sync::Arc::clone(&self.params);
         let up_edge = u.paddle_up && !self.paddle_up_was;
         let down_edge = u.paddle_down && !self.paddle_down_was;
         // The dwell time keeps the automatic schedule from hunting; paddles are
@@ -358,7 +359,7 @@ impl Strategy {
         events: &mut Vec<StrategyEvent>,
     ) -> StrategyOutputs {
         self.selector_logic(t, u, events);
-        let p = self.params.clone();
+        let p = std::sync::Arc::clone(&self.params);
         let mut sync = vec![SyncCommand::Released; self.n_gears];
         let mut clutch = 0.0;
         let mut request = TorqueRequest::None;
