@@ -7,12 +7,10 @@ use serde::Deserialize;
 
 use crate::core::Selector;
 use crate::engine::{Engine, EngineParams, EngineReport, TorqueRequest};
-use crate::model::driveline::DrivelineInputs;
-use crate::model::{ClutchState, Driveline, DrivelineParams, DrivelineState};
-use crate::shift::{Strategy, StrategyEvent, StrategyInputs, StrategyOutputs, StrategyParams};
+use crate::model::{ClutchState, DrivelineParams};
+use crate::shift::{StrategyEvent, StrategyOutputs, StrategyParams};
+use crate::transmission::{Readings, Transmission};
 
-/// Brake torque of the parking lock, N m at the wheels.
-const PARK_TORQUE_NM: f64 = 20_000.0;
 const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 
 /// What the driver does this period.
@@ -45,10 +43,9 @@ pub struct Sample {
 
 /// Strategy, plant and engine.
 pub struct ClosedLoop {
-    pub plant: Driveline,
-    pub state: DrivelineState,
+    /// The same strategy + plant the TCU daemon runs.
+    pub transmission: Transmission,
     pub engine: Engine,
-    pub strategy: Strategy,
     pub t_s: f64,
     report: EngineReport,
     last_kmh: f64,
@@ -62,28 +59,30 @@ impl ClosedLoop {
         strategy: StrategyParams,
     ) -> Result<Self, String> {
         engine.validate()?;
-        let dl = Driveline::new(plant).map_err(|e| format!("driveline.{e}"))?;
-        let mut state = dl.rest();
-        state.w_engine_rad_s = engine.idle_rpm / RPM_PER_RAD_S;
-        let strategy = Strategy::new(strategy, plant)?;
+        let mut transmission = Transmission::new(plant, strategy)?;
+        transmission.state.w_engine_rad_s = engine.idle_rpm / RPM_PER_RAD_S;
         let mut eng = Engine::new(engine);
-        let report = eng.step(0.0, state.w_engine_rad_s, 0.0, TorqueRequest::None);
+        let report = eng.step(
+            0.0,
+            transmission.state.w_engine_rad_s,
+            0.0,
+            TorqueRequest::None,
+        );
         Ok(Self {
-            plant: dl,
-            state,
+            transmission,
             engine: eng,
-            strategy,
             t_s: 0.0,
             report,
             last_kmh: 0.0,
         })
     }
 
-    /// One control period of `dt_s`.
+    /// One control period of `dt_s`: the strategy decides from the engine's
+    /// last report, the engine answers the request, the plant advances.
     pub fn step(&mut self, drv: &Driver, dt_s: f64, events: &mut Vec<StrategyEvent>) -> Sample {
-        let o = self.plant.outputs(&self.state);
+        let o = self.transmission.outputs();
         let kmh = o.vehicle_speed_m_s * 3.6;
-        let u = StrategyInputs {
+        let r = Readings {
             selector_request: Some(drv.selector),
             brake: drv.brake,
             paddle_up: drv.paddle_up,
@@ -94,28 +93,13 @@ impl ClosedLoop {
             driver_demand_nm: self.report.torque_driver_demand_nm,
             engine_loss_nm: self.report.torque_loss_nm,
             engine_running: self.report.running,
-            engine_speed_rad_s: o.engine_speed_rad_s,
-            primary_speed_rad_s: o.primary_speed_rad_s,
-            secondary_speed_rad_s: o.secondary_speed_rad_s,
-            vehicle_speed_kmh: kmh,
-            c_p_nm: o.c_p_nm,
-            clutch_engagement: self.state.clutch_engagement,
         };
-        let s = self.strategy.step(self.t_s, &u, events);
+        let s = self.transmission.decide(self.t_s, &r, events);
         self.report = self
             .engine
             .step(dt_s, o.engine_speed_rad_s, drv.pedal_pct, s.torque_request);
-        let brake =
-            if drv.brake { 3000.0 } else { 0.0 } + if s.park { PARK_TORQUE_NM } else { 0.0 };
-        let inputs = DrivelineInputs {
-            combustion_torque_nm: self.report.torque_actual_nm,
-            clutch_command: s.clutch_command,
-            sync: s.sync.clone(),
-            brake_torque_nm: brake,
-            grade_rad: 0.0,
-        };
-        self.plant
-            .step(&mut self.state, &inputs, dt_s, &mut Vec::new());
+        self.transmission
+            .advance(&s, self.report.torque_actual_nm, drv.brake, dt_s);
         self.t_s += dt_s;
         let accel = (kmh - self.last_kmh) / 3.6 / dt_s;
         self.last_kmh = kmh;
@@ -132,7 +116,14 @@ impl ClosedLoop {
             clutch: o.clutch,
             engine: self.report,
             strategy: s,
-            sync_torque_nm: self.state.gearbox.sync_torque_nm.iter().copied().collect(),
+            sync_torque_nm: self
+                .transmission
+                .state
+                .gearbox
+                .sync_torque_nm
+                .iter()
+                .copied()
+                .collect(),
         }
     }
 }

@@ -8,9 +8,9 @@
 //! limp-home mode (and the plant sees no combustion torque).
 
 use crate::engine::TorqueRequest;
-use crate::model::driveline::DrivelineInputs;
-use crate::model::{ClutchState, Driveline, DrivelineParams, DrivelineState};
-use crate::shift::{Phase, Strategy, StrategyEvent, StrategyInputs, StrategyParams};
+use crate::model::{ClutchState, DrivelineParams};
+use crate::shift::{Phase, StrategyEvent, StrategyParams};
+use crate::transmission::{Readings, Transmission};
 
 /// Logical inputs, named after what they mean, not after a DBC signal.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -194,19 +194,13 @@ pub enum Event {
 const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 /// Most simulated time the plant advances in one control step, s.
 const MAX_PLANT_STEP_S: f64 = 0.005;
-/// Brake torque at the wheels while the brake switch is on, N m.
-const BRAKE_TORQUE_NM: f64 = 3000.0;
-/// Parking lock, N m at the wheels.
-const PARK_TORQUE_NM: f64 = 20_000.0;
 
 /// The TCU's state: the strategy and the plant it controls.
 pub struct Tcu {
     params: CoreParams,
     limp_home: bool,
     outputs: Vec<f64>,
-    plant: Driveline,
-    state: DrivelineState,
-    strategy: Strategy,
+    box_: Transmission,
     last_now_s: Option<f64>,
     selector: Selector,
 }
@@ -219,19 +213,13 @@ pub struct CoreError(pub String);
 impl Tcu {
     /// The plant starts at rest with the engine at idle and the box in neutral.
     pub fn new(params: CoreParams) -> Result<Self, CoreError> {
-        let plant =
-            Driveline::new(&params.driveline).map_err(|e| CoreError(format!("driveline.{e}")))?;
-        let strategy =
-            Strategy::new(params.strategy.clone(), &params.driveline).map_err(CoreError)?;
-        let mut state = plant.rest();
-        state.w_engine_rad_s = params.strategy.idle_rpm / RPM_PER_RAD_S;
+        let box_ =
+            Transmission::new(&params.driveline, params.strategy.clone()).map_err(CoreError)?;
         let mut tcu = Self {
             params,
             limp_home: false,
             outputs: vec![0.0; Output::ALL.len()],
-            plant,
-            state,
-            strategy,
+            box_,
             last_now_s: None,
             selector: Selector::N,
         };
@@ -240,7 +228,7 @@ impl Tcu {
         tcu.set(Output::SelectorPosition, f64::from(Selector::N as u8));
         tcu.set(
             Output::EngineSpeedRpm,
-            tcu.state.w_engine_rad_s * RPM_PER_RAD_S,
+            tcu.box_.state.w_engine_rad_s * RPM_PER_RAD_S,
         );
         Ok(tcu)
     }
@@ -274,7 +262,6 @@ impl Tcu {
         self.last_now_s = Some(now_s);
         let get = |i: Input, d: f64| inputs.get(i).unwrap_or(d);
         let flag = |i: Input| inputs.get(i).is_some_and(|v| v > 0.5);
-        let o = self.plant.outputs(&self.state);
         // A silent engine ECU is a stopped engine for the plant and the strategy.
         let engine_torque = if limp {
             0.0
@@ -288,7 +275,7 @@ impl Tcu {
                 .get(Input::SelectorRequest)
                 .and_then(Selector::from_code)
         };
-        let u = StrategyInputs {
+        let r = Readings {
             selector_request,
             brake: flag(Input::BrakePressed),
             paddle_up: flag(Input::PaddleUp),
@@ -299,15 +286,9 @@ impl Tcu {
             driver_demand_nm: get(Input::EngineTorqueDriverDemandNm, 0.0),
             engine_loss_nm: get(Input::EngineTorqueLossNm, 0.0),
             engine_running: !limp && flag(Input::EngineRunning),
-            engine_speed_rad_s: o.engine_speed_rad_s,
-            primary_speed_rad_s: o.primary_speed_rad_s,
-            secondary_speed_rad_s: o.secondary_speed_rad_s,
-            vehicle_speed_kmh: o.vehicle_speed_m_s * 3.6,
-            c_p_nm: o.c_p_nm,
-            clutch_engagement: self.state.clutch_engagement,
         };
         let mut sev = Vec::new();
-        let s = self.strategy.step(now_s, &u, &mut sev);
+        let s = self.box_.decide(now_s, &r, &mut sev);
         events.extend(sev.into_iter().map(Event::Strategy));
         if s.selector != self.selector {
             events.push(Event::SelectorChanged {
@@ -317,18 +298,9 @@ impl Tcu {
             self.selector = s.selector;
         }
         if dt > 0.0 {
-            let brake = if u.brake { BRAKE_TORQUE_NM } else { 0.0 }
-                + if s.park { PARK_TORQUE_NM } else { 0.0 };
-            let pi = DrivelineInputs {
-                combustion_torque_nm: engine_torque,
-                clutch_command: s.clutch_command,
-                sync: s.sync.clone(),
-                brake_torque_nm: brake,
-                grade_rad: 0.0,
-            };
-            self.plant.step(&mut self.state, &pi, dt, &mut Vec::new());
+            self.box_.advance(&s, engine_torque, r.brake, dt);
         }
-        let o = self.plant.outputs(&self.state);
+        let o = self.box_.outputs();
         let (mode, limit, speed) = match s.torque_request {
             TorqueRequest::None => (0.0, 0.0, 0.0),
             TorqueRequest::Limit(l) => (1.0, l, 0.0),

@@ -11,6 +11,7 @@
 //! - [`shift`]: the TCU strategy: selector, schedule, launch, the paper's
 //!   three-phase shift and clutch law. Pure: handed the time.
 //! - [`engine`]: the simulated engine ECU's control law. Pure.
+//! - [`transmission`]: strategy + plant, shared by `core` and `closed_loop`. Pure.
 //! - [`closed_loop`]: strategy + plant + engine on simulated time. Pure.
 //! - [`peers`]: the simulated engine ECU and the driver tool as CAN nodes. Pure.
 //! - [`mapping`]: the one table between logical inputs/outputs and
@@ -43,3 +44,4 @@ pub mod peers;
 pub mod shift;
 pub mod sim;
 pub mod tools;
+pub mod transmission;

@@ -196,17 +196,18 @@ fn simulate_drive(cycle: &std::path::Path, out: &std::path::Path) -> anyhow::Res
     let mut w = std::io::BufWriter::new(
         std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?,
     );
-    let sync_cols = cl
-        .plant
-        .gearbox
-        .params
-        .gears
-        .iter()
-        .fold(String::new(), |mut acc, g| {
-            acc.push_str(",F_");
-            acc.push_str(&g.name);
-            acc
-        });
+    let sync_cols =
+        cl.transmission
+            .plant
+            .gearbox
+            .params
+            .gears
+            .iter()
+            .fold(String::new(), |mut acc, g| {
+                acc.push_str(",F_");
+                acc.push_str(&g.name);
+                acc
+            });
     writeln!(
         w,
         "t,gear_actual,gear_target,shift_phase,selector,engine_rpm,input_rpm,output_rpm,vehicle_kmh,engine_torque_nm,c_p_nm,w_oby_rpm,refused{sync_cols}"

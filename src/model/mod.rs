@@ -14,7 +14,8 @@ pub mod gearbox;
 pub mod params;
 
 pub use driveline::{
-    ClutchState, Driveline, DrivelineInputs, DrivelineParams, DrivelineState, SyncCommand,
+    ClutchState, Driveline, DrivelineInputs, DrivelineOutputs, DrivelineParams, DrivelineState,
+    SyncCommand,
 };
 pub use gearbox::{Contact, EnergyLedger, Event, Gearbox, GearboxInputs, GearboxState};
 pub use params::{GearPair, GearboxParams, ParamError, Shaft};

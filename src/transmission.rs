@@ -1,0 +1,107 @@
+//! The strategy and the plant it controls: what the TCU daemon's core and
+//! the offline closed loop share, so that `simulate --drive` runs exactly the
+//! code that runs on the bus. Pure: handed the time.
+
+use crate::core::Selector;
+use crate::model::driveline::DrivelineInputs;
+use crate::model::{Driveline, DrivelineOutputs, DrivelineParams, DrivelineState};
+use crate::shift::{Strategy, StrategyEvent, StrategyInputs, StrategyOutputs, StrategyParams};
+
+const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
+/// Brake torque at the wheels while the brake switch is on, N m.
+pub const BRAKE_TORQUE_NM: f64 = 3000.0;
+/// Parking lock, N m at the wheels.
+pub const PARK_TORQUE_NM: f64 = 20_000.0;
+
+/// What the strategy learns from the driver and the engine ECU.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[allow(clippy::struct_excessive_bools)] // the driver's switches, as on the bus
+pub struct Readings {
+    pub selector_request: Option<Selector>,
+    pub brake: bool,
+    pub paddle_up: bool,
+    pub paddle_down: bool,
+    pub pedal_pct: f64,
+    pub kickdown: bool,
+    pub engine_torque_nm: f64,
+    pub driver_demand_nm: f64,
+    pub engine_loss_nm: f64,
+    pub engine_running: bool,
+}
+
+/// Strategy + plant.
+pub struct Transmission {
+    pub plant: Driveline,
+    pub state: DrivelineState,
+    strategy: Strategy,
+}
+
+impl Transmission {
+    /// Plant at rest, engine at the strategy's idle speed, box in neutral.
+    pub fn new(driveline: &DrivelineParams, strategy: StrategyParams) -> Result<Self, String> {
+        let plant = Driveline::new(driveline).map_err(|e| format!("driveline.{e}"))?;
+        let mut state = plant.rest();
+        state.w_engine_rad_s = strategy.idle_rpm / RPM_PER_RAD_S;
+        let strategy = Strategy::new(strategy, driveline)?;
+        Ok(Self {
+            plant,
+            state,
+            strategy,
+        })
+    }
+
+    #[must_use]
+    pub fn outputs(&self) -> DrivelineOutputs {
+        self.plant.outputs(&self.state)
+    }
+
+    /// The strategy decides at `t_s` from the readings and the plant's sensors.
+    pub fn decide(
+        &mut self,
+        t_s: f64,
+        r: &Readings,
+        events: &mut Vec<StrategyEvent>,
+    ) -> StrategyOutputs {
+        let o = self.outputs();
+        let u = StrategyInputs {
+            selector_request: r.selector_request,
+            brake: r.brake,
+            paddle_up: r.paddle_up,
+            paddle_down: r.paddle_down,
+            pedal_pct: r.pedal_pct,
+            kickdown: r.kickdown,
+            engine_torque_nm: r.engine_torque_nm,
+            driver_demand_nm: r.driver_demand_nm,
+            engine_loss_nm: r.engine_loss_nm,
+            engine_running: r.engine_running,
+            engine_speed_rad_s: o.engine_speed_rad_s,
+            primary_speed_rad_s: o.primary_speed_rad_s,
+            secondary_speed_rad_s: o.secondary_speed_rad_s,
+            vehicle_speed_kmh: o.vehicle_speed_m_s * 3.6,
+            c_p_nm: o.c_p_nm,
+            clutch_engagement: self.state.clutch_engagement,
+        };
+        self.strategy.step(t_s, &u, events)
+    }
+
+    /// The plant advances `dt_s` under the strategy's commands.
+    pub fn advance(
+        &mut self,
+        s: &StrategyOutputs,
+        combustion_torque_nm: f64,
+        brake: bool,
+        dt_s: f64,
+    ) {
+        let brake_nm =
+            if brake { BRAKE_TORQUE_NM } else { 0.0 } + if s.park { PARK_TORQUE_NM } else { 0.0 };
+        let inputs = DrivelineInputs {
+            combustion_torque_nm,
+            clutch_command: s.clutch_command,
+            sync: s.sync.clone(),
+            brake_torque_nm: brake_nm,
+            grade_rad: 0.0,
+        };
+        self.plant
+            .step(&mut self.state, &inputs, dt_s, &mut Vec::new());
+    }
+}
