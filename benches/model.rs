@@ -11,7 +11,8 @@ use std::time::Instant;
 use nalgebra::DVector;
 use tcu_emu::model::driveline::DrivelineInputs;
 use tcu_emu::model::{
-    Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState, SyncCommand,
+    Driveline, DrivelineParams, DrivelineState, Gearbox, GearboxInputs, GearboxParams,
+    GearboxState, Integrator, SyncCommand,
 };
 
 /// A 60 s drive: launch in 1st, upshifts to 4th, cruise, downshifts.
@@ -83,29 +84,74 @@ fn drive_inputs(dl: &Driveline, t: f64) -> DrivelineInputs {
     }
 }
 
-fn driveline_speed() {
-    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+/// Runs the 60 s drive; returns (wall s, end state, driveline).
+fn drive(integrator: Integrator, track_energy: bool) -> (f64, DrivelineState, Driveline, f64) {
+    let p = DrivelineParams {
+        integrator,
+        ..DrivelineParams::default()
+    };
+    let dl = Driveline::new(&p).expect("valid");
     let mut st = dl.rest();
+    st.track_energy = track_energy;
     st.w_engine_rad_s = 110.0;
     let e0 = dl.energy(&st);
     let mut ev = Vec::new();
     let start = Instant::now();
-    let steps = 60_000;
-    for k in 0..steps {
+    for k in 0..60_000 {
         let t = f64::from(k) * 1e-3;
         ev.clear();
         dl.step(&mut st, &drive_inputs(&dl, t), 1e-3, &mut ev);
     }
-    let wall = start.elapsed().as_secs_f64();
-    let o = dl.outputs(&st);
+    (start.elapsed().as_secs_f64(), st, dl, e0)
+}
+
+fn driveline_speed(only_exact: bool) {
     println!(
-        "driveline, 60 s drive with 6 shifts, 1 ms control period: {wall:.2} s wall = {:.1}x real time ({:.2} us per 1 ms period); end speed {:.1} km/h; energy residual {:.2e} of {:.2e} J",
-        60.0 / wall,
-        wall / f64::from(steps) * 1e6,
-        o.vehicle_speed_m_s * 3.6,
-        dl.energy_residual(&st, e0).abs(),
-        st.ledger.combustion_j
+        "driveline, 60 s drive with 6 shifts, 1 ms control period, meshes and backlash resolved:"
     );
+    let mut reference = None;
+    for (name, integrator, ledger) in [
+        ("exact pieces, no energy ledger", Integrator::Exact, false),
+        ("exact pieces, energy ledger   ", Integrator::Exact, true),
+        ("fine semi-implicit (0.1 rad)  ", Integrator::Substep, true),
+    ] {
+        if only_exact && (ledger || integrator != Integrator::Exact) {
+            continue;
+        }
+        let (wall, st, dl, e0) = drive(integrator, ledger);
+        let o = dl.outputs(&st);
+        let residual = if ledger {
+            format!(
+                "energy residual {:.2e} of {:.2e} J",
+                dl.energy_residual(&st, e0).abs(),
+                st.ledger.combustion_j
+            )
+        } else {
+            "no ledger".to_string()
+        };
+        let s = st.exact.stats;
+        println!(
+            "  {name}: {wall:.3} s wall = {:.0}x real time ({:.2} us per 1 ms period); end {:.3} km/h, w_e {:.3} rad/s; {residual}",
+            60.0 / wall,
+            wall / 60_000.0 * 1e6,
+            o.vehicle_speed_m_s * 3.6,
+            o.engine_speed_rad_s,
+        );
+        if integrator == Integrator::Exact {
+            println!(
+                "      pieces of {:.1} us: {} exact, {} redone finely (events), {} configurations built",
+                dl.exact_step_s() * 1e6,
+                s.exact_steps,
+                s.fine_steps,
+                s.configs_built
+            );
+            println!("      {s:?}");
+        }
+        if integrator == Integrator::Substep {
+            reference = Some(o);
+        }
+    }
+    let _ = reference;
 }
 
 fn locked_state(gb: &Gearbox) -> GearboxState {
@@ -205,6 +251,10 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
-    driveline_speed();
-    method_comparison();
+    // `-- exact`: only the exact drive without the ledger (for profiling).
+    let only_exact = std::env::args().any(|a| a == "exact");
+    driveline_speed(only_exact);
+    if !only_exact {
+        method_comparison();
+    }
 }

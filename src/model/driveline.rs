@@ -19,6 +19,7 @@
 
 use serde::Deserialize;
 
+use super::exact::ExactCache;
 use super::gearbox::{Event as GearboxEvent, Gearbox, GearboxInputs, GearboxState};
 use super::params::{GearboxParams, ParamError};
 
@@ -29,7 +30,8 @@ use super::params::{GearboxParams, ParamError};
 pub struct DrivelineParams {
     /// Crankshaft and flywheel, kg m^2. Default 0.15.
     pub engine_inertia_kg_m2: f64,
-    /// Engine friction at zero speed, N m. Default 8.
+    /// Engine friction at zero speed, N m; at rest the crank is held up to
+    /// this torque (breakaway). Default 8.
     pub engine_friction_nm: f64,
     /// Engine friction growth with speed, N m s/rad. Default 0.02.
     pub engine_friction_nm_s_rad: f64,
@@ -63,10 +65,16 @@ pub struct DrivelineParams {
     pub air_density_kg_m3: f64,
     /// Largest internal integration step, s (the gearbox meshes need ~1e-5). Default 1e-5.
     pub max_substep_s: f64,
-    /// Phase advance of the stiffest mesh oscillation per step, rad (stable
-    /// below 2). 0.1 resolves the rattle; up to ~1 trades that accuracy for
-    /// speed on slow machines. Default 0.1.
+    /// Fine method: phase advance of the stiffest mesh oscillation per step,
+    /// rad (stable below 2). 0.1 resolves the rattle; up to ~1 trades that
+    /// accuracy for speed on slow machines. Default 0.1.
     pub mesh_step_rad: f64,
+    /// How the driveline is integrated. Default `exact`.
+    pub integrator: Integrator,
+    /// Exact method: phase advance of the stiffest mesh oscillation per
+    /// event-detection piece, rad (the pieces are exact whatever their
+    /// length; this sets how finely contact changes are looked for). Default 1.5.
+    pub event_step_rad: f64,
     pub gearbox: GearboxParams,
 }
 
@@ -98,12 +106,25 @@ impl Default for DrivelineParams {
             air_density_kg_m3: 1.2,
             max_substep_s: 1e-5,
             mesh_step_rad: 0.1,
+            integrator: Integrator::Exact,
+            event_step_rad: 1.5,
             gearbox: GearboxParams::default(),
         }
     }
 }
 
-const GRAVITY_M_S2: f64 = 9.81;
+pub(crate) const GRAVITY_M_S2: f64 = 9.81;
+
+/// Integration method of the driveline.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Exact matrix-exponential pieces between events, the fine method for
+    /// the pieces in which something changes (`super::exact`).
+    Exact,
+    /// The paper's semi-implicit method at `mesh_step_rad` steps throughout.
+    Substep,
+}
 
 fn check(field: &str, ok: bool, v: f64) -> Result<(), ParamError> {
     if ok && v.is_finite() {
@@ -204,6 +225,11 @@ impl DrivelineParams {
             "mesh_step_rad",
             self.mesh_step_rad > 0.0 && self.mesh_step_rad <= 1.5,
             self.mesh_step_rad,
+        )?;
+        check(
+            "event_step_rad",
+            self.event_step_rad > 0.0 && self.event_step_rad <= 2.5,
+            self.event_step_rad,
         )?;
         let t = &self.clutch_capacity_table;
         if t.len() < 2
@@ -326,6 +352,11 @@ pub struct DrivelineState {
     pub t_s: f64,
     /// Last clutch torque (engine to disc), N m.
     pub clutch_torque_nm: f64,
+    /// Integrate the energy flows into the ledgers (default true; the exact
+    /// method is about three times faster without).
+    pub track_energy: bool,
+    /// Matrices of the exact method, per configuration met.
+    pub exact: ExactCache,
 }
 
 /// What the rest of the emulator reads off the plant.
@@ -349,6 +380,8 @@ pub enum Event {
     ClutchSlipping,
     WheelsHeld,
     WheelsRolling,
+    /// The crankshaft came to rest (stalled, or the car held in gear).
+    EngineStopped,
 }
 
 /// The driveline model: parameters and the gearbox matrices, built once.
@@ -358,6 +391,10 @@ pub struct Driveline {
     pub gearbox: Gearbox,
     j_wheel_eff: f64,
     h: f64,
+    /// Piece length of the exact method, s (divides 1 ms).
+    h_exact: f64,
+    /// `theta' = G T z`: mesh deflection rates from the transformed speeds.
+    gt: nalgebra::DMatrix<f64>,
 }
 
 impl Driveline {
@@ -366,12 +403,43 @@ impl Driveline {
         let gearbox = Gearbox::new(&params.gearbox)?;
         let r = params.wheel_radius_m;
         let h = gearbox.step_for(params.max_substep_s, params.mesh_step_rad);
+        // Exact pieces: a whole number of them per millisecond.
+        let per_ms = (1e-3 / gearbox.step_for(1e-3, params.event_step_rad)).ceil();
+        let gt = &gearbox.g * &gearbox.t;
         Ok(Self {
             j_wheel_eff: params.wheel_inertia_kg_m2 + params.vehicle_mass_kg * r * r,
             params: params.clone(),
             gearbox,
             h,
+            h_exact: 1e-3 / per_ms,
+            gt,
         })
+    }
+
+    /// Piece length of the exact method, s.
+    #[must_use]
+    pub fn exact_step_s(&self) -> f64 {
+        self.h_exact
+    }
+
+    pub(crate) fn mesh_rate_matrix(&self) -> &nalgebra::DMatrix<f64> {
+        &self.gt
+    }
+
+    /// Wheels plus the vehicle's mass at the rolling radius, kg m^2.
+    #[must_use]
+    pub fn wheel_inertia_eff(&self) -> f64 {
+        self.j_wheel_eff
+    }
+
+    /// Capacity of synchronizer `i` under the command, N m.
+    pub(crate) fn sync_capacity_nm(&self, i: usize, u: &DrivelineInputs) -> f64 {
+        let gbp = &self.params.gearbox;
+        match u.sync.get(i).copied().unwrap_or(SyncCommand::Released) {
+            SyncCommand::Released => gbp.sync_drag_nm,
+            SyncCommand::Synchronizing => gbp.gears[i].sync_capacity_nm,
+            SyncCommand::Engaged => gbp.dog_capacity_nm,
+        }
     }
 
     /// Everything at rest, clutch open, gearbox in neutral.
@@ -397,6 +465,8 @@ impl Driveline {
             ledger: DrivelineLedger::default(),
             t_s: 0.0,
             clutch_torque_nm: 0.0,
+            track_energy: true,
+            exact: ExactCache::default(),
         }
     }
 
@@ -450,9 +520,28 @@ impl Driveline {
             + self.params.damper_damping_nm_s_rad * (st.w_disc_rad_s - w_p)
     }
 
-    /// Advances `dt` seconds with inputs held, sub-stepping as the meshes need.
-    #[allow(clippy::too_many_lines)] // one substep of every element, in order
+    /// Advances `dt` seconds with inputs held, with the configured
+    /// [`Integrator`].
     pub fn step(
+        &self,
+        st: &mut DrivelineState,
+        u: &DrivelineInputs,
+        dt: f64,
+        events: &mut Vec<Event>,
+    ) {
+        if self.params.integrator == Integrator::Exact
+            && self.gearbox.n <= super::exact::MAX_EXACT_GEARS
+        {
+            super::exact::step(self, st, u, dt, events);
+        } else {
+            self.step_substep(st, u, dt, events);
+        }
+    }
+
+    /// Advances `dt` seconds with the paper's semi-implicit method, sub-stepping
+    /// as the meshes need (`mesh_step_rad`).
+    #[allow(clippy::too_many_lines)] // one substep of every element, in order
+    pub fn step_substep(
         &self,
         st: &mut DrivelineState,
         u: &DrivelineInputs,
@@ -462,15 +551,8 @@ impl Driveline {
         let steps = (dt / self.h).ceil().max(1.0) as usize;
         let h = dt / steps as f64;
         let p = &self.params;
-        let gbp = &p.gearbox;
         let capacity: Vec<f64> = (0..self.gearbox.n)
-            .map(
-                |i| match u.sync.get(i).copied().unwrap_or(SyncCommand::Released) {
-                    SyncCommand::Released => gbp.sync_drag_nm,
-                    SyncCommand::Synchronizing => gbp.gears[i].sync_capacity_nm,
-                    SyncCommand::Engaged => gbp.dog_capacity_nm,
-                },
-            )
+            .map(|i| self.sync_capacity_nm(i, u))
             .collect();
         let command = u.clutch_command.clamp(0.0, 1.0);
         let mut gb_events = Vec::new();
@@ -488,18 +570,42 @@ impl Driveline {
             let w_fd = w_s / p.final_drive_ratio;
             let t_axle = p.axle_stiffness_nm_rad * st.theta_axle_rad
                 + p.axle_damping_nm_s_rad * (w_fd - st.w_wheel_rad_s);
-            // Engine and clutch disc, stick/slip of the clutch.
+            // Engine and clutch disc, stick/slip of the clutch and of the
+            // crank: friction opposes the crank's motion and, at rest, holds
+            // it up to `engine_friction_nm`.
             let (we0, wc0) = (st.w_engine_rad_s, st.w_disc_rad_s);
-            let t_fric = if we0 > 0.0 {
-                p.engine_friction_nm + p.engine_friction_nm_s_rad * we0
-            } else {
-                0.0
-            };
-            let t_engine = u.combustion_torque_nm - t_fric;
             let (je, jc) = (p.engine_inertia_kg_m2, p.clutch_disc_inertia_kg_m2);
+            let (f0, f1) = (p.engine_friction_nm, p.engine_friction_nm_s_rad);
+            let comb = u.combustion_torque_nm;
+            let lock_branch = st.clutch == ClutchState::Stuck || (we0 == wc0 && cap > 0.0);
+            let mut engine_held = false;
+            let mut t_fric = if we0 > 0.0 {
+                f0 + f1 * we0
+            } else if we0 < 0.0 {
+                -f0 + f1 * we0
+            } else {
+                // At rest: the torque the crank would need held.
+                let load = if lock_branch && wc0 == 0.0 {
+                    t_damper
+                } else {
+                    cap * (we0 - wc0).signum()
+                };
+                let net = comb - load;
+                if net.abs() <= f0 {
+                    engine_held = true;
+                    net
+                } else {
+                    f0 * net.signum()
+                }
+            };
+            let t_engine = comb - t_fric;
             let mut t_clutch;
-            if st.clutch == ClutchState::Stuck || (we0 == wc0 && cap > 0.0) {
-                let a = (t_engine - t_damper) / (je + jc);
+            if lock_branch {
+                let a = if engine_held && wc0 == 0.0 {
+                    0.0
+                } else {
+                    (t_engine - t_damper) / (je + jc)
+                };
                 t_clutch = t_engine - je * a;
                 if t_clutch.abs() <= cap {
                     if st.clutch != ClutchState::Stuck {
@@ -512,6 +618,16 @@ impl Driveline {
                     st.clutch = ClutchState::Slipping;
                     events.push(Event::ClutchSlipping);
                     t_clutch = cap * t_clutch.signum();
+                    if engine_held {
+                        // Re-decide the crank against the slipping torque.
+                        let net = comb - t_clutch;
+                        if net.abs() <= f0 {
+                            t_fric = net;
+                        } else {
+                            engine_held = false;
+                            t_fric = f0 * net.signum();
+                        }
+                    }
                 }
             } else {
                 t_clutch = cap * (we0 - wc0).signum();
@@ -522,19 +638,33 @@ impl Driveline {
                 };
             }
             if st.clutch != ClutchState::Stuck {
-                st.w_engine_rad_s += h * (t_engine - t_clutch) / je;
+                if !engine_held {
+                    st.w_engine_rad_s += h * (comb - t_fric - t_clutch) / je;
+                }
                 st.w_disc_rad_s += h * (t_clutch - t_damper) / jc;
                 // Slip crossing zero within the step: lock with momentum conserved.
                 if cap > 0.0
                     && (st.w_engine_rad_s - st.w_disc_rad_s) * (we0 - wc0) <= 0.0
                     && we0 != wc0
                 {
-                    let w = (je * st.w_engine_rad_s + jc * st.w_disc_rad_s) / (je + jc);
+                    let w = if engine_held {
+                        0.0
+                    } else {
+                        (je * st.w_engine_rad_s + jc * st.w_disc_rad_s) / (je + jc)
+                    };
                     st.w_engine_rad_s = w;
                     st.w_disc_rad_s = w;
                     st.clutch = ClutchState::Stuck;
                     events.push(Event::ClutchLocked);
                 }
+            }
+            // The crank reaching rest within the step stops there.
+            if we0 != 0.0 && st.w_engine_rad_s * we0 <= 0.0 {
+                st.w_engine_rad_s = 0.0;
+                if st.clutch == ClutchState::Stuck {
+                    st.w_disc_rad_s = 0.0;
+                }
+                events.push(Event::EngineStopped);
             }
             st.clutch_torque_nm = t_clutch;
             // Gearbox.

@@ -143,6 +143,11 @@ impl Gearbox {
         })
     }
 
+    /// Mesh `i` as `(a, b, tau)`: `theta_i' = w[a] - tau w[b]`.
+    pub(crate) fn meshes(&self) -> &[(usize, usize, f64)] {
+        &self.mesh
+    }
+
     /// Index of the secondary shaft in `w`.
     #[must_use]
     pub fn s(&self) -> usize {
@@ -225,7 +230,7 @@ impl Gearbox {
 }
 
 /// Where each mesh is: in the backlash gap or in contact on one flank.
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
 pub enum Contact {
     Gap,
     Drive,
@@ -370,6 +375,13 @@ impl GearboxState {
                 .sum::<f64>()
     }
 
+    /// Replaces the transformed velocities (and keeps `w = T z` in step);
+    /// for integrators that advance the state outside [`Gearbox::step`].
+    pub(crate) fn set_z(&mut self, gb: &Gearbox, z: &[f64]) {
+        self.z.as_mut_slice().copy_from_slice(z);
+        self.work.w.gemv(1.0, &gb.t, &self.z, 0.0);
+    }
+
     /// Synchronizer slips `v`, rad/s (exactly 0 while stuck).
     #[must_use]
     pub fn slips(&self) -> &[f64] {
@@ -377,7 +389,7 @@ impl GearboxState {
     }
 }
 
-fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
+pub(crate) fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
     let g = gb.params.gears[i].backlash_rad;
     if theta > g {
         Contact::Drive

@@ -10,12 +10,14 @@
 //!   around the gearbox; the clutch is a second stick/slip element.
 
 pub mod driveline;
+pub mod exact;
 pub mod gearbox;
 pub mod params;
 
 pub use driveline::{
     ClutchState, Driveline, DrivelineInputs, DrivelineOutputs, DrivelineParams, DrivelineState,
-    SyncCommand,
+    Integrator, SyncCommand,
 };
+pub use exact::{ExactCache, ExactStats};
 pub use gearbox::{Contact, EnergyLedger, Event, Gearbox, GearboxInputs, GearboxState};
 pub use params::{GearPair, GearboxParams, ParamError, Shaft};

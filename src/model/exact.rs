@@ -1,0 +1,1228 @@
+//! Exact integration of the driveline between events.
+//!
+//! With the contact state of every mesh (gap, drive flank, coast flank), the
+//! stuck set of the synchronizers, the clutch and the wheels fixed, and the
+//! inputs held, the driveline is a linear system `x' = A x + B f` in the
+//! paper's coordinates: `x = [z (main and free relative velocities), theta
+//! (mesh deflections), w_e, w_c, theta_d, theta_a, w_v]`, where the stuck
+//! relative velocities are removed from the dynamics (they stay exactly 0:
+//! the variable dynamic dimension) and their torques are outputs
+//! `F_S = c_S + A_SS^-1 A_SN (c_N - F_N)`. Slipping Coulomb elements apply
+//! their constant torques through `f`.
+//!
+//! Such a piece is integrated exactly, whatever the mesh stiffness, with
+//! `x(t + h) = Phi(h) x(t) + Psi(h) B f`, `Phi = e^{A h}`, `Psi = int_0^h
+//! e^{A s} ds` (scaling and squaring of a Taylor series after balancing),
+//! computed once per configuration met and cached in the state. The step `h`
+//! only serves event detection: it advances the stiffest mesh by
+//! `event_step_rad` of its oscillation, and a cubic Hermite interpolation of
+//! every mesh deflection (values and rates at both ends) tells whether a
+//! contact would open or close inside the step. A step in which anything
+//! changes (a contact, a synchronizer or the clutch locking or breaking
+//! loose, the wheels stopping) is done again with the fine semi-implicit
+//! method ([`Driveline::step_substep`]), which handles the event; then the
+//! exact pieces resume in the new configuration.
+//!
+//! The energy flows of an exact step are integrated with 3-point
+//! Gauss-Legendre quadrature on the exact trajectory (`DrivelineState::
+//! track_energy`; off, the step costs a third).
+//!
+//! Pure: no clock, no I/O.
+
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use nalgebra::{DMatrix, DVector};
+
+use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
+use super::gearbox::{Contact, contact_of};
+
+/// Layouts up to this many gears are integrated exactly (the configuration
+/// key packs two bits of contact and one stuck bit per gear); larger ones use
+/// the fine method throughout.
+pub const MAX_EXACT_GEARS: usize = 16;
+
+/// Columns of the forcing vector `f`.
+const F_ONE: usize = 0; // constant terms (backlash offsets, engine friction at rest)
+const F_COMBUSTION: usize = 1;
+const F_CLUTCH: usize = 2; // slipping clutch torque, engine to disc, signed
+const F_WHEEL: usize = 3; // rolling resistance and brakes, signed against motion
+const F_GRADE: usize = 4;
+const F_AERO: usize = 5;
+const F_SYNC: usize = 6; // + gear: slipping synchronizer torque, signed
+
+/// 3-point Gauss-Legendre nodes on [0, 1] and their weights.
+const GL_NODES: [f64; 3] = [0.112_701_665_379_258_3, 0.5, 0.887_298_334_620_741_7];
+const GL_WEIGHTS: [f64; 3] = [5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0];
+
+/// Indices into the state vector.
+#[derive(Copy, Clone, Debug)]
+struct Layout {
+    n: usize,
+}
+
+impl Layout {
+    fn th(self, i: usize) -> usize {
+        self.n + 2 + i
+    }
+    fn we(self) -> usize {
+        2 * self.n + 2
+    }
+    fn wc(self) -> usize {
+        2 * self.n + 3
+    }
+    fn thd(self) -> usize {
+        2 * self.n + 4
+    }
+    fn tha(self) -> usize {
+        2 * self.n + 5
+    }
+    fn wv(self) -> usize {
+        2 * self.n + 6
+    }
+    fn dim(self) -> usize {
+        2 * self.n + 7
+    }
+    fn nf(self) -> usize {
+        F_SYNC + self.n
+    }
+    /// Event outputs: stuck synchronizer torques (n), clutch torque while
+    /// stuck, wheel drive torque, torque on the crank while held.
+    fn ne(self) -> usize {
+        self.n + 3
+    }
+}
+
+/// Which linear system applies.
+#[derive(Clone, Debug, PartialEq, Eq)]
+struct Config {
+    contact: Vec<Contact>,
+    stuck: u64,
+    clutch_stuck: bool,
+    wheel_stuck: bool,
+    /// Crank turning forwards (1), backwards (-1) or held at rest (0).
+    engine: i8,
+}
+
+impl Config {
+    fn key(&self, ledger: bool) -> u64 {
+        let mut k = 0u64;
+        for (i, c) in self.contact.iter().enumerate() {
+            let v = match c {
+                Contact::Gap => 0u64,
+                Contact::Drive => 1,
+                Contact::Coast => 2,
+            };
+            k |= v << (2 * i);
+        }
+        k |= (self.stuck & 0xffff) << 32;
+        k |= u64::from(self.clutch_stuck) << 48;
+        k |= u64::from(self.wheel_stuck) << 49;
+        k |= u64::from(self.engine.unsigned_abs()) << 50;
+        k |= u64::from(self.engine < 0) << 51;
+        k |= u64::from(ledger) << 52;
+        k
+    }
+}
+
+/// What an extra output row of a piece checks.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+enum Check {
+    /// Torque of stuck synchronizer `i` against its capacity.
+    Sync(usize),
+    /// Torque through the stuck clutch against its capacity.
+    Clutch,
+    /// Drive torque on held wheels against the brakes and rolling resistance.
+    Wheels,
+    /// Torque on the held crank against its breakaway friction.
+    Crank,
+}
+
+/// The matrices of one configuration for the piece `h`, fused so that one
+/// product `y = P x + q` gives the new state (rows `0..dim`), the mesh
+/// deflection rates at the end (`dim..dim+n`) and the constraint outputs of
+/// the checks (`dim+n..`), with `q = Q f` formed once per control period.
+#[derive(Debug)]
+struct Mats {
+    cfg: Config,
+    checks: Vec<Check>,
+    /// `P` (rows x dim) and `Q` (rows x nf), column-major with the rows
+    /// padded to `stride` (a multiple of 8) for the product kernel.
+    p: Vec<f64>,
+    q: Vec<f64>,
+    stride: usize,
+    /// At the Gauss-Legendre nodes (only with the energy ledger): `e^{A c h}`
+    /// and `Psi(c h) B`.
+    nodes: Vec<(DMatrix<f64>, DMatrix<f64>)>,
+}
+
+/// Counters of the exact integrator (for benchmarks and tests).
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct ExactStats {
+    /// Steps taken exactly.
+    pub exact_steps: u64,
+    /// Steps redone with the fine method because something changed in them.
+    pub fine_steps: u64,
+    /// Configurations whose matrices were computed.
+    pub configs_built: u64,
+    /// Why pieces were redone: a mesh contact opening or closing, a slipping
+    /// synchronizer reaching zero slip, a stuck one breaking loose, the
+    /// clutch, the wheels or the engine changing state, a slipping element
+    /// sitting at exactly zero slip at the start.
+    pub by_contact: u64,
+    pub by_sync_slip: u64,
+    pub by_sync_torque: u64,
+    pub by_clutch_wheel_engine: u64,
+    pub by_undetermined: u64,
+}
+
+/// The per-configuration matrices met so far, and counters. Belongs to the
+/// state of the driveline that made it.
+#[derive(Clone, Debug, Default)]
+pub struct ExactCache {
+    mats: HashMap<u64, Arc<Mats>>,
+    met: std::collections::HashSet<u64>,
+    last: Option<(u64, Arc<Mats>)>,
+    scratch: Scratch,
+    pub stats: ExactStats,
+}
+
+/// Buffers of a step, kept between steps (no allocation per period).
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    xn: Vec<f64>,
+    qf: Vec<f64>,
+    cn: Vec<f64>,
+    c: Vec<f64>,
+    f: Vec<f64>,
+    w: Vec<f64>,
+    rate0: Vec<f64>,
+}
+
+impl Scratch {
+    fn sized(mut self, n: usize) -> Self {
+        let dim = Layout { n }.dim();
+        let buf = (dim + 2 * n + 4).div_ceil(8) * 8;
+        if self.x.len() != dim {
+            self = Self {
+                x: vec![0.0; dim],
+                y: vec![0.0; buf],
+                xn: vec![0.0; dim],
+                qf: vec![0.0; buf],
+                cn: vec![0.0; dim],
+                c: vec![0.0; dim],
+                f: vec![0.0; Layout { n }.nf()],
+                w: vec![0.0; n + 2],
+                rate0: vec![0.0; n],
+            };
+        }
+        self
+    }
+}
+
+/// Bound on the cached configurations (about 30 kB each for 7 gears).
+const CACHE_LIMIT: usize = 1024;
+
+/// Stuck/free split of the relative coordinates with `A_SS^-1 A_SN` and the
+/// Schur complement `A_NN - A_NS A_SS^-1 A_SN` (the inverse of `J_T2`
+/// restricted to the free coordinates).
+struct Reduced {
+    s_set: Vec<usize>,
+    n_set: Vec<usize>,
+    m: DMatrix<f64>,
+    schur: DMatrix<f64>,
+}
+
+fn sub(m: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
+    DMatrix::from_fn(rows.len(), cols.len(), |r, c| m[(rows[r], cols[c])])
+}
+
+fn reduced(dl: &Driveline, stuck: u64) -> Option<Reduced> {
+    let a = &dl.gearbox.a;
+    let n = dl.gearbox.n;
+    let s_set: Vec<usize> = (0..n).filter(|&i| stuck >> i & 1 == 1).collect();
+    let n_set: Vec<usize> = (0..n).filter(|&i| stuck >> i & 1 == 0).collect();
+    let a_nn = sub(a, &n_set, &n_set);
+    if s_set.is_empty() {
+        return Some(Reduced {
+            s_set,
+            m: DMatrix::zeros(0, n_set.len()),
+            n_set,
+            schur: a_nn,
+        });
+    }
+    let chol = sub(a, &s_set, &s_set).cholesky()?;
+    let m = chol.solve(&sub(a, &s_set, &n_set));
+    let schur = a_nn - sub(a, &n_set, &s_set) * &m;
+    Some(Reduced {
+        s_set,
+        n_set,
+        m,
+        schur,
+    })
+}
+
+/// The affine right-hand side of a configuration: `dx = A x + B f` and the
+/// event outputs. Constant terms are multiplied by `f[F_ONE]` so that the
+/// function is linear in `(x, f)` and `A`, `B` can be read off by probing.
+fn eval(dl: &Driveline, cfg: &Config, red: &Reduced, x: &[f64], f: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let gb = &dl.gearbox;
+    let p = &dl.params;
+    let n = gb.n;
+    let l = Layout { n };
+    let s = gb.s();
+    let mut dx = vec![0.0; l.dim()];
+    let mut ev = vec![0.0; l.ne()];
+    let z = DVector::from_column_slice(&x[..n + 2]);
+    let w = &gb.t * &z;
+    let (we, wc, thd, tha, wv) = (x[l.we()], x[l.wc()], x[l.thd()], x[l.tha()], x[l.wv()]);
+    let c_p = p.damper_stiffness_nm_rad * thd + p.damper_damping_nm_s_rad * (wc - w[0]);
+    let w_fd = w[s] / p.final_drive_ratio;
+    let t_axle = p.axle_stiffness_nm_rad * tha + p.axle_damping_nm_s_rad * (w_fd - wv);
+    let mut c = DVector::from_fn(n + 2, |k, _| -gb.b[k] * w[k]);
+    c[0] += c_p;
+    c[s] -= t_axle / p.final_drive_ratio;
+    for (i, &(a, b, tau)) in gb.meshes().iter().enumerate() {
+        let rel = w[a] - tau * w[b];
+        dx[l.th(i)] = rel;
+        let g = &gb.params.gears[i];
+        let th = x[l.th(i)];
+        let force = match cfg.contact[i] {
+            Contact::Gap => 0.0,
+            Contact::Drive => {
+                g.stiffness_nm_rad * (th - g.backlash_rad * f[F_ONE])
+                    + g.mesh_damping_nm_s_rad * rel
+            }
+            Contact::Coast => {
+                g.stiffness_nm_rad * (th + g.backlash_rad * f[F_ONE])
+                    + g.mesh_damping_nm_s_rad * rel
+            }
+        };
+        c[a] -= force;
+        c[b] += tau * force;
+    }
+    let ct = gb.t.transpose() * c;
+    dx[0] = ct[0] / gb.delta1;
+    dx[1] = ct[1] / gb.delta2;
+    // Free relative coordinates: z_N' = schur (c_N - F_N); stuck ones stay 0.
+    let rhs: Vec<f64> = red
+        .n_set
+        .iter()
+        .map(|&i| ct[2 + i] - f[F_SYNC + i])
+        .collect();
+    for (r, &i) in red.n_set.iter().enumerate() {
+        dx[2 + i] = (0..rhs.len()).map(|q| red.schur[(r, q)] * rhs[q]).sum();
+    }
+    for (r, &i) in red.s_set.iter().enumerate() {
+        ev[i] = ct[2 + i] + (0..rhs.len()).map(|q| red.m[(r, q)] * rhs[q]).sum::<f64>();
+    }
+    // Engine and clutch.
+    let (je, jc) = (p.engine_inertia_kg_m2, p.clutch_disc_inertia_kg_m2);
+    let t_e = f[F_COMBUSTION]
+        - f64::from(cfg.engine) * p.engine_friction_nm * f[F_ONE]
+        - p.engine_friction_nm_s_rad * we;
+    if cfg.engine == 0 {
+        // Held crank (we = 0): the disc is held too if the clutch is stuck.
+        if cfg.clutch_stuck {
+            ev[n] = c_p;
+            ev[n + 2] = f[F_COMBUSTION] - c_p;
+        } else {
+            dx[l.wc()] = (f[F_CLUTCH] - c_p) / jc;
+            ev[n + 2] = f[F_COMBUSTION] - f[F_CLUTCH];
+        }
+    } else if cfg.clutch_stuck {
+        let acc = (t_e - c_p) / (je + jc);
+        dx[l.we()] = acc;
+        dx[l.wc()] = acc;
+        ev[n] = t_e - je * acc;
+    } else {
+        dx[l.we()] = (t_e - f[F_CLUTCH]) / je;
+        dx[l.wc()] = (f[F_CLUTCH] - c_p) / jc;
+    }
+    dx[l.thd()] = wc - w[0];
+    dx[l.tha()] = w_fd - wv;
+    let drive = t_axle - f[F_GRADE] - f[F_AERO];
+    ev[n + 1] = drive;
+    dx[l.wv()] = if cfg.wheel_stuck {
+        0.0
+    } else {
+        (drive - f[F_WHEEL]) / dl.wheel_inertia_eff()
+    };
+    (dx, ev)
+}
+
+/// Parlett-Reinsch balancing with powers of two (exact in floating point):
+/// returns `d` with `D^-1 A D` balanced, `D = diag(d)`.
+fn balance(a: &DMatrix<f64>) -> Vec<f64> {
+    let n = a.nrows();
+    let mut m = a.clone();
+    let mut d = vec![1.0; n];
+    for _ in 0..100 {
+        let mut converged = true;
+        for i in 0..n {
+            let c: f64 = (0..n).filter(|&j| j != i).map(|j| m[(j, i)].abs()).sum();
+            let r: f64 = (0..n).filter(|&j| j != i).map(|j| m[(i, j)].abs()).sum();
+            if c == 0.0 || r == 0.0 {
+                continue;
+            }
+            let s = c + r;
+            let mut f = 1.0;
+            let mut cc = c;
+            while cc < r / 2.0 {
+                f *= 2.0;
+                cc *= 4.0;
+            }
+            while cc >= r * 2.0 {
+                f /= 2.0;
+                cc /= 4.0;
+            }
+            if (cc + r) / f < 0.95 * s {
+                converged = false;
+                d[i] *= f;
+                for j in 0..n {
+                    m[(i, j)] /= f;
+                    m[(j, i)] *= f;
+                }
+            }
+        }
+        if converged {
+            break;
+        }
+    }
+    d
+}
+
+/// `(e^{A t}, int_0^t e^{A s} ds)`: balancing, then a Taylor series of `Psi`
+/// at `t / 2^k` with `|A t / 2^k| <= 1/2`, then `k` doublings
+/// `Psi(2h) = Psi + Phi Psi`, `Phi(2h) = Phi^2`.
+pub(crate) fn expm_pair(a: &DMatrix<f64>, t: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+    let n = a.nrows();
+    let d = balance(a);
+    let ab = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let norm = (0..n)
+        .map(|j| (0..n).map(|i| ab[(i, j)].abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+        * t;
+    let k = if norm > 0.5 {
+        (norm / 0.5).log2().ceil() as i32
+    } else {
+        0
+    };
+    let h0 = t / 2f64.powi(k);
+    let x = &ab * h0;
+    let eye = DMatrix::<f64>::identity(n, n);
+    // S = sum_j X^j / (j+1)!  (Horner); error below 0.5^15 / 16!.
+    let mut s = eye.clone();
+    for j in (1..=14).rev() {
+        s = &eye + &x * &s / f64::from(j + 1);
+    }
+    let mut phi = &eye + &x * &s;
+    let mut psi = s * h0;
+    for _ in 0..k {
+        psi = &psi + &phi * &psi;
+        phi = &phi * &phi;
+    }
+    let phi = DMatrix::from_fn(n, n, |i, j| phi[(i, j)] * d[i] / d[j]);
+    let psi = DMatrix::from_fn(n, n, |i, j| psi[(i, j)] * d[i] / d[j]);
+    (phi, psi)
+}
+
+/// Rows that the configuration pins: stuck relative velocities and held
+/// wheels stay exactly 0, a stuck clutch's disc turns with the engine.
+fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>) {
+    let mut zero = |r: usize| {
+        phi.row_mut(r).fill(0.0);
+        psib.row_mut(r).fill(0.0);
+    };
+    for i in 0..l.n {
+        if cfg.stuck >> i & 1 == 1 {
+            zero(i + 2);
+        }
+    }
+    if cfg.wheel_stuck {
+        zero(l.wv());
+    }
+    if cfg.engine == 0 {
+        zero(l.we());
+    }
+    if cfg.clutch_stuck {
+        let r = phi.row(l.we()).clone_owned();
+        phi.row_mut(l.wc()).copy_from(&r);
+        let r = psib.row(l.we()).clone_owned();
+        psib.row_mut(l.wc()).copy_from(&r);
+    }
+}
+
+fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
+    let l = Layout { n: dl.gearbox.n };
+    let red = reduced(dl, cfg.stuck)?;
+    let (dim, nf, ne) = (l.dim(), l.nf(), l.ne());
+    let mut a = DMatrix::zeros(dim, dim);
+    let mut ex = DMatrix::zeros(ne, dim);
+    let mut b = DMatrix::zeros(dim, nf);
+    let mut ef = DMatrix::zeros(ne, nf);
+    let zf = vec![0.0; nf];
+    let zx = vec![0.0; dim];
+    for j in 0..dim {
+        let mut x = zx.clone();
+        x[j] = 1.0;
+        let (dx, ev) = eval(dl, cfg, &red, &x, &zf);
+        a.set_column(j, &DVector::from_vec(dx));
+        ex.set_column(j, &DVector::from_vec(ev));
+    }
+    for k in 0..nf {
+        let mut f = zf.clone();
+        f[k] = 1.0;
+        let (dx, ev) = eval(dl, cfg, &red, &zx, &f);
+        b.set_column(k, &DVector::from_vec(dx));
+        ef.set_column(k, &DVector::from_vec(ev));
+    }
+    let pair = |t: f64| {
+        let (mut phi, psi) = expm_pair(&a, t);
+        let mut psib = psi * &b;
+        pin(l, cfg, &mut phi, &mut psib);
+        (phi, psib)
+    };
+    let (phi, psib) = pair(dl.exact_step_s());
+    if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
+        return None;
+    }
+    let n = l.n;
+    let mut checks: Vec<Check> = (0..n)
+        .filter(|&i| cfg.stuck >> i & 1 == 1)
+        .map(Check::Sync)
+        .collect();
+    if cfg.clutch_stuck {
+        checks.push(Check::Clutch);
+    }
+    if cfg.wheel_stuck {
+        checks.push(Check::Wheels);
+    }
+    if cfg.engine == 0 {
+        checks.push(Check::Crank);
+    }
+    let rows = dim + n + checks.len();
+    let mut pm = DMatrix::zeros(rows, dim);
+    let mut qm = DMatrix::zeros(rows, nf);
+    pm.rows_mut(0, dim).copy_from(&phi);
+    qm.rows_mut(0, dim).copy_from(&psib);
+    let gt = dl.mesh_rate_matrix();
+    let phi_z = phi.rows(0, n + 2);
+    let psib_z = psib.rows(0, n + 2);
+    pm.rows_mut(dim, n).copy_from(&(gt * phi_z));
+    qm.rows_mut(dim, n).copy_from(&(gt * psib_z));
+    for (k, c) in checks.iter().enumerate() {
+        let r = match c {
+            Check::Sync(i) => *i,
+            Check::Clutch => n,
+            Check::Wheels => n + 1,
+            Check::Crank => n + 2,
+        };
+        let ex_r = ex.row(r);
+        pm.row_mut(dim + n + k).copy_from(&(ex_r * &phi));
+        qm.row_mut(dim + n + k)
+            .copy_from(&(ex_r * &psib + ef.row(r)));
+    }
+    let nodes = if ledger {
+        GL_NODES
+            .iter()
+            .map(|&c| pair(c * dl.exact_step_s()))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let stride = rows.div_ceil(8) * 8;
+    let pad = |m: &DMatrix<f64>| {
+        let mut v = vec![0.0; stride * m.ncols()];
+        for (j, col) in m.column_iter().enumerate() {
+            v[j * stride..j * stride + rows].copy_from_slice(col.as_slice());
+        }
+        v
+    };
+    Some(Mats {
+        cfg: cfg.clone(),
+        checks,
+        p: pad(&pm),
+        q: pad(&qm),
+        stride,
+        nodes,
+    })
+}
+
+/// `y = c + M x` for a column-major `M` whose rows are padded to `stride`
+/// (a multiple of 8), `c` and `y` at least `stride` long: blocks of rows
+/// whose sums stay in registers across the columns; AVX2 and FMA where the
+/// CPU has them.
+#[allow(unsafe_code)]
+fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            unsafe { gemv_padded_avx2(m, stride, x, c, y) };
+            return;
+        }
+    }
+    gemv_blocks(m, stride, x, c, y, |a, b, acc| a * b + acc);
+}
+
+#[inline(always)]
+fn gemv_blocks(
+    m: &[f64],
+    stride: usize,
+    x: &[f64],
+    c: &[f64],
+    y: &mut [f64],
+    fma: impl Fn(f64, f64, f64) -> f64 + Copy,
+) {
+    let mut rb = 0;
+    while rb + 32 <= stride {
+        block::<32>(m, stride, rb, x, c, y, fma);
+        rb += 32;
+    }
+    while rb + 8 <= stride {
+        block::<8>(m, stride, rb, x, c, y, fma);
+        rb += 8;
+    }
+}
+
+#[inline(always)]
+fn block<const B: usize>(
+    m: &[f64],
+    stride: usize,
+    rb: usize,
+    x: &[f64],
+    c: &[f64],
+    y: &mut [f64],
+    fma: impl Fn(f64, f64, f64) -> f64,
+) {
+    let mut acc = [0.0f64; B];
+    acc.copy_from_slice(&c[rb..rb + B]);
+    for (j, &xj) in x.iter().enumerate() {
+        let col = &m[j * stride + rb..j * stride + rb + B];
+        for k in 0..B {
+            acc[k] = fma(col[k], xj, acc[k]);
+        }
+    }
+    y[rb..rb + B].copy_from_slice(&acc);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
+    gemv_blocks(m, stride, x, c, y, f64::mul_add);
+}
+
+/// `y = c + M x` (M column-major); AVX2 where the CPU has it.
+#[allow(unsafe_code)]
+fn gemv(m: &DMatrix<f64>, x: &[f64], c: &[f64], y: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            unsafe { gemv_avx2(m.as_slice(), m.nrows(), x, c, y) };
+            return;
+        }
+    }
+    gemv_plain(m.as_slice(), m.nrows(), x, c, y);
+}
+
+#[inline(always)]
+fn gemv_plain(m: &[f64], rows: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
+    let y = &mut y[..rows];
+    y.copy_from_slice(&c[..rows]);
+    for (col, &xj) in m.chunks_exact(rows).zip(x) {
+        for (yi, mi) in y.iter_mut().zip(col) {
+            *yi += mi * xj;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemv_avx2(m: &[f64], rows: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
+    let y = &mut y[..rows];
+    y.copy_from_slice(&c[..rows]);
+    for (col, &xj) in m.chunks_exact(rows).zip(x) {
+        for (yi, mi) in y.iter_mut().zip(col) {
+            *yi = mi.mul_add(xj, *yi);
+        }
+    }
+}
+
+#[inline]
+/// Whether the cubic Hermite interpolant of a margin (values `e0`, `e1`,
+/// rates times the step `d0`, `d1`) stays positive on the step.
+fn stays_positive(e0: f64, d0: f64, e1: f64, d1: f64) -> bool {
+    if e0 <= 0.0 || e1 <= 0.0 {
+        return false;
+    }
+    if d0 >= 0.0 && d1 <= 0.0 {
+        return true; // rises then falls: the minimum is at an end
+    }
+    // p(s) = chord + s (1 - s) [(1 - s)(d0 - D) - s (d1 - D)], D = e1 - e0:
+    // the bracket term is at most max(|d0 - D|, |d1 - D|) / 4.
+    let chord = e1 - e0;
+    if e0.min(e1) > 0.25 * (d0 - chord).abs().max((d1 - chord).abs()) {
+        return true;
+    }
+    let a = 2.0 * e0 + d0 - 2.0 * e1 + d1;
+    let b = -3.0 * e0 - 2.0 * d0 + 3.0 * e1 - d1;
+    let p = |s: f64| ((a * s + b) * s + d0) * s + e0;
+    // p'(s) = 3a s^2 + 2b s + d0
+    let (qa, qb, qc) = (3.0 * a, 2.0 * b, d0);
+    let mut roots = [f64::NAN; 2];
+    if qa.abs() < 1e-300 {
+        if qb != 0.0 {
+            roots[0] = -qc / qb;
+        }
+    } else {
+        let disc = qb * qb - 4.0 * qa * qc;
+        if disc >= 0.0 {
+            let sq = disc.sqrt();
+            roots = [(-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)];
+        }
+    }
+    roots
+        .iter()
+        .filter(|s| **s > 0.0 && **s < 1.0)
+        .all(|&s| p(s) > 0.0)
+}
+
+/// Instantaneous energy flows at a state, W, in the order of [`Flows`].
+#[derive(Copy, Clone, Debug, Default)]
+struct Flows {
+    combustion: f64,
+    engine_friction: f64,
+    clutch_slip: f64,
+    damper: f64,
+    axle: f64,
+    wheel_friction: f64,
+    aero: f64,
+    grade: f64,
+    gb_input: f64,
+    viscous: f64,
+    mesh_damping: f64,
+    sync_friction: f64,
+}
+
+fn flows(dl: &Driveline, cfg: &Config, x: &[f64], f: &[f64], w: &mut [f64]) -> Flows {
+    let gb = &dl.gearbox;
+    let p = &dl.params;
+    let n = gb.n;
+    let l = Layout { n };
+    let s = gb.s();
+    for r in 0..n + 2 {
+        w[r] = (0..n + 2).map(|k| gb.t[(r, k)] * x[k]).sum();
+    }
+    let (we, wc, thd, tha, wv) = (x[l.we()], x[l.wc()], x[l.thd()], x[l.tha()], x[l.wv()]);
+    let c_p = p.damper_stiffness_nm_rad * thd + p.damper_damping_nm_s_rad * (wc - w[0]);
+    let w_fd = w[s] / p.final_drive_ratio;
+    let t_axle = p.axle_stiffness_nm_rad * tha + p.axle_damping_nm_s_rad * (w_fd - wv);
+    let mut out = Flows {
+        combustion: f[F_COMBUSTION] * we,
+        engine_friction: (f64::from(cfg.engine) * p.engine_friction_nm
+            + p.engine_friction_nm_s_rad * we)
+            * we,
+        clutch_slip: if cfg.clutch_stuck {
+            0.0
+        } else {
+            f[F_CLUTCH] * (we - wc)
+        },
+        damper: p.damper_damping_nm_s_rad * (wc - w[0]).powi(2),
+        axle: p.axle_damping_nm_s_rad * (w_fd - wv).powi(2),
+        wheel_friction: if cfg.wheel_stuck {
+            0.0
+        } else {
+            f[F_WHEEL] * wv
+        },
+        aero: f[F_AERO] * wv,
+        grade: f[F_GRADE] * wv,
+        gb_input: c_p * w[0] - t_axle / p.final_drive_ratio * w[s],
+        viscous: (0..n + 2).map(|k| gb.b[k] * w[k] * w[k]).sum(),
+        ..Flows::default()
+    };
+    for (i, &(a, b, tau)) in gb.meshes().iter().enumerate() {
+        if cfg.contact[i] != Contact::Gap {
+            let rel = w[a] - tau * w[b];
+            out.mesh_damping += gb.params.gears[i].mesh_damping_nm_s_rad * rel * rel;
+        }
+        if cfg.stuck >> i & 1 == 0 {
+            out.sync_friction += f[F_SYNC + i] * x[2 + i];
+        }
+    }
+    out
+}
+
+impl Flows {
+    fn add(&mut self, o: &Flows, w: f64) {
+        self.combustion += w * o.combustion;
+        self.engine_friction += w * o.engine_friction;
+        self.clutch_slip += w * o.clutch_slip;
+        self.damper += w * o.damper;
+        self.axle += w * o.axle;
+        self.wheel_friction += w * o.wheel_friction;
+        self.aero += w * o.aero;
+        self.grade += w * o.grade;
+        self.gb_input += w * o.gb_input;
+        self.viscous += w * o.viscous;
+        self.mesh_damping += w * o.mesh_damping;
+        self.sync_friction += w * o.sync_friction;
+    }
+}
+
+fn add_flows(st: &mut DrivelineState, q: &Flows, h: f64) {
+    let l = &mut st.ledger;
+    l.combustion_j += h * q.combustion;
+    l.engine_friction_j += h * q.engine_friction;
+    l.clutch_slip_j += h * q.clutch_slip;
+    l.damper_damping_j += h * q.damper;
+    l.axle_damping_j += h * q.axle;
+    l.wheel_friction_j += h * q.wheel_friction;
+    l.aero_j += h * q.aero;
+    l.grade_j += h * q.grade;
+    let g = &mut st.gearbox.ledger;
+    g.input_j += h * q.gb_input;
+    g.viscous_j += h * q.viscous;
+    g.mesh_damping_j += h * q.mesh_damping;
+    g.friction_j += h * q.sync_friction;
+}
+
+/// The state vector of a driveline state.
+fn load(dl: &Driveline, st: &DrivelineState, x: &mut [f64]) {
+    let n = dl.gearbox.n;
+    let l = Layout { n };
+    x[..n + 2].copy_from_slice(st.gearbox.z().as_slice());
+    x[n + 2..2 * n + 2].copy_from_slice(st.gearbox.theta.as_slice());
+    x[l.we()] = st.w_engine_rad_s;
+    x[l.wc()] = st.w_disc_rad_s;
+    x[l.thd()] = st.theta_damper_rad;
+    x[l.tha()] = st.theta_axle_rad;
+    x[l.wv()] = st.w_wheel_rad_s;
+}
+
+fn store(dl: &Driveline, st: &mut DrivelineState, x: &[f64]) {
+    let n = dl.gearbox.n;
+    let l = Layout { n };
+    st.gearbox.set_z(&dl.gearbox, &x[..n + 2]);
+    st.gearbox
+        .theta
+        .as_mut_slice()
+        .copy_from_slice(&x[n + 2..2 * n + 2]);
+    st.w_engine_rad_s = x[l.we()];
+    st.w_disc_rad_s = x[l.wc()];
+    st.theta_damper_rad = x[l.thd()];
+    st.theta_axle_rad = x[l.tha()];
+    st.w_wheel_rad_s = x[l.wv()];
+}
+
+/// The configuration of a state, or `None` where a slipping element sits at
+/// exactly zero slip (the fine method decides whether it sticks).
+fn configuration(
+    dl: &Driveline,
+    st: &DrivelineState,
+    cap: &[f64],
+    clutch_cap: f64,
+) -> Option<Config> {
+    let gb = &dl.gearbox;
+    let n = gb.n;
+    let z = st.gearbox.z();
+    let mut stuck = 0u64;
+    for i in 0..n {
+        if st.gearbox.stuck[i] {
+            stuck |= 1 << i;
+        } else if z[2 + i] == 0.0 && cap[i] > 0.0 {
+            return None;
+        }
+    }
+    let clutch_stuck = st.clutch == ClutchState::Stuck;
+    if !clutch_stuck && st.w_engine_rad_s == st.w_disc_rad_s && clutch_cap > 0.0 {
+        return None;
+    }
+    if !st.wheel_stuck && st.w_wheel_rad_s == 0.0 {
+        return None;
+    }
+    Some(Config {
+        contact: (0..n)
+            .map(|i| contact_of(gb, i, st.gearbox.theta[i]))
+            .collect(),
+        stuck,
+        clutch_stuck,
+        wheel_stuck: st.wheel_stuck,
+        engine: if st.w_engine_rad_s > 0.0 {
+            1
+        } else if st.w_engine_rad_s < 0.0 {
+            -1
+        } else {
+            0
+        },
+    })
+}
+
+fn lookup(dl: &Driveline, cache: &mut ExactCache, cfg: &Config, ledger: bool) -> Option<Arc<Mats>> {
+    let key = cfg.key(ledger);
+    if let Some((k, m)) = &cache.last {
+        if *k == key && m.cfg == *cfg {
+            return Some(m.clone());
+        }
+    }
+    let m = if let Some(m) = cache.mats.get(&key).filter(|m| m.cfg == *cfg) {
+        m.clone()
+    } else {
+        // A configuration met for the first time is often a passing one
+        // (a rattle): its pieces go to the fine method until it recurs.
+        if cache.met.len() >= 8 * CACHE_LIMIT {
+            cache.met.clear();
+        }
+        if cache.met.insert(key) {
+            return None;
+        }
+        let m = Arc::new(build(dl, cfg, ledger)?);
+        cache.stats.configs_built += 1;
+        if cache.mats.len() >= CACHE_LIMIT {
+            cache.mats.clear();
+        }
+        cache.mats.insert(key, m.clone());
+        m
+    };
+    cache.last = Some((key, m.clone()));
+    Some(m)
+}
+
+/// Advances `dt` seconds with inputs held: exact pieces of
+/// [`Driveline::exact_step_s`], each one redone with the fine method if an
+/// event happens in it; a remainder shorter than a piece goes to the fine
+/// method too.
+pub(crate) fn step(
+    dl: &Driveline,
+    st: &mut DrivelineState,
+    u: &DrivelineInputs,
+    dt: f64,
+    events: &mut Vec<Event>,
+) {
+    let h = dl.exact_step_s();
+    let pieces = (dt / h * (1.0 + 1e-9)).floor() as usize;
+    let mut rest = dt - pieces as f64 * h;
+    if rest < 1e-9 * h {
+        rest = 0.0;
+    }
+    if pieces == 0 {
+        dl.step_substep(st, u, dt, events);
+        return;
+    }
+    let mut cache = std::mem::take(&mut st.exact);
+    exact_pieces(dl, st, &mut cache, u, h, pieces, events);
+    st.exact = cache;
+    if rest > 0.0 {
+        dl.step_substep(st, u, rest, events);
+    }
+}
+
+/// Inputs of a control period that the pieces share.
+struct Period {
+    cap: Vec<f64>,
+    clutch_cap: f64,
+    hold: f64,
+    t_grade: f64,
+    /// `exp(-h / lag)` of the clutch actuator.
+    decay: f64,
+    command: f64,
+}
+
+/// The forcing `f` of a configuration at state `x`.
+fn forcing(dl: &Driveline, cfg: &Config, per: &Period, comb: f64, x: &[f64], f: &mut [f64]) {
+    let p = &dl.params;
+    let l = Layout { n: dl.gearbox.n };
+    f.fill(0.0);
+    f[F_ONE] = 1.0;
+    f[F_COMBUSTION] = comb;
+    f[F_CLUTCH] = if cfg.clutch_stuck {
+        0.0
+    } else {
+        per.clutch_cap * (x[l.we()] - x[l.wc()]).signum()
+    };
+    f[F_WHEEL] = if cfg.wheel_stuck {
+        0.0
+    } else {
+        per.hold * x[l.wv()].signum()
+    };
+    f[F_GRADE] = per.t_grade;
+    let v = x[l.wv()] * p.wheel_radius_m;
+    f[F_AERO] = 0.5 * p.air_density_kg_m3 * p.drag_area_m2 * v * v.abs() * p.wheel_radius_m;
+    for i in 0..l.n {
+        if cfg.stuck >> i & 1 == 0 {
+            f[F_SYNC + i] = per.cap[i] * x[2 + i].signum();
+        }
+    }
+}
+
+/// Whether the piece from `x` to `y[..dim]` stays in its configuration.
+fn piece_ok(
+    dl: &Driveline,
+    mats: &Mats,
+    per: &Period,
+    x: &[f64],
+    rate0: &[f64],
+    y: &[f64],
+    h: f64,
+    stats: &mut ExactStats,
+) -> bool {
+    let gb = &dl.gearbox;
+    let n = gb.n;
+    let l = Layout { n };
+    let dim = l.dim();
+    let cfg = &mats.cfg;
+    if !y[..dim].iter().all(|v| v.is_finite()) {
+        stats.by_clutch_wheel_engine += 1;
+        return false;
+    }
+    for i in 0..n {
+        let g = gb.params.gears[i].backlash_rad;
+        let (t0, t1) = (x[l.th(i)], y[l.th(i)]);
+        let (d0, d1) = (rate0[i] * h, y[dim + i] * h);
+        let ok = match cfg.contact[i] {
+            Contact::Drive => stays_positive(t0 - g, d0, t1 - g, d1),
+            Contact::Coast => stays_positive(-t0 - g, -d0, -t1 - g, -d1),
+            Contact::Gap => {
+                stays_positive(g - t0, -d0, g - t1, -d1) && stays_positive(t0 + g, d0, t1 + g, d1)
+            }
+        };
+        if !ok {
+            stats.by_contact += 1;
+            return false;
+        }
+        if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 && y[2 + i] * x[2 + i] <= 0.0 {
+            stats.by_sync_slip += 1;
+            return false;
+        }
+    }
+    for (k, c) in mats.checks.iter().enumerate() {
+        let v = y[dim + n + k].abs();
+        let ok = match c {
+            Check::Sync(i) => v <= per.cap[*i],
+            Check::Clutch => v <= per.clutch_cap,
+            Check::Wheels => v <= per.hold,
+            Check::Crank => v <= dl.params.engine_friction_nm,
+        };
+        if !ok {
+            if matches!(c, Check::Sync(_)) {
+                stats.by_sync_torque += 1;
+            } else {
+                stats.by_clutch_wheel_engine += 1;
+            }
+            return false;
+        }
+    }
+    let slipping_ok = cfg.clutch_stuck
+        || per.clutch_cap <= 0.0
+        || (y[l.we()] - y[l.wc()]) * (x[l.we()] - x[l.wc()]) > 0.0;
+    let rolling_ok = cfg.wheel_stuck || y[l.wv()] * x[l.wv()] > 0.0;
+    let crank_ok = cfg.engine == 0 || y[l.we()] * f64::from(cfg.engine) > 0.0;
+    if slipping_ok && rolling_ok && crank_ok {
+        true
+    } else {
+        stats.by_clutch_wheel_engine += 1;
+        false
+    }
+}
+
+/// Sets the outputs of the Coulomb elements from the last piece's `y`.
+fn outputs(
+    dl: &Driveline,
+    st: &mut DrivelineState,
+    mats: &Mats,
+    per: &Period,
+    f: &[f64],
+    y: &[f64],
+) {
+    let n = dl.gearbox.n;
+    let dim = Layout { n }.dim();
+    let cfg = &mats.cfg;
+    for i in 0..n {
+        if cfg.stuck >> i & 1 == 0 {
+            st.gearbox.sync_torque_nm[i] = f[F_SYNC + i];
+        }
+    }
+    st.clutch_torque_nm = f[F_CLUTCH];
+    for (k, c) in mats.checks.iter().enumerate() {
+        match c {
+            Check::Sync(i) => st.gearbox.sync_torque_nm[*i] = y[dim + n + k],
+            Check::Clutch => st.clutch_torque_nm = y[dim + n + k],
+            Check::Wheels | Check::Crank => {}
+        }
+    }
+    st.clutch = if cfg.clutch_stuck {
+        ClutchState::Stuck
+    } else if per.clutch_cap > 0.0 {
+        ClutchState::Slipping
+    } else {
+        ClutchState::Open
+    };
+}
+
+fn exact_pieces(
+    dl: &Driveline,
+    st: &mut DrivelineState,
+    cache: &mut ExactCache,
+    u: &DrivelineInputs,
+    h: f64,
+    pieces: usize,
+    events: &mut Vec<Event>,
+) {
+    let p = &dl.params;
+    let n = dl.gearbox.n;
+    let l = Layout { n };
+    let dim = l.dim();
+    let ledger = st.track_energy;
+    let command = u.clutch_command.clamp(0.0, 1.0);
+    let r = p.wheel_radius_m;
+    let g = super::driveline::GRAVITY_M_S2;
+    let period = pieces as f64 * h;
+    // The actuator's engagement at mid-period sets the capacity held over it.
+    let clutch_mid = command
+        + (st.clutch_engagement - command) * (-0.5 * period / p.clutch_actuator_lag_s).exp();
+    let per = Period {
+        cap: (0..n).map(|i| dl.sync_capacity_nm(i, u)).collect(),
+        clutch_cap: p.clutch_capacity_nm(clutch_mid),
+        hold: u.brake_torque_nm.max(0.0)
+            + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
+        t_grade: p.vehicle_mass_kg * g * u.grade_rad.sin() * r,
+        decay: (-h / p.clutch_actuator_lag_s).exp(),
+        command,
+    };
+    let mut sc = std::mem::take(&mut cache.scratch).sized(n);
+    let Scratch {
+        x,
+        y,
+        xn,
+        qf,
+        cn,
+        c,
+        f,
+        w: wbuf,
+        rate0,
+    } = &mut sc;
+    let gt = dl.mesh_rate_matrix();
+    let mut current: Option<Arc<Mats>> = None;
+    let mut fresh = true;
+    let mut last_ok = false;
+    for _ in 0..pieces {
+        if fresh {
+            load(dl, st, x);
+            mesh_rates(gt, &x, n, rate0);
+            current = configuration(dl, st, &per.cap, per.clutch_cap)
+                .and_then(|cfg| lookup(dl, cache, &cfg, ledger));
+            if let Some(m) = &current {
+                forcing(dl, &m.cfg, &per, u.combustion_torque_nm, &x, f);
+                let zeros = vec_zero(y);
+                let mut q = [0.0; 64];
+                gemv_padded(&m.q, m.stride, &f, zeros, &mut q);
+                qf[..m.stride].copy_from_slice(&q[..m.stride]);
+            }
+            fresh = false;
+            last_ok = false;
+        }
+        let Some(mats) = current.as_deref() else {
+            // Undetermined or unbuildable: this piece with the fine method.
+            cache.stats.by_undetermined += 1;
+            store(dl, st, &x);
+            dl.step_substep(st, u, h, events);
+            cache.stats.fine_steps += 1;
+            fresh = true;
+            continue;
+        };
+        gemv_padded(&mats.p, mats.stride, x, qf, y);
+        if mats.cfg.clutch_stuck {
+            y[l.wc()] = y[l.we()];
+        }
+        if !piece_ok(dl, mats, &per, &x, &rate0, &y, h, &mut cache.stats) {
+            store(dl, st, &x);
+            dl.step_substep(st, u, h, events);
+            cache.stats.fine_steps += 1;
+            fresh = true;
+            continue;
+        }
+        if ledger {
+            let mut q = Flows::default();
+            for (k, (phi, psib)) in mats.nodes.iter().enumerate() {
+                gemv(psib, &f, vec_zero(cn), c);
+                gemv(phi, &x, &c, xn);
+                q.add(&flows(dl, &mats.cfg, &xn, &f, wbuf), GL_WEIGHTS[k]);
+            }
+            add_flows(st, &q, h);
+        }
+        x.copy_from_slice(&y[..dim]);
+        rate0.copy_from_slice(&y[dim..dim + n]);
+        st.clutch_engagement = per.command + (st.clutch_engagement - per.command) * per.decay;
+        st.t_s += h;
+        st.gearbox.t_s += h;
+        cache.stats.exact_steps += 1;
+        last_ok = true;
+    }
+    if !fresh {
+        store(dl, st, x);
+        if let (true, Some(mats)) = (last_ok, current.as_deref()) {
+            outputs(dl, st, mats, &per, f, y);
+        }
+    }
+    cache.scratch = sc;
+}
+
+fn vec_zero(v: &mut [f64]) -> &[f64] {
+    v.fill(0.0);
+    v
+}
+
+/// Mesh deflection rates `theta' = G T z` (only the z part of the state).
+fn mesh_rates(gt: &DMatrix<f64>, x: &[f64], n: usize, out: &mut [f64]) {
+    for i in 0..n {
+        out[i] = (0..n + 2).map(|k| gt[(i, k)] * x[k]).sum();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn expm_pair_matches_a_closed_form_oscillator() {
+        // x'' = -w^2 x - 2 zeta w x': e^{At} against the analytic solution.
+        let (w, zeta, t) = (1.5e4_f64, 0.1_f64, 1e-4_f64);
+        let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, -w * w, -2.0 * zeta * w]);
+        let (phi, psi) = expm_pair(&a, t);
+        let wd = w * (1.0 - zeta * zeta).sqrt();
+        let e = (-zeta * w * t).exp();
+        let x_pos = e * ((wd * t).cos() + zeta * w / wd * (wd * t).sin());
+        let v_pos = -e * w * w / wd * (wd * t).sin();
+        assert!(
+            (phi[(0, 0)] - x_pos).abs() < 1e-12,
+            "{} vs {x_pos}",
+            phi[(0, 0)]
+        );
+        assert!((phi[(1, 0)] - v_pos).abs() < 1e-12 * w * w * t);
+        // Psi = A^-1 (Phi - I) for an invertible A.
+        let want =
+            a.clone().try_inverse().expect("invertible") * (&phi - DMatrix::<f64>::identity(2, 2));
+        assert!((&psi - &want).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn hermite_margin_catches_a_dip_between_positive_ends() {
+        assert!(stays_positive(1.0, 0.5, 1.0, -0.5));
+        // Falls steeply then rises: the cubic goes negative inside.
+        assert!(!stays_positive(0.1, -1.0, 0.1, 1.0));
+        assert!(stays_positive(1.0, -0.1, 1.0, 0.1));
+        assert!(!stays_positive(-1e-9, 1.0, 1.0, 1.0));
+    }
+}
