@@ -1,6 +1,8 @@
 //! Model benchmark (not a test): prints
 //! 1. simulated seconds per wall second of the full driveline, meshes and
-//!    backlash resolved, over a 60 s drive with shifts;
+//!    backlash resolved, over a 60 s drive with shifts: the exact
+//!    piecewise-linear method with a cold and a warm configuration cache,
+//!    with and without the energy ledger, and the fine semi-implicit method;
 //! 2. the paper's stick/slip method against the naive hard-sgn scheme at
 //!    equal accuracy (step counts and wall time).
 //!
@@ -85,7 +87,11 @@ fn drive_inputs(dl: &Driveline, t: f64) -> DrivelineInputs {
 }
 
 /// Runs the 60 s drive; returns (wall s, end state, driveline).
-fn drive(integrator: Integrator, track_energy: bool) -> (f64, DrivelineState, Driveline, f64) {
+fn drive(
+    integrator: Integrator,
+    track_energy: bool,
+    warm: Option<&DrivelineState>,
+) -> (f64, DrivelineState, Driveline, f64) {
     let p = DrivelineParams {
         integrator,
         ..DrivelineParams::default()
@@ -94,6 +100,11 @@ fn drive(integrator: Integrator, track_energy: bool) -> (f64, DrivelineState, Dr
     let mut st = dl.rest();
     st.track_energy = track_energy;
     st.w_engine_rad_s = 110.0;
+    if let Some(w) = warm {
+        // The matrices of the configurations a previous drive met.
+        st.exact = w.exact.clone();
+        st.exact.stats = tcu_emu::model::ExactStats::default();
+    }
     let e0 = dl.energy(&st);
     let mut ev = Vec::new();
     let start = Instant::now();
@@ -107,51 +118,68 @@ fn drive(integrator: Integrator, track_energy: bool) -> (f64, DrivelineState, Dr
 
 fn driveline_speed(only_exact: bool) {
     println!(
-        "driveline, 60 s drive with 6 shifts, 1 ms control period, meshes and backlash resolved:"
+        "driveline, 60 s drive with 6 shifts, a stop and a stall, 1 ms control period, meshes and backlash resolved:"
     );
-    let mut reference = None;
-    for (name, integrator, ledger) in [
-        ("exact pieces, no energy ledger", Integrator::Exact, false),
-        ("exact pieces, energy ledger   ", Integrator::Exact, true),
-        ("fine semi-implicit (0.1 rad)  ", Integrator::Substep, true),
+    let mut previous: Option<DrivelineState> = None;
+    for (name, integrator, ledger, warm) in [
+        (
+            "exact, cold cache, no ledger",
+            Integrator::Exact,
+            false,
+            false,
+        ),
+        (
+            "exact, warm cache, no ledger",
+            Integrator::Exact,
+            false,
+            true,
+        ),
+        (
+            "exact, cold cache, ledger   ",
+            Integrator::Exact,
+            true,
+            false,
+        ),
+        (
+            "fine semi-implicit, ledger  ",
+            Integrator::Substep,
+            true,
+            false,
+        ),
     ] {
         if only_exact && (ledger || integrator != Integrator::Exact) {
             continue;
         }
-        let (wall, st, dl, e0) = drive(integrator, ledger);
-        let o = dl.outputs(&st);
+        let (wall, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
         let residual = if ledger {
             format!(
-                "energy residual {:.2e} of {:.2e} J",
+                "; energy residual {:.1e} of {:.1e} J",
                 dl.energy_residual(&st, e0).abs(),
                 st.ledger.combustion_j
             )
         } else {
-            "no ledger".to_string()
+            String::new()
         };
-        let s = st.exact.stats;
         println!(
-            "  {name}: {wall:.3} s wall = {:.0}x real time ({:.2} us per 1 ms period); end {:.3} km/h, w_e {:.3} rad/s; {residual}",
+            "  {name}: {wall:.3} s wall = {:>4.0}x real time ({:.2} us per 1 ms period){residual}",
             60.0 / wall,
             wall / 60_000.0 * 1e6,
-            o.vehicle_speed_m_s * 3.6,
-            o.engine_speed_rad_s,
         );
         if integrator == Integrator::Exact {
+            let s = st.exact.stats;
             println!(
-                "      pieces of {:.1} us: {} exact, {} redone finely (events), {} configurations built",
-                dl.exact_step_s() * 1e6,
+                "      {:.2} s in {} exact pieces (<= {:.1} us), {:.2} s in {} fine pieces, {} splits, {} configurations built",
+                s.exact_s,
                 s.exact_steps,
+                dl.exact_step_s() * 1e6,
+                s.fine_s,
                 s.fine_steps,
+                s.splits,
                 s.configs_built
             );
-            println!("      {s:?}");
         }
-        if integrator == Integrator::Substep {
-            reference = Some(o);
-        }
+        previous = Some(st);
     }
-    let _ = reference;
 }
 
 fn locked_state(gb: &Gearbox) -> GearboxState {

@@ -73,7 +73,8 @@ pub struct DrivelineParams {
     pub integrator: Integrator,
     /// Exact method: phase advance of the stiffest mesh oscillation per
     /// event-detection piece, rad (the pieces are exact whatever their
-    /// length; this sets how finely contact changes are looked for). Default 1.5.
+    /// length; this sets how finely contact changes are looked for: a quintic
+    /// Hermite interpolation of every mesh deflection over the piece). Default 3.
     pub event_step_rad: f64,
     pub gearbox: GearboxParams,
 }
@@ -107,7 +108,7 @@ impl Default for DrivelineParams {
             max_substep_s: 1e-5,
             mesh_step_rad: 0.1,
             integrator: Integrator::Exact,
-            event_step_rad: 1.5,
+            event_step_rad: 3.0,
             gearbox: GearboxParams::default(),
         }
     }
@@ -228,7 +229,7 @@ impl DrivelineParams {
         )?;
         check(
             "event_step_rad",
-            self.event_step_rad > 0.0 && self.event_step_rad <= 2.5,
+            self.event_step_rad > 0.0 && self.event_step_rad <= 4.0,
             self.event_step_rad,
         )?;
         let t = &self.clutch_capacity_table;

@@ -101,9 +101,10 @@ impl Layout {
 }
 
 /// Which linear system applies.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
 struct Config {
-    contact: Vec<Contact>,
+    /// Per gear (the first `n` entries).
+    contact: [Contact; MAX_EXACT_GEARS],
     stuck: u64,
     clutch_stuck: bool,
     wheel_stuck: bool,
@@ -145,14 +146,18 @@ enum Check {
     Crank,
 }
 
-/// The matrices of one configuration for the piece `h`, fused so that one
-/// product `y = P x + q` gives the new state (rows `0..dim`), the mesh
-/// deflection rates at the end (`dim..dim+n`) and the constraint outputs of
-/// the checks (`dim+n..`), with `q = Q f` formed once per control period.
+/// Pieces are `h / 2^level` long, `level < LEVELS`: a piece in which
+/// something changes is split in two down to `h / 2^(LEVELS-1)`, and only
+/// such a smallest piece is done with the fine method.
+const LEVELS: usize = 4;
+
+/// The fused matrices of one piece length, so that one product
+/// `y = P x + q` gives the new state (rows `0..dim`), the mesh deflection
+/// rates and accelerations at the end (`dim..dim+n`, `dim+n..dim+2n`) and
+/// the constraint outputs of the checks (`dim+2n..`); `q = Q f` is formed
+/// once per control period.
 #[derive(Debug)]
-struct Mats {
-    cfg: Config,
-    checks: Vec<Check>,
+struct Level {
     /// `P` (rows x dim) and `Q` (rows x nf), column-major with the rows
     /// padded to `stride` (a multiple of 8) for the product kernel.
     p: Vec<f64>,
@@ -163,13 +168,41 @@ struct Mats {
     nodes: Vec<(DMatrix<f64>, DMatrix<f64>)>,
 }
 
+/// One configuration: its linear system and the fused matrices of each
+/// piece length.
+#[derive(Debug)]
+struct Mats {
+    cfg: Config,
+    checks: Vec<Check>,
+    ledger: bool,
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    ex: DMatrix<f64>,
+    ef: DMatrix<f64>,
+    /// Mesh deflection accelerations `theta'' = R x + R_f f` (n x dim, n x nf).
+    r2: DMatrix<f64>,
+    r2f: DMatrix<f64>,
+    /// The same, padded for the product kernel (rows to `r2_stride`).
+    r2p: Vec<f64>,
+    r2fp: Vec<f64>,
+    r2_stride: usize,
+    /// Piece `h / 2^level` at index `level`.
+    levels: Vec<Level>,
+}
+
 /// Counters of the exact integrator (for benchmarks and tests).
-#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
 pub struct ExactStats {
+    /// Simulated time advanced by exact pieces and by the fine method, s.
+    pub exact_s: f64,
+    pub fine_s: f64,
     /// Steps taken exactly.
     pub exact_steps: u64,
-    /// Steps redone with the fine method because something changed in them.
+    /// Smallest pieces done with the fine method because something changed
+    /// in them.
     pub fine_steps: u64,
+    /// Pieces split in two because something changed in them.
+    pub splits: u64,
     /// Configurations whose matrices were computed.
     pub configs_built: u64,
     /// Why pieces were redone: a mesh contact opening or closing, a slipping
@@ -188,7 +221,7 @@ pub struct ExactStats {
 #[derive(Clone, Debug, Default)]
 pub struct ExactCache {
     mats: HashMap<u64, Arc<Mats>>,
-    met: std::collections::HashSet<u64>,
+    met: HashMap<u64, u32>,
     last: Option<(u64, Arc<Mats>)>,
     scratch: Scratch,
     pub stats: ExactStats,
@@ -206,12 +239,15 @@ struct Scratch {
     f: Vec<f64>,
     w: Vec<f64>,
     rate0: Vec<f64>,
+    acc0: Vec<f64>,
+    /// Levels of the pieces still to do in the period (last one next).
+    todo: Vec<usize>,
 }
 
 impl Scratch {
     fn sized(mut self, n: usize) -> Self {
         let dim = Layout { n }.dim();
-        let buf = (dim + 2 * n + 4).div_ceil(8) * 8;
+        let buf = (dim + 3 * n + 3).div_ceil(8) * 8; // rows: state, rates, accelerations, checks
         if self.x.len() != dim {
             self = Self {
                 x: vec![0.0; dim],
@@ -223,11 +259,17 @@ impl Scratch {
                 f: vec![0.0; Layout { n }.nf()],
                 w: vec![0.0; n + 2],
                 rate0: vec![0.0; n],
+                acc0: vec![0.0; n],
+                todo: Vec::with_capacity(64),
             };
         }
         self
     }
 }
+
+/// Smallest fine pieces a configuration runs before its matrices are built
+/// (a build costs about as much as this many such pieces).
+const BUILD_AFTER: u32 = 64;
 
 /// Bound on the cached configurations (about 30 kB each for 7 gears).
 const CACHE_LIMIT: usize = 1024;
@@ -405,35 +447,46 @@ fn balance(a: &DMatrix<f64>) -> Vec<f64> {
 /// at `t / 2^k` with `|A t / 2^k| <= 1/2`, then `k` doublings
 /// `Psi(2h) = Psi + Phi Psi`, `Phi(2h) = Phi^2`.
 pub(crate) fn expm_pair(a: &DMatrix<f64>, t: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+    expm_chain(a, t, 1).pop().expect("one length")
+}
+
+/// [`expm_pair`] at `t / 2^(m-1), ..., t / 2, t` (shortest first), from one
+/// chain of doublings.
+pub(crate) fn expm_chain(a: &DMatrix<f64>, t: f64, m: usize) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
     let n = a.nrows();
     let d = balance(a);
     let ab = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let t_short = t / f64::from(1u32 << (m - 1));
     let norm = (0..n)
         .map(|j| (0..n).map(|i| ab[(i, j)].abs()).sum::<f64>())
         .fold(0.0, f64::max)
-        * t;
+        * t_short;
     let k = if norm > 0.5 {
         (norm / 0.5).log2().ceil() as i32
     } else {
         0
     };
-    let h0 = t / 2f64.powi(k);
+    let h0 = t_short / 2f64.powi(k);
     let x = &ab * h0;
     let eye = DMatrix::<f64>::identity(n, n);
-    // S = sum_j X^j / (j+1)!  (Horner); error below 0.5^15 / 16!.
+    // S = sum_j X^j / (j+1)!  (Horner); truncation below 0.5^13 / 14!.
     let mut s = eye.clone();
-    for j in (1..=14).rev() {
+    for j in (1..=12).rev() {
         s = &eye + &x * &s / f64::from(j + 1);
     }
     let mut phi = &eye + &x * &s;
     let mut psi = s * h0;
-    for _ in 0..k {
+    let unbalance = |m: &DMatrix<f64>| DMatrix::from_fn(n, n, |i, j| m[(i, j)] * d[i] / d[j]);
+    let mut out = Vec::with_capacity(m);
+    for step in 0..k + m as i32 - 1 {
+        if step >= k {
+            out.push((unbalance(&phi), unbalance(&psi)));
+        }
         psi = &psi + &phi * &psi;
         phi = &phi * &phi;
     }
-    let phi = DMatrix::from_fn(n, n, |i, j| phi[(i, j)] * d[i] / d[j]);
-    let psi = DMatrix::from_fn(n, n, |i, j| psi[(i, j)] * d[i] / d[j]);
-    (phi, psi)
+    out.push((unbalance(&phi), unbalance(&psi)));
+    out
 }
 
 /// Rows that the configuration pins: stuck relative velocities and held
@@ -464,6 +517,7 @@ fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>)
 
 fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
     let l = Layout { n: dl.gearbox.n };
+    let n = l.n;
     let red = reduced(dl, cfg.stuck)?;
     let (dim, nf, ne) = (l.dim(), l.nf(), l.ne());
     let mut a = DMatrix::zeros(dim, dim);
@@ -486,17 +540,9 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         b.set_column(k, &DVector::from_vec(dx));
         ef.set_column(k, &DVector::from_vec(ev));
     }
-    let pair = |t: f64| {
-        let (mut phi, psi) = expm_pair(&a, t);
-        let mut psib = psi * &b;
-        pin(l, cfg, &mut phi, &mut psib);
-        (phi, psib)
-    };
-    let (phi, psib) = pair(dl.exact_step_s());
-    if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
+    if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
         return None;
     }
-    let n = l.n;
     let mut checks: Vec<Check> = (0..n)
         .filter(|&i| cfg.stuck >> i & 1 == 1)
         .map(Check::Sync)
@@ -510,52 +556,110 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
     if cfg.engine == 0 {
         checks.push(Check::Crank);
     }
-    let rows = dim + n + checks.len();
-    let mut pm = DMatrix::zeros(rows, dim);
-    let mut qm = DMatrix::zeros(rows, nf);
-    pm.rows_mut(0, dim).copy_from(&phi);
-    qm.rows_mut(0, dim).copy_from(&psib);
     let gt = dl.mesh_rate_matrix();
-    let phi_z = phi.rows(0, n + 2);
-    let psib_z = psib.rows(0, n + 2);
-    pm.rows_mut(dim, n).copy_from(&(gt * phi_z));
-    qm.rows_mut(dim, n).copy_from(&(gt * psib_z));
-    for (k, c) in checks.iter().enumerate() {
-        let r = match c {
-            Check::Sync(i) => *i,
-            Check::Clutch => n,
-            Check::Wheels => n + 1,
-            Check::Crank => n + 2,
-        };
-        let ex_r = ex.row(r);
-        pm.row_mut(dim + n + k).copy_from(&(ex_r * &phi));
-        qm.row_mut(dim + n + k)
-            .copy_from(&(ex_r * &psib + ef.row(r)));
-    }
-    let nodes = if ledger {
-        GL_NODES
-            .iter()
-            .map(|&c| pair(c * dl.exact_step_s()))
-            .collect()
-    } else {
-        Vec::new()
-    };
-    let stride = rows.div_ceil(8) * 8;
+    let r2 = gt * a.rows(0, n + 2);
+    let r2f = gt * b.rows(0, n + 2);
+    let r2_stride = n.div_ceil(8) * 8;
     let pad = |m: &DMatrix<f64>| {
-        let mut v = vec![0.0; stride * m.ncols()];
+        let mut v = vec![0.0; r2_stride * m.ncols()];
         for (j, col) in m.column_iter().enumerate() {
-            v[j * stride..j * stride + rows].copy_from_slice(col.as_slice());
+            v[j * r2_stride..j * r2_stride + n].copy_from_slice(col.as_slice());
         }
         v
     };
-    Some(Mats {
-        cfg: cfg.clone(),
+    let (r2p, r2fp) = (pad(&r2), pad(&r2f));
+    let mut mats = Mats {
+        cfg: *cfg,
         checks,
-        p: pad(&pm),
-        q: pad(&qm),
-        stride,
-        nodes,
-    })
+        ledger,
+        a,
+        b,
+        ex,
+        ef,
+        r2,
+        r2f,
+        r2p,
+        r2fp,
+        r2_stride,
+        levels: Vec::with_capacity(LEVELS),
+    };
+    let h = dl.exact_step_s();
+    let chain = expm_chain(&mats.a, h, LEVELS);
+    for (lv, (phi, psi)) in chain.into_iter().rev().enumerate() {
+        let level = mats.build_level(dl, h / f64::from(1u32 << lv), phi, &psi)?;
+        mats.levels.push(level);
+    }
+    Some(mats)
+}
+
+impl Mats {
+    fn level(&self, lv: usize) -> &Level {
+        &self.levels[lv]
+    }
+
+    fn build_level(
+        &self,
+        dl: &Driveline,
+        h: f64,
+        mut phi: DMatrix<f64>,
+        psi: &DMatrix<f64>,
+    ) -> Option<Level> {
+        let l = Layout { n: dl.gearbox.n };
+        let (n, dim) = (l.n, l.dim());
+        let pair = |t: f64| {
+            let (mut phi, psi) = expm_pair(&self.a, t);
+            let mut psib = psi * &self.b;
+            pin(l, &self.cfg, &mut phi, &mut psib);
+            (phi, psib)
+        };
+        let mut psib = psi * &self.b;
+        pin(l, &self.cfg, &mut phi, &mut psib);
+        if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
+            return None;
+        }
+        let rows = dim + 2 * n + self.checks.len();
+        let mut pm = DMatrix::zeros(rows, l.dim());
+        let mut qm = DMatrix::zeros(rows, l.nf());
+        pm.rows_mut(0, dim).copy_from(&phi);
+        qm.rows_mut(0, dim).copy_from(&psib);
+        let gt = dl.mesh_rate_matrix();
+        pm.rows_mut(dim, n).copy_from(&(gt * phi.rows(0, n + 2)));
+        qm.rows_mut(dim, n).copy_from(&(gt * psib.rows(0, n + 2)));
+        pm.rows_mut(dim + n, n).copy_from(&(&self.r2 * &phi));
+        qm.rows_mut(dim + n, n)
+            .copy_from(&(&self.r2 * &psib + &self.r2f));
+        for (k, c) in self.checks.iter().enumerate() {
+            let r = match c {
+                Check::Sync(i) => *i,
+                Check::Clutch => n,
+                Check::Wheels => n + 1,
+                Check::Crank => n + 2,
+            };
+            let ex_r = self.ex.row(r);
+            pm.row_mut(dim + 2 * n + k).copy_from(&(ex_r * &phi));
+            qm.row_mut(dim + 2 * n + k)
+                .copy_from(&(ex_r * &psib + self.ef.row(r)));
+        }
+        let stride = rows.div_ceil(8) * 8;
+        let pad = |m: &DMatrix<f64>| {
+            let mut v = vec![0.0; stride * m.ncols()];
+            for (j, col) in m.column_iter().enumerate() {
+                v[j * stride..j * stride + rows].copy_from_slice(col.as_slice());
+            }
+            v
+        };
+        let nodes = if self.ledger {
+            GL_NODES.iter().map(|&c| pair(c * h)).collect()
+        } else {
+            Vec::new()
+        };
+        Some(Level {
+            p: pad(&pm),
+            q: pad(&qm),
+            stride,
+            nodes,
+        })
+    }
 }
 
 /// `y = c + M x` for a column-major `M` whose rows are padded to `stride`
@@ -576,6 +680,8 @@ fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     gemv_blocks(m, stride, x, c, y, |a, b, acc| a * b + acc);
 }
 
+// Inlined into the AVX2 entry point so that it is compiled with AVX2/FMA.
+#[allow(clippy::inline_always)]
 #[inline(always)]
 fn gemv_blocks(
     m: &[f64],
@@ -596,6 +702,7 @@ fn gemv_blocks(
     }
 }
 
+#[allow(clippy::inline_always)] // as gemv_blocks
 #[inline(always)]
 fn block<const B: usize>(
     m: &[f64],
@@ -638,6 +745,7 @@ fn gemv(m: &DMatrix<f64>, x: &[f64], c: &[f64], y: &mut [f64]) {
     gemv_plain(m.as_slice(), m.nrows(), x, c, y);
 }
 
+#[allow(clippy::inline_always)] // as gemv_blocks
 #[inline(always)]
 fn gemv_plain(m: &[f64], rows: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     let y = &mut y[..rows];
@@ -661,43 +769,41 @@ fn gemv_avx2(m: &[f64], rows: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     }
 }
 
+/// Whether the quintic Hermite interpolant of a margin stays positive on
+/// the piece: values `e`, rates times the step `d`, accelerations times the
+/// step squared `a`, at both ends. Sufficient test: the Bernstein
+/// coefficients of the quintic are all positive, on the whole piece or on
+/// each half after one de Casteljau split. A doubtful piece is split by the
+/// caller, so the test only needs to be safe, not sharp.
 #[inline]
-/// Whether the cubic Hermite interpolant of a margin (values `e0`, `e1`,
-/// rates times the step `d0`, `d1`) stays positive on the step.
-fn stays_positive(e0: f64, d0: f64, e1: f64, d1: f64) -> bool {
-    if e0 <= 0.0 || e1 <= 0.0 {
+fn stays_positive(e0: f64, d0: f64, a0: f64, e1: f64, d1: f64, a1: f64) -> bool {
+    if !(e0 > 0.0 && e1 > 0.0) {
         return false;
     }
-    if d0 >= 0.0 && d1 <= 0.0 {
-        return true; // rises then falls: the minimum is at an end
-    }
-    // p(s) = chord + s (1 - s) [(1 - s)(d0 - D) - s (d1 - D)], D = e1 - e0:
-    // the bracket term is at most max(|d0 - D|, |d1 - D|) / 4.
-    let chord = e1 - e0;
-    if e0.min(e1) > 0.25 * (d0 - chord).abs().max((d1 - chord).abs()) {
+    let b = [
+        e0,
+        e0 + 0.2 * d0,
+        e0 + 0.4 * d0 + 0.05 * a0,
+        e1 - 0.4 * d1 + 0.05 * a1,
+        e1 - 0.2 * d1,
+        e1,
+    ];
+    if b.iter().all(|v| *v > 0.0) {
         return true;
     }
-    let a = 2.0 * e0 + d0 - 2.0 * e1 + d1;
-    let b = -3.0 * e0 - 2.0 * d0 + 3.0 * e1 - d1;
-    let p = |s: f64| ((a * s + b) * s + d0) * s + e0;
-    // p'(s) = 3a s^2 + 2b s + d0
-    let (qa, qb, qc) = (3.0 * a, 2.0 * b, d0);
-    let mut roots = [f64::NAN; 2];
-    if qa.abs() < 1e-300 {
-        if qb != 0.0 {
-            roots[0] = -qc / qb;
+    let mut t = b;
+    let mut left = [0.0; 6];
+    let mut right = [0.0; 6];
+    left[0] = t[0];
+    right[5] = t[5];
+    for r in 1..6 {
+        for i in 0..6 - r {
+            t[i] = 0.5 * (t[i] + t[i + 1]);
         }
-    } else {
-        let disc = qb * qb - 4.0 * qa * qc;
-        if disc >= 0.0 {
-            let sq = disc.sqrt();
-            roots = [(-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)];
-        }
+        left[r] = t[0];
+        right[5 - r] = t[5 - r];
     }
-    roots
-        .iter()
-        .filter(|s| **s > 0.0 && **s < 1.0)
-        .all(|&s| p(s) > 0.0)
+    left.iter().chain(right.iter()).all(|v| *v > 0.0)
 }
 
 /// Instantaneous energy flows at a state, W, in the order of [`Flows`].
@@ -854,9 +960,13 @@ fn configuration(
         return None;
     }
     Some(Config {
-        contact: (0..n)
-            .map(|i| contact_of(gb, i, st.gearbox.theta[i]))
-            .collect(),
+        contact: std::array::from_fn(|i| {
+            if i < n {
+                contact_of(gb, i, st.gearbox.theta[i])
+            } else {
+                Contact::Gap
+            }
+        }),
         stuck,
         clutch_stuck,
         wheel_stuck: st.wheel_stuck,
@@ -872,20 +982,24 @@ fn configuration(
 
 fn lookup(dl: &Driveline, cache: &mut ExactCache, cfg: &Config, ledger: bool) -> Option<Arc<Mats>> {
     let key = cfg.key(ledger);
-    if let Some((k, m)) = &cache.last {
-        if *k == key && m.cfg == *cfg {
-            return Some(m.clone());
-        }
+    if let Some((k, m)) = &cache.last
+        && *k == key
+        && m.cfg == *cfg
+    {
+        return Some(m.clone());
     }
     let m = if let Some(m) = cache.mats.get(&key).filter(|m| m.cfg == *cfg) {
         m.clone()
     } else {
-        // A configuration met for the first time is often a passing one
-        // (a rattle): its pieces go to the fine method until it recurs.
-        if cache.met.len() >= 8 * CACHE_LIMIT {
+        // Many configurations are passing ones (a rattle): a new one runs
+        // smallest pieces with the fine method until they would have cost
+        // about as much as its matrices (ski rental), then it is built.
+        if cache.met.len() >= 16 * CACHE_LIMIT {
             cache.met.clear();
         }
-        if cache.met.insert(key) {
+        let met = cache.met.entry(key).or_insert(0);
+        *met += 1;
+        if *met < BUILD_AFTER {
             return None;
         }
         let m = Arc::new(build(dl, cfg, ledger)?);
@@ -931,12 +1045,12 @@ pub(crate) fn step(
 
 /// Inputs of a control period that the pieces share.
 struct Period {
-    cap: Vec<f64>,
+    cap: [f64; MAX_EXACT_GEARS],
     clutch_cap: f64,
     hold: f64,
     t_grade: f64,
-    /// `exp(-h / lag)` of the clutch actuator.
-    decay: f64,
+    /// `exp(-h_level / lag)` of the clutch actuator, per piece level.
+    decay: [f64; LEVELS],
     command: f64,
 }
 
@@ -967,13 +1081,16 @@ fn forcing(dl: &Driveline, cfg: &Config, per: &Period, comb: f64, x: &[f64], f: 
     }
 }
 
-/// Whether the piece from `x` to `y[..dim]` stays in its configuration.
+/// Whether the piece from `x` (mesh rates `rate0`, accelerations `acc0`)
+/// to `y` stays in its configuration.
+#[allow(clippy::too_many_arguments)]
 fn piece_ok(
     dl: &Driveline,
     mats: &Mats,
     per: &Period,
     x: &[f64],
     rate0: &[f64],
+    acc0: &[f64],
     y: &[f64],
     h: f64,
     stats: &mut ExactStats,
@@ -987,15 +1104,18 @@ fn piece_ok(
         stats.by_clutch_wheel_engine += 1;
         return false;
     }
+    let h2 = h * h;
     for i in 0..n {
         let g = gb.params.gears[i].backlash_rad;
         let (t0, t1) = (x[l.th(i)], y[l.th(i)]);
         let (d0, d1) = (rate0[i] * h, y[dim + i] * h);
+        let (a0, a1) = (acc0[i] * h2, y[dim + n + i] * h2);
         let ok = match cfg.contact[i] {
-            Contact::Drive => stays_positive(t0 - g, d0, t1 - g, d1),
-            Contact::Coast => stays_positive(-t0 - g, -d0, -t1 - g, -d1),
+            Contact::Drive => stays_positive(t0 - g, d0, a0, t1 - g, d1, a1),
+            Contact::Coast => stays_positive(-t0 - g, -d0, -a0, -t1 - g, -d1, -a1),
             Contact::Gap => {
-                stays_positive(g - t0, -d0, g - t1, -d1) && stays_positive(t0 + g, d0, t1 + g, d1)
+                stays_positive(g - t0, -d0, -a0, g - t1, -d1, -a1)
+                    && stays_positive(t0 + g, d0, a0, t1 + g, d1, a1)
             }
         };
         if !ok {
@@ -1008,7 +1128,7 @@ fn piece_ok(
         }
     }
     for (k, c) in mats.checks.iter().enumerate() {
-        let v = y[dim + n + k].abs();
+        let v = y[dim + 2 * n + k].abs();
         let ok = match c {
             Check::Sync(i) => v <= per.cap[*i],
             Check::Clutch => v <= per.clutch_cap,
@@ -1057,8 +1177,8 @@ fn outputs(
     st.clutch_torque_nm = f[F_CLUTCH];
     for (k, c) in mats.checks.iter().enumerate() {
         match c {
-            Check::Sync(i) => st.gearbox.sync_torque_nm[*i] = y[dim + n + k],
-            Check::Clutch => st.clutch_torque_nm = y[dim + n + k],
+            Check::Sync(i) => st.gearbox.sync_torque_nm[*i] = y[dim + 2 * n + k],
+            Check::Clutch => st.clutch_torque_nm = y[dim + 2 * n + k],
             Check::Wheels | Check::Crank => {}
         }
     }
@@ -1071,6 +1191,7 @@ fn outputs(
     };
 }
 
+#[allow(clippy::too_many_lines)] // the period loop: forcing, pieces, splits, ledger
 fn exact_pieces(
     dl: &Driveline,
     st: &mut DrivelineState,
@@ -1089,16 +1210,23 @@ fn exact_pieces(
     let r = p.wheel_radius_m;
     let g = super::driveline::GRAVITY_M_S2;
     let period = pieces as f64 * h;
+    let lag = p.clutch_actuator_lag_s;
     // The actuator's engagement at mid-period sets the capacity held over it.
-    let clutch_mid = command
-        + (st.clutch_engagement - command) * (-0.5 * period / p.clutch_actuator_lag_s).exp();
+    let clutch_mid = command + (st.clutch_engagement - command) * (-0.5 * period / lag).exp();
+    let length = |lv: usize| h / f64::from(1u32 << lv);
     let per = Period {
-        cap: (0..n).map(|i| dl.sync_capacity_nm(i, u)).collect(),
+        cap: std::array::from_fn(|i| {
+            if i < n {
+                dl.sync_capacity_nm(i, u)
+            } else {
+                0.0
+            }
+        }),
         clutch_cap: p.clutch_capacity_nm(clutch_mid),
         hold: u.brake_torque_nm.max(0.0)
             + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
         t_grade: p.vehicle_mass_kg * g * u.grade_rad.sin() * r,
-        decay: (-h / p.clutch_actuator_lag_s).exp(),
+        decay: std::array::from_fn(|lv| (-length(lv) / lag).exp()),
         command,
     };
     let mut sc = std::mem::take(&mut cache.scratch).sized(n);
@@ -1112,62 +1240,87 @@ fn exact_pieces(
         f,
         w: wbuf,
         rate0,
+        acc0,
+        todo,
     } = &mut sc;
     let gt = dl.mesh_rate_matrix();
+    let smallest = LEVELS - 1;
     let mut current: Option<Arc<Mats>> = None;
+    let mut q_level = usize::MAX;
     let mut fresh = true;
     let mut last_ok = false;
-    for _ in 0..pieces {
+    todo.clear();
+    todo.resize(pieces, 0);
+    while let Some(lv) = todo.pop() {
+        let hl = length(lv);
         if fresh {
             load(dl, st, x);
-            mesh_rates(gt, &x, n, rate0);
+            mesh_rates(gt, x, n, rate0);
             current = configuration(dl, st, &per.cap, per.clutch_cap)
                 .and_then(|cfg| lookup(dl, cache, &cfg, ledger));
             if let Some(m) = &current {
-                forcing(dl, &m.cfg, &per, u.combustion_torque_nm, &x, f);
-                let zeros = vec_zero(y);
-                let mut q = [0.0; 64];
-                gemv_padded(&m.q, m.stride, &f, zeros, &mut q);
-                qf[..m.stride].copy_from_slice(&q[..m.stride]);
+                forcing(dl, &m.cfg, &per, u.combustion_torque_nm, x, f);
+                let (mut from_f, mut acc) = ([0.0; 64], [0.0; 64]);
+                gemv_padded(&m.r2fp, m.r2_stride, f, &[0.0; 64], &mut from_f);
+                gemv_padded(&m.r2p, m.r2_stride, x, &from_f, &mut acc);
+                acc0.copy_from_slice(&acc[..n]);
             }
+            q_level = usize::MAX;
             fresh = false;
             last_ok = false;
         }
-        let Some(mats) = current.as_deref() else {
-            // Undetermined or unbuildable: this piece with the fine method.
+        let level = current.as_deref().map(|m| (m, m.level(lv)));
+        let Some((mats, level)) = level else {
+            // Undetermined, met for the first time, or unbuildable: a
+            // smallest piece with the fine method, the rest back in pieces.
             cache.stats.by_undetermined += 1;
-            store(dl, st, &x);
-            dl.step_substep(st, u, h, events);
+            store(dl, st, x);
+            dl.step_substep(st, u, length(smallest), events);
             cache.stats.fine_steps += 1;
+            cache.stats.fine_s += length(smallest);
+            todo.extend(lv + 1..=smallest);
             fresh = true;
             continue;
         };
-        gemv_padded(&mats.p, mats.stride, x, qf, y);
+        if q_level != lv {
+            gemv_padded(&level.q, level.stride, f, vec_zero(y), qf);
+            q_level = lv;
+        }
+        gemv_padded(&level.p, level.stride, x, qf, y);
         if mats.cfg.clutch_stuck {
             y[l.wc()] = y[l.we()];
         }
-        if !piece_ok(dl, mats, &per, &x, &rate0, &y, h, &mut cache.stats) {
-            store(dl, st, &x);
-            dl.step_substep(st, u, h, events);
-            cache.stats.fine_steps += 1;
-            fresh = true;
+        if !piece_ok(dl, mats, &per, x, rate0, acc0, y, hl, &mut cache.stats) {
+            if lv < smallest {
+                todo.push(lv + 1);
+                todo.push(lv + 1);
+                cache.stats.splits += 1;
+            } else {
+                store(dl, st, x);
+                dl.step_substep(st, u, hl, events);
+                cache.stats.fine_steps += 1;
+                cache.stats.fine_s += hl;
+                fresh = true;
+            }
             continue;
         }
         if ledger {
             let mut q = Flows::default();
-            for (k, (phi, psib)) in mats.nodes.iter().enumerate() {
-                gemv(psib, &f, vec_zero(cn), c);
-                gemv(phi, &x, &c, xn);
-                q.add(&flows(dl, &mats.cfg, &xn, &f, wbuf), GL_WEIGHTS[k]);
+            for (k, (phi, psib)) in level.nodes.iter().enumerate() {
+                gemv(psib, f, vec_zero(cn), c);
+                gemv(phi, x, c, xn);
+                q.add(&flows(dl, &mats.cfg, xn, f, wbuf), GL_WEIGHTS[k]);
             }
-            add_flows(st, &q, h);
+            add_flows(st, &q, hl);
         }
         x.copy_from_slice(&y[..dim]);
         rate0.copy_from_slice(&y[dim..dim + n]);
-        st.clutch_engagement = per.command + (st.clutch_engagement - per.command) * per.decay;
-        st.t_s += h;
-        st.gearbox.t_s += h;
+        acc0.copy_from_slice(&y[dim + n..dim + 2 * n]);
+        st.clutch_engagement = per.command + (st.clutch_engagement - per.command) * per.decay[lv];
+        st.t_s += hl;
+        st.gearbox.t_s += hl;
         cache.stats.exact_steps += 1;
+        cache.stats.exact_s += hl;
         last_ok = true;
     }
     if !fresh {
@@ -1217,12 +1370,29 @@ mod tests {
         assert!((&psi - &want).abs().max() < 1e-12);
     }
 
+    /// A piece of a mesh oscillation 3 rad long (the default piece): margin
+    /// `c - cos(3 (s - 1/2))` on `s` in [0, 1], lowest at mid-piece.
+    fn piece(c: f64) -> [f64; 6] {
+        let e = |s: f64| c - (3.0 * (s - 0.5)).cos();
+        let d = |s: f64| 3.0 * (3.0 * (s - 0.5)).sin();
+        let a = |s: f64| 9.0 * (3.0 * (s - 0.5)).cos();
+        [e(0.0), d(0.0), a(0.0), e(1.0), d(1.0), a(1.0)]
+    }
+
     #[test]
-    fn hermite_margin_catches_a_dip_between_positive_ends() {
-        assert!(stays_positive(1.0, 0.5, 1.0, -0.5));
-        // Falls steeply then rises: the cubic goes negative inside.
-        assert!(!stays_positive(0.1, -1.0, 0.1, 1.0));
-        assert!(stays_positive(1.0, -0.1, 1.0, 0.1));
-        assert!(!stays_positive(-1e-9, 1.0, 1.0, 1.0));
+    fn quintic_margin_catches_a_dip_between_positive_ends() {
+        let check = |p: [f64; 6]| stays_positive(p[0], p[1], p[2], p[3], p[4], p[5]);
+        // Positive at both ends (0.03), negative inside (-0.9 at mid-piece).
+        assert!(!check(piece(0.1)));
+        // A dip 10 % of the amplitude below zero is still caught.
+        assert!(!check(piece(0.9)));
+        // Well clear of zero: passes.
+        assert!(check(piece(1.5)));
+        // A gentle sag, a monotone ramp from a small margin: pass.
+        assert!(stays_positive(1.0, -0.3, 0.5, 1.0, 0.3, 0.5));
+        assert!(stays_positive(1e-6, 1e-5, 0.0, 1.1e-5, 1e-5, 0.0));
+        // A non-positive or undefined end fails.
+        assert!(!stays_positive(-1e-9, 1.0, 0.0, 1.0, 1.0, 0.0));
+        assert!(!stays_positive(f64::NAN, 1.0, 0.0, 1.0, 1.0, 0.0));
     }
 }

@@ -1,0 +1,256 @@
+//! The exact piecewise-linear integrator of the driveline (src/model/exact.rs)
+//! against the paper's fine semi-implicit method, and its invariants.
+//! Tolerances are stated at each assertion.
+
+// Stick/slip variables are exactly 0 by design; step counts as f64 times.
+#![allow(clippy::float_cmp, clippy::cast_lossless)]
+
+use tcu_emu::model::driveline::{DrivelineInputs, Event};
+use tcu_emu::model::{
+    ClutchState, Driveline, DrivelineParams, DrivelineState, Integrator, SyncCommand,
+};
+
+fn driveline(integrator: Integrator) -> Driveline {
+    Driveline::new(&DrivelineParams {
+        integrator,
+        ..DrivelineParams::default()
+    })
+    .expect("valid")
+}
+
+/// Launch in 1st (clutch closing over 1.2 s at 90 N m), then a 1->2 shift
+/// in three phases from 2.0 s.
+fn launch_and_shift(n: usize, t: f64) -> DrivelineInputs {
+    let mut sync = vec![SyncCommand::Released; n];
+    let (mut torque, mut clutch) = (90.0, (t / 1.2).min(1.0));
+    let dt = t - 2.0;
+    if dt < 0.15 {
+        sync[0] = SyncCommand::Engaged;
+        if dt >= 0.0 {
+            torque = 90.0 * (1.0 - dt / 0.15);
+            clutch = 1.0 - dt / 0.15;
+        }
+    } else if dt < 0.5 {
+        torque = 0.0;
+        clutch = 0.0;
+        sync[1] = if dt < 0.45 {
+            SyncCommand::Synchronizing
+        } else {
+            SyncCommand::Engaged
+        };
+    } else {
+        sync[1] = SyncCommand::Engaged;
+        let r = ((dt - 0.5) / 0.3).min(1.0);
+        torque = 90.0 * r;
+        clutch = r;
+    }
+    DrivelineInputs {
+        combustion_torque_nm: torque,
+        clutch_command: clutch,
+        sync,
+        brake_torque_nm: 0.0,
+        grade_rad: 0.0,
+    }
+}
+
+struct Run {
+    /// `(t, w_e, w_p, v_kmh)` every 10 ms.
+    trace: Vec<(f64, f64, f64, f64)>,
+    clutch_locked_s: Vec<f64>,
+    sync_locked_s: Vec<(usize, f64)>,
+    st: DrivelineState,
+    e0: f64,
+    dl: Driveline,
+}
+
+fn run(integrator: Integrator, seconds: f64) -> Run {
+    let dl = driveline(integrator);
+    let mut st = dl.rest();
+    st.w_engine_rad_s = 120.0;
+    let e0 = dl.energy(&st);
+    let (mut trace, mut clutch_locked_s, mut sync_locked_s) = (Vec::new(), Vec::new(), Vec::new());
+    let mut ev = Vec::new();
+    let steps = (seconds * 1000.0).round() as usize;
+    for k in 0..steps {
+        let t = k as f64 * 1e-3;
+        if k % 10 == 0 {
+            let o = dl.outputs(&st);
+            trace.push((
+                t,
+                o.engine_speed_rad_s,
+                o.primary_speed_rad_s,
+                o.vehicle_speed_m_s * 3.6,
+            ));
+        }
+        ev.clear();
+        dl.step(&mut st, &launch_and_shift(dl.gearbox.n, t), 1e-3, &mut ev);
+        for e in &ev {
+            match e {
+                Event::ClutchLocked => clutch_locked_s.push(st.t_s),
+                Event::Gearbox(tcu_emu::model::Event::SyncLocked { gear }) => {
+                    sync_locked_s.push((*gear, st.t_s));
+                }
+                _ => {}
+            }
+        }
+    }
+    Run {
+        trace,
+        clutch_locked_s,
+        sync_locked_s,
+        st,
+        e0,
+        dl,
+    }
+}
+
+#[test]
+fn exact_and_fine_methods_agree_through_a_launch_and_a_shift() {
+    let exact = run(Integrator::Exact, 3.2);
+    let fine = run(Integrator::Substep, 3.2);
+    let (mut de, mut dp, mut dv) = (0.0f64, 0.0f64, 0.0f64);
+    for (a, b) in exact.trace.iter().zip(&fine.trace) {
+        de = de.max((a.1 - b.1).abs());
+        dp = dp.max((a.2 - b.2).abs());
+        dv = dv.max((a.3 - b.3).abs());
+    }
+    let last = exact.trace.last().expect("samples");
+    println!(
+        "exact vs fine over 3.2 s: max |dw_e| {de:.3} rad/s, |dw_p| {dp:.3} rad/s, |dv| {dv:.4} km/h (v = {:.1} km/h at the end)",
+        last.3
+    );
+    // Engine and primary speeds within 1 rad/s (0.3 % of their ~300 rad/s),
+    // vehicle speed within 0.05 km/h.
+    assert!(de < 1.0 && dp < 1.0, "speeds differ: {de} {dp}");
+    assert!(dv < 0.05, "vehicle speed differs: {dv}");
+    // The same events at nearly the same times (within 3 ms).
+    let first_lock = |r: &Run| r.clutch_locked_s.first().copied().expect("clutch locks");
+    assert!((first_lock(&exact) - first_lock(&fine)).abs() < 3e-3);
+    let sync_2 = |r: &Run| {
+        r.sync_locked_s
+            .iter()
+            .find(|(g, t)| *g == 1 && *t > 2.15)
+            .map(|(_, t)| *t)
+            .expect("2nd synchronizes during the shift")
+    };
+    println!(
+        "clutch locks at {:.4} / {:.4} s, 2nd synchronized at {:.4} / {:.4} s (exact / fine)",
+        first_lock(&exact),
+        first_lock(&fine),
+        sync_2(&exact),
+        sync_2(&fine)
+    );
+    assert!((sync_2(&exact) - sync_2(&fine)).abs() < 3e-3);
+}
+
+#[test]
+fn exact_method_balances_energy_through_a_launch_and_a_shift() {
+    let r = run(Integrator::Exact, 3.2);
+    let residual = r.dl.energy_residual(&r.st, r.e0);
+    let scale = r.st.ledger.combustion_j.max(r.e0);
+    println!("exact: energy residual {residual:.3e} J of {scale:.3e} J");
+    assert!(
+        residual.abs() < 2e-5 * scale,
+        "energy residual {residual} J of {scale} J"
+    );
+    let s = r.st.exact.stats;
+    println!("{s:?}");
+    // The exact pieces carry the run: the fine method does under 10 % of
+    // the simulated time (around events, and new configurations while they
+    // are rarer than the cost of their matrices).
+    assert!(s.fine_s < 0.1 * (s.fine_s + s.exact_s), "{s:?}");
+}
+
+#[test]
+fn quiet_cruise_runs_in_exact_pieces_with_locks_held_exactly() {
+    let dl = driveline(Integrator::Exact);
+    let mut st = dl.rest();
+    st.w_engine_rad_s = 150.0;
+    let n = dl.gearbox.n;
+    let mut sync = vec![SyncCommand::Released; n];
+    sync[2] = SyncCommand::Engaged;
+    let u = |t: f64| DrivelineInputs {
+        combustion_torque_nm: 60.0,
+        clutch_command: (t / 0.8).min(1.0),
+        sync: sync.clone(),
+        brake_torque_nm: 0.0,
+        grade_rad: 0.0,
+    };
+    let mut ev = Vec::new();
+    for k in 0..3000 {
+        dl.step(&mut st, &u(k as f64 * 1e-3), 1e-3, &mut ev);
+    }
+    let before = st.exact.stats;
+    for k in 3000..5000 {
+        ev.clear();
+        dl.step(&mut st, &u(k as f64 * 1e-3), 1e-3, &mut ev);
+        assert_eq!(st.clutch, ClutchState::Stuck);
+        assert_eq!(st.w_engine_rad_s, st.w_disc_rad_s, "clutch held exactly");
+        assert!(st.gearbox.stuck[2]);
+        assert_eq!(st.gearbox.slips()[2], 0.0, "3rd's dog clutch held exactly");
+    }
+    let s = st.exact.stats;
+    let (exact, fine) = (
+        s.exact_steps - before.exact_steps,
+        s.fine_steps - before.fine_steps,
+    );
+    println!(
+        "2 s of cruise in 3rd: {exact} exact pieces, {fine} fine; v = {:.1} km/h",
+        st.w_wheel_rad_s * dl.params.wheel_radius_m * 3.6
+    );
+    // 2 s at 6 pieces per ms; allow a few pieces for a late rattle.
+    assert!(exact >= 11_900, "{s:?}");
+    assert!(fine <= 20, "{s:?}");
+}
+
+#[test]
+fn a_stalled_engine_comes_to_rest_and_is_held_exactly_by_both_methods() {
+    // In 1st, clutch closed, no fuel, hard brakes: the car stops and stalls
+    // the engine. The wound-up damper may rock the crank back once or twice
+    // (its torque exceeds the breakaway friction); then it is held at exactly
+    // zero, without chattering.
+    for integrator in [Integrator::Exact, Integrator::Substep] {
+        let dl = driveline(integrator);
+        let mut st = dl.rest();
+        st.w_engine_rad_s = 90.0;
+        let n = dl.gearbox.n;
+        let mut sync = vec![SyncCommand::Released; n];
+        sync[0] = SyncCommand::Engaged;
+        let mut ev = Vec::new();
+        let mut stops = 0;
+        for k in 0..4000 {
+            let t = k as f64 * 1e-3;
+            let u = DrivelineInputs {
+                combustion_torque_nm: 0.0,
+                clutch_command: (t / 0.3).min(1.0),
+                sync: sync.clone(),
+                brake_torque_nm: 3000.0,
+                grade_rad: 0.0,
+            };
+            ev.clear();
+            dl.step(&mut st, &u, 1e-3, &mut ev);
+            stops += ev.iter().filter(|e| **e == Event::EngineStopped).count();
+            if t >= 2.0 {
+                assert_eq!(
+                    st.w_engine_rad_s, 0.0,
+                    "{integrator:?}: crank not at rest at {t} s"
+                );
+            }
+        }
+        println!("{integrator:?}: crank stopped {stops} times");
+        assert!((1..=6).contains(&stops), "{integrator:?}: {stops} stops");
+        assert_eq!(st.w_wheel_rad_s, 0.0);
+    }
+}
+
+#[test]
+fn params_reject_a_bad_event_step() {
+    let p = DrivelineParams {
+        event_step_rad: 0.0,
+        ..DrivelineParams::default()
+    };
+    assert_eq!(
+        Driveline::new(&p).expect_err("zero").field,
+        "event_step_rad"
+    );
+}
