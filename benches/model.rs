@@ -116,9 +116,14 @@ fn drive(
     (start.elapsed().as_secs_f64(), st, dl, e0)
 }
 
+/// `-- once`: one run each (for instruction counts under callgrind).
+fn once() -> bool {
+    std::env::args().any(|a| a == "once")
+}
+
 fn driveline_speed(only_exact: bool) {
     println!(
-        "driveline, 60 s drive with 6 shifts, a stop and a stall, 1 ms control period, meshes and backlash resolved:"
+        "driveline, 60 s drive with 6 shifts, a stop and a stall, 1 ms control period, meshes and backlash resolved (exact: best of 3 runs):"
     );
     let mut previous: Option<DrivelineState> = None;
     for (name, integrator, ledger, warm) in [
@@ -150,7 +155,16 @@ fn driveline_speed(only_exact: bool) {
         if only_exact && (ledger || integrator != Integrator::Exact) {
             continue;
         }
-        let (wall, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
+        // Best of three runs (the wall time of a shared machine is noisy).
+        let runs = if integrator == Integrator::Exact && !once() {
+            3
+        } else {
+            1
+        };
+        let (mut wall, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
+        for _ in 1..runs {
+            wall = wall.min(drive(integrator, ledger, previous.as_ref().filter(|_| warm)).0);
+        }
         let residual = if ledger {
             format!(
                 "; energy residual {:.1e} of {:.1e} J",
@@ -180,6 +194,55 @@ fn driveline_speed(only_exact: bool) {
         }
         previous = Some(st);
     }
+}
+
+/// A steady cruise in 4th (no events): the cost of the exact pieces alone.
+fn steady_cruise() {
+    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let mut st = dl.rest();
+    st.w_engine_rad_s = 200.0;
+    st.track_energy = false;
+    let mut sync = vec![SyncCommand::Released; dl.gearbox.n];
+    sync[3] = SyncCommand::Engaged;
+    let u = |t: f64| DrivelineInputs {
+        combustion_torque_nm: 40.0,
+        clutch_command: (t / 0.5).min(1.0),
+        sync: sync.clone(),
+        brake_torque_nm: 0.0,
+        grade_rad: 0.0,
+    };
+    let mut ev = Vec::new();
+    for k in 0..5000 {
+        dl.step(&mut st, &u(f64::from(k) * 1e-3), 1e-3, &mut ev);
+        ev.clear();
+    }
+    let before = st.exact.stats;
+    let inputs: Vec<DrivelineInputs> = (0..20_000).map(|k| u(5.0 + f64::from(k) * 1e-3)).collect();
+    let mut wall = f64::INFINITY;
+    for _ in 0..3 {
+        let mut s = st.clone();
+        let start = Instant::now();
+        for x in &inputs {
+            dl.step(&mut s, x, 1e-3, &mut ev);
+            ev.clear();
+        }
+        wall = wall.min(start.elapsed().as_secs_f64());
+    }
+    let st = {
+        let mut s = st;
+        for x in &inputs {
+            dl.step(&mut s, x, 1e-3, &mut ev);
+            ev.clear();
+        }
+        s
+    };
+    let s = st.exact.stats;
+    println!(
+        "steady cruise in 4th, 20 s, no energy ledger (best of 3): {:.0}x real time ({:.2} us per 1 ms period), {} fine pieces",
+        20.0 / wall,
+        wall / 20_000.0 * 1e6,
+        s.fine_steps - before.fine_steps
+    );
 }
 
 fn locked_state(gb: &Gearbox) -> GearboxState {
@@ -281,7 +344,12 @@ fn main() {
     }
     // `-- exact`: only the exact drive without the ledger (for profiling).
     let only_exact = std::env::args().any(|a| a == "exact");
+    if std::env::args().any(|a| a == "cruise") {
+        steady_cruise();
+        return;
+    }
     driveline_speed(only_exact);
+    steady_cruise();
     if !only_exact {
         method_comparison();
     }

@@ -264,22 +264,21 @@ impl DrivelineParams {
 }
 
 /// Piecewise-linear interpolation over `(x, y)` points, clamped at the ends;
-/// `inverse` interpolates x over y.
+/// `inverse` interpolates x over y. No allocation (called every step).
 fn interpolate(table: &[(f64, f64)], q: f64, inverse: bool) -> f64 {
-    let pts: Vec<(f64, f64)> = table
-        .iter()
-        .map(|&(x, y)| if inverse { (y, x) } else { (x, y) })
-        .collect();
-    let first = pts[0];
-    let last = pts[pts.len() - 1];
+    let at = |i: usize| {
+        let (x, y) = table[i];
+        if inverse { (y, x) } else { (x, y) }
+    };
+    let (first, last) = (at(0), at(table.len() - 1));
     if q <= first.0 {
         return first.1;
     }
     if q >= last.0 {
         return last.1;
     }
-    for p in pts.windows(2) {
-        let (a, b) = (p[0], p[1]);
+    for i in 1..table.len() {
+        let (a, b) = (at(i - 1), at(i));
         if q >= a.0 && q <= b.0 && b.0 > a.0 {
             return a.1 + (b.1 - a.1) * (q - a.0) / (b.0 - a.0);
         }

@@ -220,11 +220,22 @@ pub struct ExactStats {
 /// state of the driveline that made it.
 #[derive(Clone, Debug, Default)]
 pub struct ExactCache {
+    /// Boxed so that a step moves a pointer in and out of the state.
+    inner: Option<Box<CacheInner>>,
+    pub stats: ExactStats,
+}
+
+#[derive(Clone, Debug, Default)]
+struct CacheInner {
+    tables: Tables,
+    scratch: Scratch,
+}
+
+#[derive(Clone, Debug, Default)]
+struct Tables {
     mats: HashMap<u64, Arc<Mats>>,
     met: HashMap<u64, u32>,
     last: Option<(u64, Arc<Mats>)>,
-    scratch: Scratch,
-    pub stats: ExactStats,
 }
 
 /// Buffers of a step, kept between steps (no allocation per period).
@@ -242,14 +253,17 @@ struct Scratch {
     acc0: Vec<f64>,
     /// Levels of the pieces still to do in the period (last one next).
     todo: Vec<usize>,
+    /// The configuration of the last exact piece of the previous period,
+    /// whose end state `x` still holds (with `rate0`).
+    resume: Option<Arc<Mats>>,
 }
 
 impl Scratch {
-    fn sized(mut self, n: usize) -> Self {
+    fn size(&mut self, n: usize) {
         let dim = Layout { n }.dim();
         let buf = (dim + 3 * n + 3).div_ceil(8) * 8; // rows: state, rates, accelerations, checks
         if self.x.len() != dim {
-            self = Self {
+            *self = Self {
                 x: vec![0.0; dim],
                 y: vec![0.0; buf],
                 xn: vec![0.0; dim],
@@ -261,9 +275,9 @@ impl Scratch {
                 rate0: vec![0.0; n],
                 acc0: vec![0.0; n],
                 todo: Vec::with_capacity(64),
+                resume: None,
             };
         }
-        self
     }
 }
 
@@ -469,10 +483,23 @@ pub(crate) fn expm_chain(a: &DMatrix<f64>, t: f64, m: usize) -> Vec<(DMatrix<f64
     let h0 = t_short / 2f64.powi(k);
     let x = &ab * h0;
     let eye = DMatrix::<f64>::identity(n, n);
-    // S = sum_j X^j / (j+1)!  (Horner); truncation below 0.5^13 / 14!.
-    let mut s = eye.clone();
-    for j in (1..=12).rev() {
-        s = &eye + &x * &s / f64::from(j + 1);
+    // S = sum_{j<=12} X^j / (j+1)!, truncation below 0.5^13 / 14!, by
+    // Paterson-Stockmeyer: S = B0 + X^4 (B1 + X^4 (B2 + X^4 B3)) with
+    // B_k = sum_i c_{4k+i} X^i: six products instead of twelve.
+    let coef = |j: i32| 1.0 / (1..=j + 1).map(f64::from).product::<f64>();
+    let x2 = &x * &x;
+    let x3 = &x2 * &x;
+    let x4 = &x2 * &x2;
+    let b = |k: i32| {
+        let mut m = &eye * coef(4 * k);
+        if k < 3 {
+            m += &x * coef(4 * k + 1) + &x2 * coef(4 * k + 2) + &x3 * coef(4 * k + 3);
+        }
+        m
+    };
+    let mut s = b(3);
+    for k in (0..3).rev() {
+        s = b(k) + &x4 * &s;
     }
     let mut phi = &eye + &x * &s;
     let mut psi = s * h0;
@@ -715,8 +742,8 @@ fn block<const B: usize>(
 ) {
     let mut acc = [0.0f64; B];
     acc.copy_from_slice(&c[rb..rb + B]);
-    for (j, &xj) in x.iter().enumerate() {
-        let col = &m[j * stride + rb..j * stride + rb + B];
+    for (col, &xj) in m.chunks_exact(stride).zip(x) {
+        let col = &col[rb..rb + B];
         for k in 0..B {
             acc[k] = fma(col[k], xj, acc[k]);
         }
@@ -933,6 +960,31 @@ fn store(dl: &Driveline, st: &mut DrivelineState, x: &[f64]) {
     st.w_wheel_rad_s = x[l.wv()];
 }
 
+/// Whether the state is still the end state `x` of the last exact piece in
+/// configuration `cfg` (nobody changed it between the periods), and none of
+/// its slipping elements sits at exactly zero slip.
+fn unchanged(
+    dl: &Driveline,
+    st: &DrivelineState,
+    cfg: &Config,
+    x: &[f64],
+    clutch_cap: f64,
+) -> bool {
+    let n = dl.gearbox.n;
+    let l = Layout { n };
+    st.gearbox.z().as_slice() == &x[..n + 2]
+        && st.gearbox.theta.as_slice() == &x[n + 2..2 * n + 2]
+        && st.w_engine_rad_s == x[l.we()]
+        && st.w_disc_rad_s == x[l.wc()]
+        && st.theta_damper_rad == x[l.thd()]
+        && st.theta_axle_rad == x[l.tha()]
+        && st.w_wheel_rad_s == x[l.wv()]
+        && (0..n).all(|i| st.gearbox.stuck[i] == (cfg.stuck >> i & 1 == 1))
+        && (st.clutch == ClutchState::Stuck) == cfg.clutch_stuck
+        && st.wheel_stuck == cfg.wheel_stuck
+        && (cfg.clutch_stuck || clutch_cap <= 0.0 || x[l.we()] != x[l.wc()])
+}
+
 /// The configuration of a state, or `None` where a slipping element sits at
 /// exactly zero slip (the fine method decides whether it sticks).
 fn configuration(
@@ -980,7 +1032,13 @@ fn configuration(
     })
 }
 
-fn lookup(dl: &Driveline, cache: &mut ExactCache, cfg: &Config, ledger: bool) -> Option<Arc<Mats>> {
+fn lookup(
+    dl: &Driveline,
+    cache: &mut Tables,
+    stats: &mut ExactStats,
+    cfg: &Config,
+    ledger: bool,
+) -> Option<Arc<Mats>> {
     let key = cfg.key(ledger);
     if let Some((k, m)) = &cache.last
         && *k == key
@@ -1003,7 +1061,7 @@ fn lookup(dl: &Driveline, cache: &mut ExactCache, cfg: &Config, ledger: bool) ->
             return None;
         }
         let m = Arc::new(build(dl, cfg, ledger)?);
-        cache.stats.configs_built += 1;
+        stats.configs_built += 1;
         if cache.mats.len() >= CACHE_LIMIT {
             cache.mats.clear();
         }
@@ -1035,9 +1093,11 @@ pub(crate) fn step(
         dl.step_substep(st, u, dt, events);
         return;
     }
-    let mut cache = std::mem::take(&mut st.exact);
-    exact_pieces(dl, st, &mut cache, u, h, pieces, events);
-    st.exact = cache;
+    let mut inner = st.exact.inner.take().unwrap_or_default();
+    let mut stats = st.exact.stats;
+    exact_pieces(dl, st, &mut inner, &mut stats, u, h, pieces, events);
+    st.exact.inner = Some(inner);
+    st.exact.stats = stats;
     if rest > 0.0 {
         dl.step_substep(st, u, rest, events);
     }
@@ -1046,6 +1106,8 @@ pub(crate) fn step(
 /// Inputs of a control period that the pieces share.
 struct Period {
     cap: [f64; MAX_EXACT_GEARS],
+    /// Backlash semi-amplitude per gear, rad.
+    backlash: [f64; MAX_EXACT_GEARS],
     clutch_cap: f64,
     hold: f64,
     t_grade: f64,
@@ -1105,11 +1167,14 @@ fn piece_ok(
         return false;
     }
     let h2 = h * h;
+    let (th0, th1) = (&x[n + 2..2 * n + 2], &y[n + 2..2 * n + 2]);
+    let (z0, z1) = (&x[2..n + 2], &y[2..n + 2]);
+    let (r1, a1s) = (&y[dim..dim + n], &y[dim + n..dim + 2 * n]);
     for i in 0..n {
-        let g = gb.params.gears[i].backlash_rad;
-        let (t0, t1) = (x[l.th(i)], y[l.th(i)]);
-        let (d0, d1) = (rate0[i] * h, y[dim + i] * h);
-        let (a0, a1) = (acc0[i] * h2, y[dim + n + i] * h2);
+        let g = per.backlash[i];
+        let (t0, t1) = (th0[i], th1[i]);
+        let (d0, d1) = (rate0[i] * h, r1[i] * h);
+        let (a0, a1) = (acc0[i] * h2, a1s[i] * h2);
         let ok = match cfg.contact[i] {
             Contact::Drive => stays_positive(t0 - g, d0, a0, t1 - g, d1, a1),
             Contact::Coast => stays_positive(-t0 - g, -d0, -a0, -t1 - g, -d1, -a1),
@@ -1122,7 +1187,7 @@ fn piece_ok(
             stats.by_contact += 1;
             return false;
         }
-        if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 && y[2 + i] * x[2 + i] <= 0.0 {
+        if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 && z1[i] * z0[i] <= 0.0 {
             stats.by_sync_slip += 1;
             return false;
         }
@@ -1191,11 +1256,14 @@ fn outputs(
     };
 }
 
-#[allow(clippy::too_many_lines)] // the period loop: forcing, pieces, splits, ledger
+// The period loop: forcing, pieces, splits, ledger; the cache and its
+// counters are passed apart from the state they were taken out of.
+#[allow(clippy::too_many_lines, clippy::too_many_arguments)]
 fn exact_pieces(
     dl: &Driveline,
     st: &mut DrivelineState,
-    cache: &mut ExactCache,
+    cache: &mut CacheInner,
+    stats: &mut ExactStats,
     u: &DrivelineInputs,
     h: f64,
     pieces: usize,
@@ -1222,6 +1290,13 @@ fn exact_pieces(
                 0.0
             }
         }),
+        backlash: std::array::from_fn(|i| {
+            dl.gearbox
+                .params
+                .gears
+                .get(i)
+                .map_or(0.0, |g| g.backlash_rad)
+        }),
         clutch_cap: p.clutch_capacity_nm(clutch_mid),
         hold: u.brake_torque_nm.max(0.0)
             + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
@@ -1229,7 +1304,8 @@ fn exact_pieces(
         decay: std::array::from_fn(|lv| (-length(lv) / lag).exp()),
         command,
     };
-    let mut sc = std::mem::take(&mut cache.scratch).sized(n);
+    let CacheInner { tables, scratch } = cache;
+    scratch.size(n);
     let Scratch {
         x,
         y,
@@ -1242,7 +1318,8 @@ fn exact_pieces(
         rate0,
         acc0,
         todo,
-    } = &mut sc;
+        resume,
+    } = scratch;
     let gt = dl.mesh_rate_matrix();
     let smallest = LEVELS - 1;
     let mut current: Option<Arc<Mats>> = None;
@@ -1251,13 +1328,21 @@ fn exact_pieces(
     let mut last_ok = false;
     todo.clear();
     todo.resize(pieces, 0);
+    let mut resumed = resume
+        .take()
+        .filter(|m| m.ledger == ledger && unchanged(dl, st, &m.cfg, x, per.clutch_cap));
     while let Some(lv) = todo.pop() {
         let hl = length(lv);
         if fresh {
-            load(dl, st, x);
-            mesh_rates(gt, x, n, rate0);
-            current = configuration(dl, st, &per.cap, per.clutch_cap)
-                .and_then(|cfg| lookup(dl, cache, &cfg, ledger));
+            if let Some(m) = resumed.take() {
+                // The state is where the last period's exact piece left it.
+                current = Some(m);
+            } else {
+                load(dl, st, x);
+                mesh_rates(gt, x, n, rate0);
+                current = configuration(dl, st, &per.cap, per.clutch_cap)
+                    .and_then(|cfg| lookup(dl, tables, stats, &cfg, ledger));
+            }
             if let Some(m) = &current {
                 forcing(dl, &m.cfg, &per, u.combustion_torque_nm, x, f);
                 let (mut from_f, mut acc) = ([0.0; 64], [0.0; 64]);
@@ -1273,11 +1358,11 @@ fn exact_pieces(
         let Some((mats, level)) = level else {
             // Undetermined, met for the first time, or unbuildable: a
             // smallest piece with the fine method, the rest back in pieces.
-            cache.stats.by_undetermined += 1;
+            stats.by_undetermined += 1;
             store(dl, st, x);
             dl.step_substep(st, u, length(smallest), events);
-            cache.stats.fine_steps += 1;
-            cache.stats.fine_s += length(smallest);
+            stats.fine_steps += 1;
+            stats.fine_s += length(smallest);
             todo.extend(lv + 1..=smallest);
             fresh = true;
             continue;
@@ -1290,16 +1375,16 @@ fn exact_pieces(
         if mats.cfg.clutch_stuck {
             y[l.wc()] = y[l.we()];
         }
-        if !piece_ok(dl, mats, &per, x, rate0, acc0, y, hl, &mut cache.stats) {
+        if !piece_ok(dl, mats, &per, x, rate0, acc0, y, hl, stats) {
             if lv < smallest {
                 todo.push(lv + 1);
                 todo.push(lv + 1);
-                cache.stats.splits += 1;
+                stats.splits += 1;
             } else {
                 store(dl, st, x);
                 dl.step_substep(st, u, hl, events);
-                cache.stats.fine_steps += 1;
-                cache.stats.fine_s += hl;
+                stats.fine_steps += 1;
+                stats.fine_s += hl;
                 fresh = true;
             }
             continue;
@@ -1319,17 +1404,17 @@ fn exact_pieces(
         st.clutch_engagement = per.command + (st.clutch_engagement - per.command) * per.decay[lv];
         st.t_s += hl;
         st.gearbox.t_s += hl;
-        cache.stats.exact_steps += 1;
-        cache.stats.exact_s += hl;
+        stats.exact_steps += 1;
+        stats.exact_s += hl;
         last_ok = true;
     }
     if !fresh {
         store(dl, st, x);
-        if let (true, Some(mats)) = (last_ok, current.as_deref()) {
+        if let (true, Some(mats)) = (last_ok, current.as_ref()) {
             outputs(dl, st, mats, &per, f, y);
+            *resume = Some(mats.clone());
         }
     }
-    cache.scratch = sc;
 }
 
 fn vec_zero(v: &mut [f64]) -> &[f64] {

@@ -52,6 +52,15 @@ pub struct Gearbox {
     tt: DMatrix<f64>,
     /// Mesh `i`: `theta_i' = w[mesh[i].0] - tau_i w[mesh[i].1]`.
     mesh: Vec<(usize, usize, f64)>,
+    /// Stiffness, backlash and damping of each mesh, packed for the step.
+    mesh_params: Vec<MeshParams>,
+}
+
+#[derive(Copy, Clone, Debug)]
+struct MeshParams {
+    stiffness: f64,
+    backlash: f64,
+    damping: f64,
 }
 
 /// Index of the primary shaft in `w`.
@@ -125,10 +134,20 @@ impl Gearbox {
                 (a, b, -g[(i, b)])
             })
             .collect();
+        let mesh_params = params
+            .gears
+            .iter()
+            .map(|g| MeshParams {
+                stiffness: g.stiffness_nm_rad,
+                backlash: g.backlash_rad,
+                damping: g.mesh_damping_nm_s_rad,
+            })
+            .collect();
         Ok(Self {
             params: params.clone(),
             n,
             mesh,
+            mesh_params,
             tt: t.transpose(),
             j,
             b,
@@ -288,6 +307,7 @@ struct Work {
     ct: DVector<f64>,
     fd: DVector<f64>,
     dz: DVector<f64>,
+    acc: DVector<f64>,
     zr_old: DVector<f64>,
     stick: Vec<StickEntry>,
 }
@@ -301,6 +321,7 @@ impl Work {
             ct: DVector::zeros(dim),
             fd: DVector::zeros(n),
             dz: DVector::zeros(n),
+            acc: DVector::zeros(n),
             zr_old: DVector::zeros(n),
             stick: Vec::new(),
         }
@@ -379,7 +400,7 @@ impl GearboxState {
     /// for integrators that advance the state outside [`Gearbox::step`].
     pub(crate) fn set_z(&mut self, gb: &Gearbox, z: &[f64]) {
         self.z.as_mut_slice().copy_from_slice(z);
-        self.work.w.gemv(1.0, &gb.t, &self.z, 0.0);
+        matvec(&gb.t, z, self.work.w.as_mut_slice());
     }
 
     /// Synchronizer slips `v`, rad/s (exactly 0 while stuck).
@@ -404,24 +425,47 @@ pub(crate) fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
 /// mesh damping torques into `work.fd`, at the state's current `w`.
 fn torques(gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) {
     let wk = &mut st.work;
-    for k in 0..wk.w.len() {
-        wk.c[k] = -gb.b[k] * wk.w[k];
+    let (w, c, fd_out) = (wk.w.as_slice(), wk.c.as_mut_slice(), wk.fd.as_mut_slice());
+    for ((ck, bk), wk_) in c.iter_mut().zip(gb.b.as_slice()).zip(w) {
+        *ck = -bk * wk_;
     }
-    wk.c[P] += u.c_p_nm;
+    c[P] += u.c_p_nm;
     let s = gb.s();
-    wk.c[s] -= u.c_s_nm;
+    c[s] -= u.c_s_nm;
+    let theta = st.theta.as_slice();
     for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
-        let spring = gb.spring(i, st.theta[i]);
+        let m = &gb.mesh_params[i];
+        let th = theta[i];
+        let spring = if th > m.backlash {
+            m.stiffness * (th - m.backlash)
+        } else if th < -m.backlash {
+            m.stiffness * (th + m.backlash)
+        } else {
+            0.0
+        };
         let fd = if spring == 0.0 {
             0.0
         } else {
-            gb.params.gears[i].mesh_damping_nm_s_rad * (wk.w[a] - tau * wk.w[b])
+            m.damping * (w[a] - tau * w[b])
         };
-        wk.fd[i] = fd;
+        fd_out[i] = fd;
         let f = spring + fd;
         // -G^T f
-        wk.c[a] -= f;
-        wk.c[b] += tau * f;
+        c[a] -= f;
+        c[b] += tau * f;
+    }
+}
+
+/// `y = M x` for a small square column-major `M` (no allocation, no
+/// per-element bounds checks).
+fn matvec(m: &DMatrix<f64>, x: &[f64], y: &mut [f64]) {
+    let n = m.nrows();
+    let y = &mut y[..n];
+    y.fill(0.0);
+    for (col, &xj) in m.as_slice().chunks_exact(n).zip(x) {
+        for (yi, mij) in y.iter_mut().zip(col) {
+            *yi += mij * xj;
+        }
     }
 }
 
@@ -507,11 +551,14 @@ fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<E
 }
 
 fn contact_change(gb: &Gearbox, st: &mut GearboxState, h: f64, events: &mut Vec<Event>) {
+    let (theta, w_new) = (st.theta.as_mut_slice(), st.work.w_new.as_slice());
+    let side = |th: f64, g: f64| i8::from(th > g) - i8::from(th < -g);
     for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
-        let before = contact_of(gb, i, st.theta[i]);
-        st.theta[i] += h * (st.work.w_new[a] - tau * st.work.w_new[b]);
-        let after = contact_of(gb, i, st.theta[i]);
-        if before != after {
+        let g = gb.mesh_params[i].backlash;
+        let before = side(theta[i], g);
+        theta[i] += h * (w_new[a] - tau * w_new[b]);
+        if side(theta[i], g) != before {
+            let after = contact_of(gb, i, theta[i]);
             events.push(Event::ContactChanged {
                 gear: i,
                 contact: after,
@@ -528,15 +575,17 @@ impl Gearbox {
         torques(self, st, u);
         {
             let wk = &mut st.work;
-            wk.ct.gemv(1.0, &self.tt, &wk.c, 0.0);
+            matvec(&self.tt, wk.c.as_slice(), wk.ct.as_mut_slice());
         }
+        let a = self.a.as_slice(); // column-major n x n
         for i in 0..n {
             let zi = st.z[2 + i];
             if zi != 0.0 {
                 st.dir[i] = zi.signum();
             } else if !st.stuck[i] {
                 // Sitting at zero without sticking (no capacity): move with the torque.
-                let acc: f64 = (0..n).map(|j| self.a[(i, j)] * st.work.ct[2 + j]).sum();
+                let ct = &st.work.ct.as_slice()[2..];
+                let acc: f64 = (0..n).map(|j| a[i + j * n] * ct[j]).sum();
                 st.dir[i] = acc.signum();
             }
         }
@@ -546,12 +595,20 @@ impl Gearbox {
             wk.zr_old[i] = st.z[2 + i];
             wk.dz[i] = wk.ct[2 + i] - st.sync_torque_nm[i];
         }
+        // acc = A dz, column by column.
+        let acc = &mut wk.acc.as_mut_slice()[..n];
+        acc.fill(0.0);
+        for (col, &dzj) in a.chunks_exact(n).zip(wk.dz.as_slice()) {
+            for (ai, cij) in acc.iter_mut().zip(col) {
+                *ai += cij * dzj;
+            }
+        }
+        let zr = &mut st.z.as_mut_slice()[2..];
         for i in 0..n {
-            let acc: f64 = (0..n).map(|j| self.a[(i, j)] * wk.dz[j]).sum();
-            st.z[2 + i] = if st.stuck[i] {
+            zr[i] = if st.stuck[i] {
                 0.0
             } else {
-                wk.zr_old[i] + h * acc
+                wk.zr_old[i] + h * acc[i]
             };
         }
         // Slipping variables that reach or cross zero: an impulse consistent
@@ -597,16 +654,27 @@ impl Gearbox {
         st.z[1] += h * wk.ct[1] / self.delta2;
         // Friction work from the discrete impulse actually applied:
         // phi = h c_rel - J_T2 dz_rel, work = phi . (z_old + z_new) / 2.
-        let mut work = 0.0;
-        for i in 0..n {
-            let mut phi = h * wk.ct[2 + i];
-            for j in 0..n {
-                phi -= self.j_t[(2 + i, 2 + j)] * (st.z[2 + j] - wk.zr_old[j]);
-            }
-            work += phi * 0.5 * (st.z[2 + i] + wk.zr_old[i]);
+        let dim = n + 2;
+        let jt = self.j_t.as_slice(); // column-major dim x dim
+        let zr = &st.z.as_slice()[2..];
+        let zr_old = &wk.zr_old.as_slice()[..n];
+        // phi = h c_rel - J_T2 (z_new - z_old), column by column.
+        let phi = &mut wk.acc.as_mut_slice()[..n];
+        for (p, c) in phi.iter_mut().zip(&wk.ct.as_slice()[2..]) {
+            *p = h * c;
         }
+        for j in 0..n {
+            let dzj = zr[j] - zr_old[j];
+            if dzj != 0.0 {
+                let col = &jt[(2 + j) * dim + 2..(2 + j) * dim + 2 + n];
+                for (p, jij) in phi.iter_mut().zip(col) {
+                    *p -= jij * dzj;
+                }
+            }
+        }
+        let work: f64 = (0..n).map(|i| phi[i] * 0.5 * (zr[i] + zr_old[i])).sum();
         st.ledger.friction_j += work;
-        wk.w_new.gemv(1.0, &self.t, &st.z, 0.0);
+        matvec(&self.t, st.z.as_slice(), wk.w_new.as_mut_slice());
         self.finish(st, u, h, events);
     }
 
@@ -615,17 +683,21 @@ impl Gearbox {
     fn finish(&self, st: &mut GearboxState, u: &GearboxInputs, h: f64, events: &mut Vec<Event>) {
         let s = self.s();
         let wk = &st.work;
-        let avg = |k: usize| 0.5 * (wk.w[k] + wk.w_new[k]);
+        let (w, w_new, fd) = (wk.w.as_slice(), wk.w_new.as_slice(), wk.fd.as_slice());
+        let avg = |k: usize| 0.5 * (w[k] + w_new[k]);
         st.ledger.input_j += h * (u.c_p_nm * avg(P) - u.c_s_nm * avg(s));
-        st.ledger.viscous_j += h
-            * (0..wk.w.len())
-                .map(|k| self.b[k] * wk.w[k] * avg(k))
-                .sum::<f64>();
+        st.ledger.viscous_j += h * self
+            .b
+            .as_slice()
+            .iter()
+            .zip(w.iter().zip(w_new))
+            .map(|(bk, (a, b))| bk * a * 0.5 * (a + b))
+            .sum::<f64>();
         st.ledger.mesh_damping_j += h * self
             .mesh
             .iter()
-            .enumerate()
-            .map(|(i, &(a, b, tau))| wk.fd[i] * (avg(a) - tau * avg(b)))
+            .zip(fd)
+            .map(|(&(a, b, tau), fdi)| fdi * (avg(a) - tau * avg(b)))
             .sum::<f64>();
         contact_change(self, st, h, events);
         st.t_s += h;
@@ -633,8 +705,9 @@ impl Gearbox {
         if !st
             .work
             .w
+            .as_slice()
             .iter()
-            .chain(st.theta.iter())
+            .chain(st.theta.as_slice())
             .all(|x| x.is_finite() && x.abs() < 1e6)
         {
             events.push(Event::Diverged {
