@@ -283,7 +283,7 @@ impl Scratch {
 
 /// Smallest fine pieces a configuration runs before its matrices are built
 /// (a build costs about as much as this many such pieces).
-const BUILD_AFTER: u32 = 64;
+const BUILD_AFTER: u32 = 32;
 
 /// Bound on the cached configurations (about 30 kB each for 7 gears).
 const CACHE_LIMIT: usize = 1024;
@@ -1162,7 +1162,7 @@ fn piece_ok(
     let l = Layout { n };
     let dim = l.dim();
     let cfg = &mats.cfg;
-    if !y[..dim].iter().all(|v| v.is_finite()) {
+    if !y[..dim + 2 * n].iter().all(|v| v.is_finite()) {
         stats.by_clutch_wheel_engine += 1;
         return false;
     }
