@@ -83,7 +83,11 @@ fn run(integrator: Integrator, seconds: f64) -> Run {
             ));
         }
         ev.clear();
+        let built = st.exact.stats.configs_built;
         dl.step(&mut st, &launch_and_shift(dl.gearbox.n, t), 1e-3, &mut ev);
+        // At most one configuration's matrices per control period (bounds
+        // the cost of a period for the real-time daemon).
+        assert!(st.exact.stats.configs_built - built <= 1);
         for e in &ev {
             match e {
                 Event::ClutchLocked => clutch_locked_s.push(st.t_s),

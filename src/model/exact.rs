@@ -236,6 +236,8 @@ struct Tables {
     mats: HashMap<u64, Arc<Mats>>,
     met: HashMap<u64, u32>,
     last: Option<(u64, Arc<Mats>)>,
+    /// Builds left in this step (see [`BUILDS_PER_STEP`]).
+    budget: u32,
 }
 
 /// Buffers of a step, kept between steps (no allocation per period).
@@ -284,6 +286,11 @@ impl Scratch {
 /// Smallest fine pieces a configuration runs before its matrices are built
 /// (a build costs about as much as this many such pieces).
 const BUILD_AFTER: u32 = 32;
+
+/// Builds allowed in one call of [`step`]: bounds the cost of a control
+/// period (about 100 us per build here) for a real-time caller; a further
+/// new configuration rents fine pieces until the next period.
+const BUILDS_PER_STEP: u32 = 1;
 
 /// Bound on the cached configurations (about 30 kB each for 7 gears).
 const CACHE_LIMIT: usize = 1024;
@@ -1057,9 +1064,10 @@ fn lookup(
         }
         let met = cache.met.entry(key).or_insert(0);
         *met += 1;
-        if *met < BUILD_AFTER {
+        if *met < BUILD_AFTER || cache.budget == 0 {
             return None;
         }
+        cache.budget -= 1;
         let m = Arc::new(build(dl, cfg, ledger)?);
         stats.configs_built += 1;
         if cache.mats.len() >= CACHE_LIMIT {
@@ -1305,6 +1313,7 @@ fn exact_pieces(
         command,
     };
     let CacheInner { tables, scratch } = cache;
+    tables.budget = BUILDS_PER_STEP;
     scratch.size(n);
     let Scratch {
         x,
