@@ -63,7 +63,7 @@ pub struct DrivelineParams {
     pub drag_area_m2: f64,
     /// Air density, kg/m^3. Default 1.2.
     pub air_density_kg_m3: f64,
-    /// Largest internal integration step, s (the gearbox meshes need ~1e-5). Default 1e-5.
+    /// Fine method: largest step, s (the gearbox meshes need ~1e-5). Default 1e-5.
     pub max_substep_s: f64,
     /// Fine method: phase advance of the stiffest mesh oscillation per step,
     /// rad (stable below 2). 0.1 resolves the rattle; up to ~1 trades that

@@ -7,7 +7,11 @@
 //! - [`gearbox`]: equation (1) generalized, the transformation `w = T z`, the
 //!   stick/slip algorithm, and the naive hard-`sgn` reference.
 //! - [`driveline`]: engine, clutch, damper, final drive, axle, wheels, vehicle
-//!   around the gearbox; the clutch is a second stick/slip element.
+//!   around the gearbox; the clutch is a second stick/slip element, the
+//!   crank and the braked wheels others.
+//! - [`exact`]: the driveline integrated exactly between events (matrix
+//!   exponentials per configuration), the fine method for the pieces in
+//!   which something changes.
 
 pub mod driveline;
 pub mod exact;
