@@ -258,3 +258,127 @@ fn params_reject_a_bad_event_step() {
         "event_step_rad"
     );
 }
+
+#[test]
+fn random_layouts_agree_with_the_fine_method_without_nan_or_energy() {
+    // A small deterministic generator (no dependency): 6 driveline layouts
+    // with 2..7 gears, random ratios (some reverse), sides, inertias,
+    // stiffnesses, backlash and damping; a 1.2 s launch in gear 0 (a
+    // first-gear ratio) with the clutch closing, by both methods.
+    let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+    let mut rnd = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for case in 0..6 {
+        let mut p = DrivelineParams::default();
+        let n = 2 + (rnd() * 6.0) as usize;
+        let gears = p.gearbox.gears.clone();
+        p.gearbox.gears.clear();
+        for i in 0..n {
+            let mut g = gears[i % gears.len()].clone();
+            // Gear 0 launches the car: a first-gear ratio.
+            g.ratio = if i == 0 {
+                2.5 + 1.5 * rnd()
+            } else {
+                (0.6 + 3.0 * rnd()) * if rnd() < 0.15 { -1.0 } else { 1.0 }
+            };
+            g.idle_on = if rnd() < 0.5 {
+                tcu_emu::model::Shaft::Primary
+            } else {
+                tcu_emu::model::Shaft::Secondary
+            };
+            g.inertia_kg_m2 = 5e-4 + 6e-3 * rnd();
+            g.stiffness_nm_rad = 3e4 + 1.2e5 * rnd();
+            g.backlash_rad = 2e-4 + 1.8e-3 * rnd();
+            g.mesh_damping_nm_s_rad = 0.5 + 4.0 * rnd();
+            p.gearbox.gears.push(g);
+        }
+        let torque = 90.0 + 60.0 * rnd();
+        let mut end = Vec::new();
+        for integrator in [Integrator::Exact, Integrator::Substep] {
+            let dl = Driveline::new(&DrivelineParams {
+                integrator,
+                ..p.clone()
+            })
+            .expect("valid random layout");
+            let mut st = dl.rest();
+            st.w_engine_rad_s = 150.0;
+            let e0 = dl.energy(&st);
+            let mut sync = vec![SyncCommand::Released; n];
+            sync[0] = SyncCommand::Engaged;
+            let mut ev = Vec::new();
+            for k in 0..1200 {
+                let u = DrivelineInputs {
+                    combustion_torque_nm: torque,
+                    clutch_command: (k as f64 / 800.0).min(1.0),
+                    sync: sync.clone(),
+                    brake_torque_nm: 0.0,
+                    grade_rad: 0.0,
+                };
+                ev.clear();
+                dl.step(&mut st, &u, 1e-3, &mut ev);
+                assert!(
+                    !ev.iter().any(|e| matches!(
+                        e,
+                        Event::Gearbox(tcu_emu::model::Event::Diverged { .. })
+                    )),
+                    "case {case} {integrator:?}: diverged"
+                );
+            }
+            let o = dl.outputs(&st);
+            assert!(o.engine_speed_rad_s.is_finite() && o.vehicle_speed_m_s.is_finite());
+            let residual = dl.energy_residual(&st, e0);
+            let scale = st.ledger.combustion_j.max(e0);
+            assert!(
+                residual.abs() < 1e-4 * scale,
+                "case {case} {integrator:?}: residual {residual} of {scale} J"
+            );
+            end.push((o.engine_speed_rad_s, o.vehicle_speed_m_s));
+        }
+        let (dw, dv) = ((end[0].0 - end[1].0).abs(), (end[0].1 - end[1].1).abs());
+        println!(
+            "case {case}: {n} gears, v {:.3} m/s, w_e {:.1} rad/s; exact vs fine after 1.2 s: |dw_e| {dw:.4} rad/s, |dv| {dv:.5} m/s",
+            end[0].1, end[0].0
+        );
+        assert!(end[0].1 > 0.5, "case {case}: the car moves");
+        // Within 0.5 rad/s and 5 mm/s after a launch with a clutch lock.
+        assert!(dw < 0.5 && dv < 5e-3, "case {case}: {end:?}");
+    }
+}
+
+#[test]
+fn a_layout_beyond_the_exact_limit_runs_with_the_fine_method() {
+    // 17 gears: more than the configuration key packs; the fine method runs
+    // the whole driveline instead (no exact pieces, no panic).
+    let mut p = DrivelineParams::default();
+    let base = p.gearbox.gears.clone();
+    p.gearbox.gears = (0..=tcu_emu::model::exact::MAX_EXACT_GEARS)
+        .map(|i| {
+            let mut g = base[i % base.len()].clone();
+            g.name = format!("g{i}");
+            g
+        })
+        .collect();
+    let dl = Driveline::new(&p).expect("valid");
+    let mut st = dl.rest();
+    st.w_engine_rad_s = 100.0;
+    let mut sync = vec![SyncCommand::Released; dl.gearbox.n];
+    sync[0] = SyncCommand::Engaged;
+    let u = DrivelineInputs {
+        combustion_torque_nm: 80.0,
+        clutch_command: 0.6,
+        sync,
+        brake_torque_nm: 0.0,
+        grade_rad: 0.0,
+    };
+    let mut ev = Vec::new();
+    for _ in 0..50 {
+        dl.step(&mut st, &u, 1e-3, &mut ev);
+    }
+    assert_eq!(st.exact.stats.exact_steps, 0);
+    assert!((st.t_s - 0.05).abs() < 1e-9);
+    assert!(st.w_engine_rad_s.is_finite() && st.w_wheel_rad_s > 0.0);
+}
