@@ -267,6 +267,28 @@ mod tests {
     }
 
     #[test]
+    fn plant_integrator_is_configurable_and_checked() {
+        let raw = parse(
+            Path::new("c.toml"),
+            "[driveline]\nintegrator = \"substep\"\nevent_step_rad = 2.0\n",
+        )
+        .expect("parses");
+        let s = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect("ok");
+        assert_eq!(
+            s.node.core.driveline.integrator,
+            crate::model::Integrator::Substep
+        );
+        assert!((s.node.core.driveline.event_step_rad - 2.0).abs() < 1e-12);
+        let e = parse(Path::new("c.toml"), "[driveline]\nintegrator = \"rk4\"\n")
+            .expect_err("unknown integrator");
+        assert!(e.to_string().starts_with("c.toml:2: "), "{e}");
+        let raw =
+            parse(Path::new("c.toml"), "[driveline]\nevent_step_rad = 9.0\n").expect("parses");
+        let e = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect_err("too long");
+        assert!(e.to_string().contains("driveline.event_step_rad"), "{e}");
+    }
+
+    #[test]
     fn command_line_overrides_file() {
         let raw = parse(Path::new("c.toml"), "[can]\ninterface = \"can1\"\n").expect("parses");
         let o = Overrides {
