@@ -202,6 +202,8 @@ pub struct Tcu {
     outputs: Vec<f64>,
     box_: Transmission,
     last_now_s: Option<f64>,
+    /// Elapsed time not yet simulated (less than one plant piece), s.
+    plant_debt_s: f64,
     selector: Selector,
 }
 
@@ -221,6 +223,7 @@ impl Tcu {
             outputs: vec![0.0; Output::ALL.len()],
             box_,
             last_now_s: None,
+            plant_debt_s: 0.0,
             selector: Selector::N,
         };
         tcu.set(Output::OilTempDegc, tcu.params.oil_temp_degc);
@@ -297,8 +300,17 @@ impl Tcu {
             });
             self.selector = s.selector;
         }
-        if dt > 0.0 {
-            self.box_.advance(&s, engine_torque, r.brake, dt);
+        // The plant advances in whole pieces of its exact method (1/6 ms by
+        // default); the rest of the elapsed time is carried to the next tick,
+        // so simulated time trails the clock by less than one piece instead
+        // of ending every tick with a fine-method remainder.
+        let piece = self.box_.plant.exact_step_s();
+        let due = self.plant_debt_s + dt;
+        let pieces = (due / piece + 1e-9).floor();
+        self.plant_debt_s = (due - pieces * piece).max(0.0);
+        if pieces > 0.0 {
+            self.box_
+                .advance(&s, engine_torque, r.brake, pieces * piece);
         }
         let o = self.box_.outputs();
         let (mode, limit, speed) = match s.torque_request {
@@ -391,5 +403,34 @@ mod tests {
         inputs.set(Input::SelectorRequest, 7.0);
         tcu.step(0.01, &inputs, PeerHealth::default());
         assert!((tcu.output(Output::SelectorPosition) - 3.0).abs() < f64::EPSILON);
+    }
+
+    #[test]
+    fn plant_advances_in_whole_pieces_and_trails_the_clock_by_less_than_one() {
+        let mut tcu = Tcu::new(CoreParams::default()).expect("core");
+        let inputs = InputSet::default();
+        let piece = tcu.box_.plant.exact_step_s();
+        // Jittery ticks around 1 ms (0.7..1.3 ms), as a loaded host gives.
+        let mut now = 0.0;
+        for k in 0..2000 {
+            now += 1e-3 + 3e-4 * ((f64::from(k) * 0.7).sin());
+            tcu.step(now, &inputs, PeerHealth::default());
+            // The plant's clock starts at the first tick (1e-3 s).
+            let t = tcu.box_.state.t_s;
+            let lag = (now - 1e-3) - t;
+            assert!(
+                (-1e-9..piece + 1e-9).contains(&lag),
+                "lag {lag} s at {now} s"
+            );
+            let whole = (t / piece).round() * piece;
+            assert!(
+                (t - whole).abs() < 1e-9,
+                "plant time {t} s is not whole pieces"
+            );
+        }
+        // Every piece exact (the engine idles, nothing changes): no
+        // fine-method remainders at the ends of the ticks.
+        let s = tcu.box_.state.exact.stats;
+        assert!(s.fine_s < 0.01 * s.exact_s, "{s:?}");
     }
 }
