@@ -2,9 +2,9 @@
 //! the offline closed loop share, so that `simulate --drive` runs exactly the
 //! code that runs on the bus. Pure: handed the time.
 
-use crate::core::Selector;
 use crate::model::driveline::DrivelineInputs;
 use crate::model::{Driveline, DrivelineOutputs, DrivelineParams, DrivelineState};
+pub use crate::shift::Readings;
 use crate::shift::{Strategy, StrategyEvent, StrategyInputs, StrategyOutputs, StrategyParams};
 
 const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
@@ -12,22 +12,6 @@ const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 pub const BRAKE_TORQUE_NM: f64 = 3000.0;
 /// Parking lock, N m at the wheels.
 pub const PARK_TORQUE_NM: f64 = 20_000.0;
-
-/// What the strategy learns from the driver and the engine ECU.
-#[derive(Copy, Clone, Debug, Default, PartialEq)]
-#[allow(clippy::struct_excessive_bools)] // the driver's switches, as on the bus
-pub struct Readings {
-    pub selector_request: Option<Selector>,
-    pub brake: bool,
-    pub paddle_up: bool,
-    pub paddle_down: bool,
-    pub pedal_pct: f64,
-    pub kickdown: bool,
-    pub engine_torque_nm: f64,
-    pub driver_demand_nm: f64,
-    pub engine_loss_nm: f64,
-    pub engine_running: bool,
-}
 
 /// Strategy + plant.
 pub struct Transmission {
@@ -64,16 +48,7 @@ impl Transmission {
     ) -> StrategyOutputs {
         let o = self.outputs();
         let u = StrategyInputs {
-            selector_request: r.selector_request,
-            brake: r.brake,
-            paddle_up: r.paddle_up,
-            paddle_down: r.paddle_down,
-            pedal_pct: r.pedal_pct,
-            kickdown: r.kickdown,
-            engine_torque_nm: r.engine_torque_nm,
-            driver_demand_nm: r.driver_demand_nm,
-            engine_loss_nm: r.engine_loss_nm,
-            engine_running: r.engine_running,
+            driver: *r,
             engine_speed_rad_s: o.engine_speed_rad_s,
             primary_speed_rad_s: o.primary_speed_rad_s,
             secondary_speed_rad_s: o.secondary_speed_rad_s,

@@ -13,19 +13,22 @@
 //! Such a piece is integrated exactly, whatever the mesh stiffness, with
 //! `x(t + h) = Phi(h) x(t) + Psi(h) B f`, `Phi = e^{A h}`, `Psi = int_0^h
 //! e^{A s} ds` (scaling and squaring of a Taylor series after balancing),
-//! computed once per configuration met and cached in the state. The step `h`
-//! only serves event detection: it advances the stiffest mesh by
-//! `event_step_rad` of its oscillation, and a cubic Hermite interpolation of
-//! every mesh deflection (values and rates at both ends) tells whether a
-//! contact would open or close inside the step. A step in which anything
-//! changes (a contact, a synchronizer or the clutch locking or breaking
-//! loose, the wheels stopping) is done again with the fine semi-implicit
-//! method ([`Driveline::step_substep`]), which handles the event; then the
-//! exact pieces resume in the new configuration.
+//! computed per configuration (on its [`BUILD_AFTER`]th meeting, at most
+//! [`BUILDS_PER_STEP`] per call) and cached in the state. The piece length
+//! `h` only serves event detection: it advances the stiffest mesh by
+//! `event_step_rad` of its oscillation, and a quintic Hermite interpolation
+//! of every mesh deflection (value, rate and acceleration at both ends) tells
+//! whether a contact would open or close inside the piece. A piece in which
+//! anything changes (a contact, a synchronizer, the clutch, the wheels or
+//! the crank locking or breaking loose) is split in halves down to
+//! `h / 2^(LEVELS-1)`, and such a smallest piece is done with the fine
+//! semi-implicit method ([`Driveline::step_substep`]), which handles the
+//! event; then the exact pieces resume in the new configuration. A
+//! configuration not built yet runs smallest fine pieces meanwhile.
 //!
-//! The energy flows of an exact step are integrated with 3-point
+//! The energy flows of an exact piece are integrated with 3-point
 //! Gauss-Legendre quadrature on the exact trajectory (`DrivelineState::
-//! track_energy`; off, the step costs a third).
+//! track_energy`; off, a piece costs about a quarter).
 //!
 //! Pure: no clock, no I/O.
 
@@ -164,8 +167,9 @@ struct Level {
     q: Vec<f64>,
     stride: usize,
     /// At the Gauss-Legendre nodes (only with the energy ledger): `e^{A c h}`
-    /// and `Psi(c h) B`.
-    nodes: Vec<(DMatrix<f64>, DMatrix<f64>)>,
+    /// and `Psi(c h) B`, rows padded to `node_stride`.
+    nodes: Vec<(Vec<f64>, Vec<f64>)>,
+    node_stride: usize,
 }
 
 /// One configuration: its linear system and the fused matrices of each
@@ -175,14 +179,8 @@ struct Mats {
     cfg: Config,
     checks: Vec<Check>,
     ledger: bool,
-    a: DMatrix<f64>,
-    b: DMatrix<f64>,
-    ex: DMatrix<f64>,
-    ef: DMatrix<f64>,
-    /// Mesh deflection accelerations `theta'' = R x + R_f f` (n x dim, n x nf).
-    r2: DMatrix<f64>,
-    r2f: DMatrix<f64>,
-    /// The same, padded for the product kernel (rows to `r2_stride`).
+    /// Mesh deflection accelerations `theta'' = R x + R_f f` (n x dim, n x nf),
+    /// rows padded to `r2_stride`.
     r2p: Vec<f64>,
     r2fp: Vec<f64>,
     r2_stride: usize,
@@ -247,7 +245,8 @@ struct Scratch {
     y: Vec<f64>,
     xn: Vec<f64>,
     qf: Vec<f64>,
-    cn: Vec<f64>,
+    /// Zeros, as long as the longest product.
+    zeros: Vec<f64>,
     c: Vec<f64>,
     f: Vec<f64>,
     w: Vec<f64>,
@@ -268,10 +267,10 @@ impl Scratch {
             *self = Self {
                 x: vec![0.0; dim],
                 y: vec![0.0; buf],
-                xn: vec![0.0; dim],
+                xn: vec![0.0; buf],
                 qf: vec![0.0; buf],
-                cn: vec![0.0; dim],
-                c: vec![0.0; dim],
+                zeros: vec![0.0; buf],
+                c: vec![0.0; buf],
                 f: vec![0.0; Layout { n }.nf()],
                 w: vec![0.0; n + 2],
                 rate0: vec![0.0; n],
@@ -549,6 +548,28 @@ fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>)
     }
 }
 
+/// A column-major matrix with its rows padded to `stride` (zeros), for
+/// [`gemv_padded`].
+fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
+    let rows = m.nrows();
+    let mut v = vec![0.0; stride * m.ncols()];
+    for (j, col) in m.column_iter().enumerate() {
+        v[j * stride..j * stride + rows].copy_from_slice(col.as_slice());
+    }
+    v
+}
+
+/// The linear system of a configuration, read off [`eval`] by probing.
+struct System {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    ex: DMatrix<f64>,
+    ef: DMatrix<f64>,
+    /// `theta'' = r2 x + r2f f`.
+    r2: DMatrix<f64>,
+    r2f: DMatrix<f64>,
+}
+
 fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
     let l = Layout { n: dl.gearbox.n };
     let n = l.n;
@@ -591,67 +612,64 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         checks.push(Check::Crank);
     }
     let gt = dl.mesh_rate_matrix();
-    let r2 = gt * a.rows(0, n + 2);
-    let r2f = gt * b.rows(0, n + 2);
-    let r2_stride = n.div_ceil(8) * 8;
-    let pad = |m: &DMatrix<f64>| {
-        let mut v = vec![0.0; r2_stride * m.ncols()];
-        for (j, col) in m.column_iter().enumerate() {
-            v[j * r2_stride..j * r2_stride + n].copy_from_slice(col.as_slice());
-        }
-        v
-    };
-    let (r2p, r2fp) = (pad(&r2), pad(&r2f));
-    let mut mats = Mats {
-        cfg: *cfg,
-        checks,
-        ledger,
+    let sys = System {
+        r2: gt * a.rows(0, n + 2),
+        r2f: gt * b.rows(0, n + 2),
         a,
         b,
         ex,
         ef,
-        r2,
-        r2f,
-        r2p,
-        r2fp,
-        r2_stride,
-        levels: Vec::with_capacity(LEVELS),
     };
+    let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
-    let chain = expm_chain(&mats.a, h, LEVELS);
-    for (lv, (phi, psi)) in chain.into_iter().rev().enumerate() {
-        let level = mats.build_level(dl, h / f64::from(1u32 << lv), phi, &psi)?;
-        mats.levels.push(level);
-    }
-    Some(mats)
+    let levels = expm_chain(&sys.a, h, LEVELS)
+        .into_iter()
+        .rev()
+        .enumerate()
+        .map(|(lv, (phi, psi))| {
+            sys.level(
+                dl,
+                cfg,
+                &checks,
+                ledger,
+                h / f64::from(1u32 << lv),
+                phi,
+                &psi,
+            )
+        })
+        .collect::<Option<Vec<Level>>>()?;
+    Some(Mats {
+        cfg: *cfg,
+        checks,
+        ledger,
+        r2p: padded(&sys.r2, r2_stride),
+        r2fp: padded(&sys.r2f, r2_stride),
+        r2_stride,
+        levels,
+    })
 }
 
-impl Mats {
-    fn level(&self, lv: usize) -> &Level {
-        &self.levels[lv]
-    }
-
-    fn build_level(
+impl System {
+    /// The fused matrices of a piece of length `h` from `e^{Ah}`, `Psi(h)`.
+    #[allow(clippy::too_many_arguments)]
+    fn level(
         &self,
         dl: &Driveline,
+        cfg: &Config,
+        checks: &[Check],
+        ledger: bool,
         h: f64,
         mut phi: DMatrix<f64>,
         psi: &DMatrix<f64>,
     ) -> Option<Level> {
         let l = Layout { n: dl.gearbox.n };
         let (n, dim) = (l.n, l.dim());
-        let pair = |t: f64| {
-            let (mut phi, psi) = expm_pair(&self.a, t);
-            let mut psib = psi * &self.b;
-            pin(l, &self.cfg, &mut phi, &mut psib);
-            (phi, psib)
-        };
         let mut psib = psi * &self.b;
-        pin(l, &self.cfg, &mut phi, &mut psib);
+        pin(l, cfg, &mut phi, &mut psib);
         if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
             return None;
         }
-        let rows = dim + 2 * n + self.checks.len();
+        let rows = dim + 2 * n + checks.len();
         let mut pm = DMatrix::zeros(rows, l.dim());
         let mut qm = DMatrix::zeros(rows, l.nf());
         pm.rows_mut(0, dim).copy_from(&phi);
@@ -662,7 +680,7 @@ impl Mats {
         pm.rows_mut(dim + n, n).copy_from(&(&self.r2 * &phi));
         qm.rows_mut(dim + n, n)
             .copy_from(&(&self.r2 * &psib + &self.r2f));
-        for (k, c) in self.checks.iter().enumerate() {
+        for (k, c) in checks.iter().enumerate() {
             let r = match c {
                 Check::Sync(i) => *i,
                 Check::Clutch => n,
@@ -675,23 +693,26 @@ impl Mats {
                 .copy_from(&(ex_r * &psib + self.ef.row(r)));
         }
         let stride = rows.div_ceil(8) * 8;
-        let pad = |m: &DMatrix<f64>| {
-            let mut v = vec![0.0; stride * m.ncols()];
-            for (j, col) in m.column_iter().enumerate() {
-                v[j * stride..j * stride + rows].copy_from_slice(col.as_slice());
-            }
-            v
-        };
-        let nodes = if self.ledger {
-            GL_NODES.iter().map(|&c| pair(c * h)).collect()
+        let node_stride = dim.div_ceil(8) * 8;
+        let nodes = if ledger {
+            GL_NODES
+                .iter()
+                .map(|&c| {
+                    let (mut phi, psi) = expm_pair(&self.a, c * h);
+                    let mut psib = psi * &self.b;
+                    pin(l, cfg, &mut phi, &mut psib);
+                    (padded(&phi, node_stride), padded(&psib, node_stride))
+                })
+                .collect()
         } else {
             Vec::new()
         };
         Some(Level {
-            p: pad(&pm),
-            q: pad(&qm),
+            p: padded(&pm, stride),
+            q: padded(&qm, stride),
             stride,
             nodes,
+            node_stride,
         })
     }
 }
@@ -762,45 +783,6 @@ fn block<const B: usize>(
 #[target_feature(enable = "avx2,fma")]
 fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     gemv_blocks(m, stride, x, c, y, f64::mul_add);
-}
-
-/// `y = c + M x` (M column-major); AVX2 where the CPU has it.
-#[allow(unsafe_code)]
-fn gemv(m: &DMatrix<f64>, x: &[f64], c: &[f64], y: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
-            unsafe { gemv_avx2(m.as_slice(), m.nrows(), x, c, y) };
-            return;
-        }
-    }
-    gemv_plain(m.as_slice(), m.nrows(), x, c, y);
-}
-
-#[allow(clippy::inline_always)] // as gemv_blocks
-#[inline(always)]
-fn gemv_plain(m: &[f64], rows: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
-    let y = &mut y[..rows];
-    y.copy_from_slice(&c[..rows]);
-    for (col, &xj) in m.chunks_exact(rows).zip(x) {
-        for (yi, mi) in y.iter_mut().zip(col) {
-            *yi += mi * xj;
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn gemv_avx2(m: &[f64], rows: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
-    let y = &mut y[..rows];
-    y.copy_from_slice(&c[..rows]);
-    for (col, &xj) in m.chunks_exact(rows).zip(x) {
-        for (yi, mi) in y.iter_mut().zip(col) {
-            *yi = mi.mul_add(xj, *yi);
-        }
-    }
 }
 
 /// Whether the quintic Hermite interpolant of a margin stays positive on
@@ -1081,9 +1063,9 @@ fn lookup(
 }
 
 /// Advances `dt` seconds with inputs held: exact pieces of
-/// [`Driveline::exact_step_s`], each one redone with the fine method if an
-/// event happens in it; a remainder shorter than a piece goes to the fine
-/// method too.
+/// [`Driveline::exact_step_s`] (split where an event happens, the smallest
+/// ones with an event done with the fine method); a remainder shorter than
+/// a piece goes to the fine method too.
 pub(crate) fn step(
     dl: &Driveline,
     st: &mut DrivelineState,
@@ -1114,8 +1096,6 @@ pub(crate) fn step(
 /// Inputs of a control period that the pieces share.
 struct Period {
     cap: [f64; MAX_EXACT_GEARS],
-    /// Backlash semi-amplitude per gear, rad.
-    backlash: [f64; MAX_EXACT_GEARS],
     clutch_cap: f64,
     hold: f64,
     t_grade: f64,
@@ -1179,7 +1159,7 @@ fn piece_ok(
     let (z0, z1) = (&x[2..n + 2], &y[2..n + 2]);
     let (r1, a1s) = (&y[dim..dim + n], &y[dim + n..dim + 2 * n]);
     for i in 0..n {
-        let g = per.backlash[i];
+        let g = gb.backlash_rad(i);
         let (t0, t1) = (th0[i], th1[i]);
         let (d0, d1) = (rate0[i] * h, r1[i] * h);
         let (a0, a1) = (acc0[i] * h2, a1s[i] * h2);
@@ -1298,13 +1278,6 @@ fn exact_pieces(
                 0.0
             }
         }),
-        backlash: std::array::from_fn(|i| {
-            dl.gearbox
-                .params
-                .gears
-                .get(i)
-                .map_or(0.0, |g| g.backlash_rad)
-        }),
         clutch_cap: p.clutch_capacity_nm(clutch_mid),
         hold: u.brake_torque_nm.max(0.0)
             + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
@@ -1320,7 +1293,7 @@ fn exact_pieces(
         y,
         xn,
         qf,
-        cn,
+        zeros,
         c,
         f,
         w: wbuf,
@@ -1354,16 +1327,15 @@ fn exact_pieces(
             }
             if let Some(m) = &current {
                 forcing(dl, &m.cfg, &per, u.combustion_torque_nm, x, f);
-                let (mut from_f, mut acc) = ([0.0; 64], [0.0; 64]);
-                gemv_padded(&m.r2fp, m.r2_stride, f, &[0.0; 64], &mut from_f);
-                gemv_padded(&m.r2p, m.r2_stride, x, &from_f, &mut acc);
-                acc0.copy_from_slice(&acc[..n]);
+                gemv_padded(&m.r2fp, m.r2_stride, f, zeros, c);
+                gemv_padded(&m.r2p, m.r2_stride, x, c, xn);
+                acc0.copy_from_slice(&xn[..n]);
             }
             q_level = usize::MAX;
             fresh = false;
             last_ok = false;
         }
-        let level = current.as_deref().map(|m| (m, m.level(lv)));
+        let level = current.as_deref().map(|m| (m, &m.levels[lv]));
         let Some((mats, level)) = level else {
             // Undetermined, met for the first time, or unbuildable: a
             // smallest piece with the fine method, the rest back in pieces.
@@ -1377,7 +1349,7 @@ fn exact_pieces(
             continue;
         };
         if q_level != lv {
-            gemv_padded(&level.q, level.stride, f, vec_zero(y), qf);
+            gemv_padded(&level.q, level.stride, f, zeros, qf);
             q_level = lv;
         }
         gemv_padded(&level.p, level.stride, x, qf, y);
@@ -1401,8 +1373,8 @@ fn exact_pieces(
         if ledger {
             let mut q = Flows::default();
             for (k, (phi, psib)) in level.nodes.iter().enumerate() {
-                gemv(psib, f, vec_zero(cn), c);
-                gemv(phi, x, c, xn);
+                gemv_padded(psib, level.node_stride, f, zeros, c);
+                gemv_padded(phi, level.node_stride, x, c, xn);
                 q.add(&flows(dl, &mats.cfg, xn, f, wbuf), GL_WEIGHTS[k]);
             }
             add_flows(st, &q, hl);
@@ -1424,11 +1396,6 @@ fn exact_pieces(
             *resume = Some(mats.clone());
         }
     }
-}
-
-fn vec_zero(v: &mut [f64]) -> &[f64] {
-    v.fill(0.0);
-    v
 }
 
 /// Mesh deflection rates `theta' = G T z` (only the z part of the state).

@@ -210,15 +210,21 @@ impl Gearbox {
 
     /// Mesh torque `f_i(theta)`: spring with backlash, N m (no damping).
     #[must_use]
+    #[inline]
     pub fn spring(&self, i: usize, theta: f64) -> f64 {
-        let gp = &self.params.gears[i];
-        if theta > gp.backlash_rad {
-            gp.stiffness_nm_rad * (theta - gp.backlash_rad)
-        } else if theta < -gp.backlash_rad {
-            gp.stiffness_nm_rad * (theta + gp.backlash_rad)
+        let m = &self.mesh_params[i];
+        if theta > m.backlash {
+            m.stiffness * (theta - m.backlash)
+        } else if theta < -m.backlash {
+            m.stiffness * (theta + m.backlash)
         } else {
             0.0
         }
+    }
+
+    /// Backlash semi-amplitude of mesh `i`, rad.
+    pub(crate) fn backlash_rad(&self, i: usize) -> f64 {
+        self.mesh_params[i].backlash
     }
 
     /// Elastic energy stored in mesh `i`, J.
@@ -410,8 +416,9 @@ impl GearboxState {
     }
 }
 
+#[inline]
 pub(crate) fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
-    let g = gb.params.gears[i].backlash_rad;
+    let g = gb.mesh_params[i].backlash;
     if theta > g {
         Contact::Drive
     } else if theta < -g {
@@ -434,19 +441,11 @@ fn torques(gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) {
     c[s] -= u.c_s_nm;
     let theta = st.theta.as_slice();
     for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
-        let m = &gb.mesh_params[i];
-        let th = theta[i];
-        let spring = if th > m.backlash {
-            m.stiffness * (th - m.backlash)
-        } else if th < -m.backlash {
-            m.stiffness * (th + m.backlash)
-        } else {
-            0.0
-        };
+        let spring = gb.spring(i, theta[i]);
         let fd = if spring == 0.0 {
             0.0
         } else {
-            m.damping * (w[a] - tau * w[b])
+            gb.mesh_params[i].damping * (w[a] - tau * w[b])
         };
         fd_out[i] = fd;
         let f = spring + fd;
@@ -552,13 +551,11 @@ fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<E
 
 fn contact_change(gb: &Gearbox, st: &mut GearboxState, h: f64, events: &mut Vec<Event>) {
     let (theta, w_new) = (st.theta.as_mut_slice(), st.work.w_new.as_slice());
-    let side = |th: f64, g: f64| i8::from(th > g) - i8::from(th < -g);
     for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
-        let g = gb.mesh_params[i].backlash;
-        let before = side(theta[i], g);
+        let before = contact_of(gb, i, theta[i]);
         theta[i] += h * (w_new[a] - tau * w_new[b]);
-        if side(theta[i], g) != before {
-            let after = contact_of(gb, i, theta[i]);
+        let after = contact_of(gb, i, theta[i]);
+        if after != before {
             events.push(Event::ContactChanged {
                 gear: i,
                 contact: after,

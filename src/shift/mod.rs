@@ -18,10 +18,10 @@ use crate::model::driveline::SyncCommand;
 
 const RAD_S_PER_RPM: f64 = 2.0 * std::f64::consts::PI / 60.0;
 
-/// What the strategy reads each control period.
+/// What the strategy learns from the driver and the engine ECU.
 #[allow(clippy::struct_excessive_bools)] // the driver's switches, as on the bus
 #[derive(Copy, Clone, Debug, Default, PartialEq)]
-pub struct StrategyInputs {
+pub struct Readings {
     pub selector_request: Option<Selector>,
     pub brake: bool,
     pub paddle_up: bool,
@@ -35,6 +35,13 @@ pub struct StrategyInputs {
     /// `EngineTorqueLoss` (`b_c`), N m.
     pub engine_loss_nm: f64,
     pub engine_running: bool,
+}
+
+/// What the strategy reads each control period: the readings and the
+/// plant's sensors.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+pub struct StrategyInputs {
+    pub driver: Readings,
     pub engine_speed_rad_s: f64,
     pub primary_speed_rad_s: f64,
     pub secondary_speed_rad_s: f64,
@@ -218,7 +225,7 @@ impl Strategy {
     }
 
     fn selector_logic(&mut self, t: f64, u: &StrategyInputs, events: &mut Vec<StrategyEvent>) {
-        let Some(req) = u.selector_request else {
+        let Some(req) = u.driver.selector_request else {
             return;
         };
         if req == self.selector {
@@ -226,7 +233,7 @@ impl Strategy {
         }
         let slow = u.vehicle_speed_kmh.abs() < self.params.standstill_kmh;
         let ok = match req {
-            Selector::P | Selector::R => slow && u.brake,
+            Selector::P | Selector::R => slow && u.driver.brake,
             Selector::N => true,
             // Forward from R only near standstill; D <-> M always.
             Selector::D | Selector::M => self.selector != Selector::R || slow,
@@ -239,7 +246,7 @@ impl Strategy {
                         "selector {:?} -> {req:?} at {:.1} km/h{}",
                         self.selector,
                         u.vehicle_speed_kmh,
-                        if u.brake { "" } else { " without brake" }
+                        if u.driver.brake { "" } else { " without brake" }
                     ),
                     events,
                 );
@@ -278,7 +285,7 @@ impl Strategy {
     fn gear_for_speed(&self, u: &StrategyInputs) -> usize {
         let mut g = 0;
         while g + 1 < self.forward.len()
-            && u.vehicle_speed_kmh > self.params.upshift_kmh(g, u.pedal_pct)
+            && u.vehicle_speed_kmh > self.params.upshift_kmh(g, u.driver.pedal_pct)
         {
             g += 1;
         }
@@ -297,8 +304,8 @@ impl Strategy {
         events: &mut Vec<StrategyEvent>,
     ) -> Option<usize> {
         let p = std::sync::Arc::clone(&self.params);
-        let up_edge = u.paddle_up && !self.paddle_up_was;
-        let down_edge = u.paddle_down && !self.paddle_down_was;
+        let up_edge = u.driver.paddle_up && !self.paddle_up_was;
+        let down_edge = u.driver.paddle_down && !self.paddle_down_was;
         // The dwell time keeps the automatic schedule from hunting; paddles are
         // explicit requests and are served at once.
         if self.selector != Selector::M && t - self.last_shift_end < p.min_time_between_shifts_s {
@@ -330,7 +337,7 @@ impl Strategy {
             return None;
         }
         // Kickdown acts when the pedal enters the detent, not while it stays there.
-        if u.kickdown && !self.kickdown_was {
+        if u.driver.kickdown && !self.kickdown_was {
             // The lowest gear that stays below the over-rev limit.
             let mut target = gear;
             while target > 0 && self.engine_rpm_in(target - 1, u) <= p.kickdown_rpm_target {
@@ -341,10 +348,10 @@ impl Strategy {
             }
         }
         let v = u.vehicle_speed_kmh;
-        if gear < last && v > p.upshift_kmh(gear, u.pedal_pct) {
+        if gear < last && v > p.upshift_kmh(gear, u.driver.pedal_pct) {
             return Some(gear + 1);
         }
-        if gear > 0 && v < p.downshift_kmh(gear - 1, u.pedal_pct) {
+        if gear > 0 && v < p.downshift_kmh(gear - 1, u.driver.pedal_pct) {
             return Some(gear - 1);
         }
         None
@@ -391,14 +398,14 @@ impl Strategy {
                     // Launch/creep: transmit the engine torque beyond its losses, plus a
                     // correction that holds the engine at its launch speed.
                     let w_launch = (p.idle_rpm
-                        + u.pedal_pct / 100.0 * (p.launch_rpm_full_pedal - p.idle_rpm))
+                        + u.driver.pedal_pct / 100.0 * (p.launch_rpm_full_pedal - p.idle_rpm))
                         * RAD_S_PER_RPM;
-                    let mut c_des = u.engine_torque_nm - u.engine_loss_nm
+                    let mut c_des = u.driver.engine_torque_nm - u.driver.engine_loss_nm
                         + p.launch_gain_nm_s_rad * (u.engine_speed_rad_s - w_launch);
-                    if u.pedal_pct < 1.0 {
+                    if u.driver.pedal_pct < 1.0 {
                         // Creep: a fixed clutch torque that the idle controller carries,
                         // backed off if the engine sags toward a stall.
-                        c_des = if u.brake {
+                        c_des = if u.driver.brake {
                             0.0
                         } else {
                             let sag = (idle - u.engine_speed_rad_s).max(0.0);
@@ -414,7 +421,7 @@ impl Strategy {
                     // speed down through the gears (no torque to interrupt).
                     if let Gear::Forward(k) = gear {
                         let want = self.gear_for_speed(u);
-                        if u.pedal_pct < 1.0
+                        if u.driver.pedal_pct < 1.0
                             && want < k
                             && t - self.last_shift_end > p.min_time_between_shifts_s * 0.5
                         {
@@ -428,7 +435,7 @@ impl Strategy {
                     if slip_e.abs() < p.lock_slip_rad_s
                         && u.engine_speed_rad_s > idle * 0.9
                         && c_des > 0.0
-                        && u.pedal_pct >= 1.0
+                        && u.driver.pedal_pct >= 1.0
                     {
                         self.mode = Mode::Drive {
                             gear,
@@ -454,7 +461,7 @@ impl Strategy {
                             phase: Phase::TorqueOffClutchOpen,
                             phase_start: t,
                             start: t,
-                            torque_start: u.engine_torque_nm,
+                            torque_start: u.driver.engine_torque_nm,
                         };
                         events.push(StrategyEvent::ShiftStarted {
                             from: gear,
@@ -490,13 +497,14 @@ impl Strategy {
                             torque_start.max(0.0) * (1.0 - dt / p.torque_ramp_down_s).max(0.0);
                         request = TorqueRequest::Limit(c_lim);
                         sync[fi] = SyncCommand::Engaged;
-                        let transmitted = (u.engine_torque_nm - u.engine_loss_nm).max(0.0);
+                        let transmitted =
+                            (u.driver.engine_torque_nm - u.driver.engine_loss_nm).max(0.0);
                         clutch = if transmitted > p.torque_zero_nm {
                             self.engagement_for(transmitted * 1.2 + p.clutch_margin_nm)
                         } else {
                             0.0
                         };
-                        if (u.engine_torque_nm.abs() < p.torque_zero_nm
+                        if (u.driver.engine_torque_nm.abs() < p.torque_zero_nm
                             && self.clutch.clutch_capacity_nm(u.clutch_engagement) < 0.5)
                             || timeout
                         {
@@ -515,9 +523,10 @@ impl Strategy {
                     Phase::ClutchClose => {
                         sync[ti] = SyncCommand::Engaged;
                         // C_r ramps back to the driver's demand; the paper's law.
-                        let c_r = u.driver_demand_nm.max(0.0) * (dt / p.torque_ramp_up_s).min(1.0);
-                        request = TorqueRequest::Limit(c_r.max(u.engine_loss_nm));
-                        let b_c = u.engine_loss_nm;
+                        let c_r =
+                            u.driver.driver_demand_nm.max(0.0) * (dt / p.torque_ramp_up_s).min(1.0);
+                        request = TorqueRequest::Limit(c_r.max(u.driver.engine_loss_nm));
+                        let b_c = u.driver.engine_loss_nm;
                         let c_x = c_r + p.slip_gain_nm_s_rad * slip_e.max(0.0);
                         let f_t = 1.0 - self.engagement_for(c_x - b_c);
                         let r_c = p.clutch_kp_per_nm * (u.c_p_nm + b_c - c_x) + f_t;
@@ -568,9 +577,9 @@ impl Strategy {
                 (actual, to, phase)
             }
         };
-        self.paddle_up_was = u.paddle_up;
-        self.paddle_down_was = u.paddle_down;
-        self.kickdown_was = u.kickdown;
+        self.paddle_up_was = u.driver.paddle_up;
+        self.paddle_down_was = u.driver.paddle_down;
+        self.kickdown_was = u.driver.kickdown;
         StrategyOutputs {
             clutch_command: clutch,
             sync,
