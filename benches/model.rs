@@ -182,10 +182,12 @@ fn driveline_speed(only_exact: bool) {
         if integrator == Integrator::Exact {
             let s = st.exact.stats;
             println!(
-                "      {:.2} s in {} exact pieces (<= {:.1} us), {:.2} s in {} fine pieces, {} splits, {} configurations built",
+                "      {:.2} s in {} exact pieces (<= {:.1} us; {} of them quiet whole periods, {} refused), {:.2} s in {} fine pieces, {} splits, {} configurations built",
                 s.exact_s,
-                s.exact_steps,
+                s.exact_steps - 5 * s.quiet_steps,
                 dl.exact_step_s() * 1e6,
+                s.quiet_steps,
+                s.quiet_rejected,
                 s.fine_s,
                 s.fine_steps,
                 s.splits,

@@ -270,7 +270,7 @@ mod tests {
     fn plant_integrator_is_configurable_and_checked() {
         let raw = parse(
             Path::new("c.toml"),
-            "[driveline]\nintegrator = \"substep\"\nevent_step_rad = 2.0\n",
+            "[driveline]\nintegrator = \"substep\"\nevent_step_rad = 2.0\nquiet_periods = false\n",
         )
         .expect("parses");
         let s = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect("ok");
@@ -279,6 +279,8 @@ mod tests {
             crate::model::Integrator::Substep
         );
         assert!((s.node.core.driveline.event_step_rad - 2.0).abs() < 1e-12);
+        assert!(!s.node.core.driveline.quiet_periods);
+        assert!(crate::model::DrivelineParams::default().quiet_periods);
         let e = parse(Path::new("c.toml"), "[driveline]\nintegrator = \"rk4\"\n")
             .expect_err("unknown integrator");
         assert!(e.to_string().starts_with("c.toml:2: "), "{e}");

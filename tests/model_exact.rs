@@ -64,7 +64,17 @@ struct Run {
 }
 
 fn run(integrator: Integrator, seconds: f64) -> Run {
-    let dl = driveline(integrator);
+    run_with(
+        &DrivelineParams {
+            integrator,
+            ..DrivelineParams::default()
+        },
+        seconds,
+    )
+}
+
+fn run_with(params: &DrivelineParams, seconds: f64) -> Run {
+    let dl = Driveline::new(params).expect("valid");
     let mut st = dl.rest();
     st.w_engine_rad_s = 120.0;
     let e0 = dl.energy(&st);
@@ -145,6 +155,48 @@ fn exact_and_fine_methods_agree_through_a_launch_and_a_shift() {
         sync_2(&fine)
     );
     assert!((sync_2(&exact) - sync_2(&fine)).abs() < 3e-3);
+}
+
+#[test]
+fn quiet_whole_periods_follow_the_short_pieces_trajectory() {
+    let quiet = run(Integrator::Exact, 3.2);
+    let short = run_with(
+        &DrivelineParams {
+            quiet_periods: false,
+            ..DrivelineParams::default()
+        },
+        3.2,
+    );
+    let (mut de, mut dv) = (0.0f64, 0.0f64);
+    for (a, b) in quiet.trace.iter().zip(&short.trace) {
+        de = de.max((a.1 - b.1).abs()).max((a.2 - b.2).abs());
+        dv = dv.max((a.3 - b.3).abs());
+    }
+    let (q, s) = (quiet.st.exact.stats, short.st.exact.stats);
+    println!(
+        "quiet periods on / off over 3.2 s: max |dw| {de:.1e} rad/s, |dv| {dv:.1e} km/h; {} of 3200 periods in one quiet piece ({} refused); {} / {} fine pieces",
+        q.quiet_steps, q.quiet_rejected, q.fine_steps, s.fine_steps
+    );
+    // Both are exact between events: the same trajectory to rounding (the
+    // pieces are composed in another order), through the same events.
+    assert!(de < 1e-6 && dv < 1e-6, "{de} {dv}");
+    // (Time is summed in other steps too: equal to 1e-9 s.)
+    assert_eq!(quiet.clutch_locked_s.len(), short.clutch_locked_s.len());
+    for (a, b) in quiet.clutch_locked_s.iter().zip(&short.clutch_locked_s) {
+        assert!((a - b).abs() < 1e-9, "clutch locks at {a} / {b} s");
+    }
+    assert_eq!(quiet.sync_locked_s.len(), short.sync_locked_s.len());
+    for (a, b) in quiet.sync_locked_s.iter().zip(&short.sync_locked_s) {
+        assert!(a.0 == b.0 && (a.1 - b.1).abs() < 1e-9, "{a:?} / {b:?}");
+    }
+    assert_eq!(s.quiet_steps, 0);
+    // The locked stretches (clutch closed in 1st, then in 2nd) are quiet.
+    assert!(q.quiet_steps > 1000, "{q:?}");
+    // The energy ledger over quiet pieces (3-point Gauss-Legendre on 1 ms)
+    // stays within the method's tolerance, 2e-5 of the energy scale.
+    let scale = quiet.st.ledger.combustion_j.max(quiet.e0);
+    let residual = quiet.dl.energy_residual(&quiet.st, quiet.e0);
+    assert!(residual.abs() < 2e-5 * scale, "{residual} of {scale}");
 }
 
 #[test]

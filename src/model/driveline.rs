@@ -76,6 +76,11 @@ pub struct DrivelineParams {
     /// length; this sets how finely contact changes are looked for: a quintic
     /// Hermite interpolation of every mesh deflection over the piece). Default 3.
     pub event_step_rad: f64,
+    /// Exact method: in quiet stretches take six such pieces (a 1 ms period)
+    /// in one, where an energy bound proves that nothing changes inside it
+    /// (same trajectory, to rounding). `false` keeps the short pieces
+    /// throughout (for comparison). Default true.
+    pub quiet_periods: bool,
     pub gearbox: GearboxParams,
 }
 
@@ -109,6 +114,7 @@ impl Default for DrivelineParams {
             mesh_step_rad: 0.1,
             integrator: Integrator::Exact,
             event_step_rad: 3.0,
+            quiet_periods: true,
             gearbox: GearboxParams::default(),
         }
     }

@@ -26,6 +26,10 @@
 //! event; then the exact pieces resume in the new configuration. A
 //! configuration not built yet runs smallest fine pieces meanwhile.
 //!
+//! In quiet stretches the rest of a control period (six pieces) is taken in
+//! one product where an energy bound proves that nothing changes inside it
+//! ([`quiet`]; `DrivelineParams::quiet_periods`).
+//!
 //! The energy flows of an exact piece are integrated with 3-point
 //! Gauss-Legendre quadrature on the exact trajectory (`DrivelineState::
 //! track_energy`; off, a piece costs about a quarter).
@@ -40,12 +44,15 @@
 )]
 
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use nalgebra::{DMatrix, DVector};
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
+
+mod quiet;
+use quiet::QUIET_PIECES;
 
 /// Layouts up to this many gears are integrated exactly (the configuration
 /// key packs two bits of contact and one stuck bit per gear); larger ones use
@@ -186,6 +193,10 @@ struct Mats {
     r2_stride: usize,
     /// Piece `h / 2^level` at index `level`.
     levels: Vec<Level>,
+    /// The whole-period piece of quiet stretches, built on first use (most
+    /// configurations are passing ones and never need it).
+    src: quiet::Source,
+    quiet: OnceLock<Option<quiet::Quiet>>,
 }
 
 /// Counters of the exact integrator (for benchmarks and tests).
@@ -203,6 +214,10 @@ pub struct ExactStats {
     pub splits: u64,
     /// Configurations whose matrices were computed.
     pub configs_built: u64,
+    /// Whole-period pieces taken (each counts `QUIET_PIECES` exact steps
+    /// too), and ones whose bound did not hold (then short pieces).
+    pub quiet_steps: u64,
+    pub quiet_rejected: u64,
     /// Why pieces were redone: a mesh contact opening or closing, a slipping
     /// synchronizer reaching zero slip, a stuck one breaking loose, the
     /// clutch, the wheels or the engine changing state, a slipping element
@@ -252,6 +267,11 @@ struct Scratch {
     w: Vec<f64>,
     rate0: Vec<f64>,
     acc0: Vec<f64>,
+    /// `Q f` of the quiet piece, and whether it is the current forcing's.
+    quiet_qf: Vec<f64>,
+    /// Short exact pieces in a row without an event: a quiet piece is tried
+    /// after `QUIET_PIECES` of them.
+    clean: usize,
     /// Levels of the pieces still to do in the period (last one next).
     todo: Vec<usize>,
     /// The configuration of the last exact piece of the previous period,
@@ -262,7 +282,9 @@ struct Scratch {
 impl Scratch {
     fn size(&mut self, n: usize) {
         let dim = Layout { n }.dim();
-        let buf = (dim + 3 * n + 3).div_ceil(8) * 8; // rows: state, rates, accelerations, checks
+        // Rows: state, rates, accelerations, checks; then (quiet piece)
+        // the state's second derivative and the checks at the start.
+        let buf = (2 * dim + 4 * n + 6).div_ceil(8) * 8;
         if self.x.len() != dim {
             *self = Self {
                 x: vec![0.0; dim],
@@ -275,6 +297,8 @@ impl Scratch {
                 w: vec![0.0; n + 2],
                 rate0: vec![0.0; n],
                 acc0: vec![0.0; n],
+                quiet_qf: vec![0.0; buf],
+                clean: 0,
                 todo: Vec::with_capacity(64),
                 resume: None,
             };
@@ -622,7 +646,11 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
     };
     let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
-    let levels = expm_chain(&sys.a, h, LEVELS)
+    let chain = expm_chain(&sys.a, h, LEVELS);
+    let (mut phi0, psi0) = chain.last().cloned()?;
+    let mut psib0 = psi0 * &sys.b;
+    pin(l, cfg, &mut phi0, &mut psib0);
+    let levels = chain
         .into_iter()
         .rev()
         .enumerate()
@@ -638,6 +666,9 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
             )
         })
         .collect::<Option<Vec<Level>>>()?;
+    let (nc, dim, nf) = (checks.len(), l.dim(), l.nf());
+    let ex = DMatrix::from_fn(nc, dim, |k, j| sys.ex[(check_row(checks[k], n), j)]);
+    let ef = DMatrix::from_fn(nc, nf, |k, j| sys.ef[(check_row(checks[k], n), j)]);
     Some(Mats {
         cfg: *cfg,
         checks,
@@ -646,7 +677,28 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         r2fp: padded(&sys.r2f, r2_stride),
         r2_stride,
         levels,
+        src: quiet::Source {
+            a: sys.a,
+            b: sys.b,
+            phi: phi0,
+            psib: psib0,
+            ex,
+            ef,
+            r2: sys.r2,
+            r2f: sys.r2f,
+        },
+        quiet: OnceLock::new(),
     })
+}
+
+/// The row of [`eval`]'s event outputs that a check reads.
+fn check_row(c: Check, n: usize) -> usize {
+    match c {
+        Check::Sync(i) => i,
+        Check::Clutch => n,
+        Check::Wheels => n + 1,
+        Check::Crank => n + 2,
+    }
 }
 
 impl System {
@@ -681,12 +733,7 @@ impl System {
         qm.rows_mut(dim + n, n)
             .copy_from(&(&self.r2 * &psib + &self.r2f));
         for (k, c) in checks.iter().enumerate() {
-            let r = match c {
-                Check::Sync(i) => *i,
-                Check::Clutch => n,
-                Check::Wheels => n + 1,
-                Check::Crank => n + 2,
-            };
+            let r = check_row(*c, n);
             let ex_r = self.ex.row(r);
             pm.row_mut(dim + 2 * n + k).copy_from(&(ex_r * &phi));
             qm.row_mut(dim + 2 * n + k)
@@ -1101,7 +1148,41 @@ struct Period {
     t_grade: f64,
     /// `exp(-h_level / lag)` of the clutch actuator, per piece level.
     decay: [f64; LEVELS],
+    decay_quiet: f64,
     command: f64,
+}
+
+impl Period {
+    /// The inputs held over a period of `pieces` pieces of `h` seconds, from
+    /// the clutch actuator's engagement at its start.
+    fn new(dl: &Driveline, engagement: f64, u: &DrivelineInputs, h: f64, pieces: usize) -> Self {
+        let p = &dl.params;
+        let n = dl.gearbox.n;
+        let command = u.clutch_command.clamp(0.0, 1.0);
+        let r = p.wheel_radius_m;
+        let g = super::driveline::GRAVITY_M_S2;
+        let period = pieces as f64 * h;
+        let lag = p.clutch_actuator_lag_s;
+        // The actuator's engagement at mid-period sets the capacity held over it.
+        let clutch_mid = command + (engagement - command) * (-0.5 * period / lag).exp();
+        let length = |lv: usize| h / f64::from(1u32 << lv);
+        Self {
+            cap: std::array::from_fn(|i| {
+                if i < n {
+                    dl.sync_capacity_nm(i, u)
+                } else {
+                    0.0
+                }
+            }),
+            clutch_cap: p.clutch_capacity_nm(clutch_mid),
+            hold: u.brake_torque_nm.max(0.0)
+                + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
+            t_grade: p.vehicle_mass_kg * g * u.grade_rad.sin() * r,
+            decay: std::array::from_fn(|lv| (-length(lv) / lag).exp()),
+            decay_quiet: (-(QUIET_PIECES as f64) * h / lag).exp(),
+            command,
+        }
+    }
 }
 
 /// The forcing `f` of a configuration at state `x`.
@@ -1257,34 +1338,12 @@ fn exact_pieces(
     pieces: usize,
     events: &mut Vec<Event>,
 ) {
-    let p = &dl.params;
     let n = dl.gearbox.n;
     let l = Layout { n };
     let dim = l.dim();
     let ledger = st.track_energy;
-    let command = u.clutch_command.clamp(0.0, 1.0);
-    let r = p.wheel_radius_m;
-    let g = super::driveline::GRAVITY_M_S2;
-    let period = pieces as f64 * h;
-    let lag = p.clutch_actuator_lag_s;
-    // The actuator's engagement at mid-period sets the capacity held over it.
-    let clutch_mid = command + (st.clutch_engagement - command) * (-0.5 * period / lag).exp();
     let length = |lv: usize| h / f64::from(1u32 << lv);
-    let per = Period {
-        cap: std::array::from_fn(|i| {
-            if i < n {
-                dl.sync_capacity_nm(i, u)
-            } else {
-                0.0
-            }
-        }),
-        clutch_cap: p.clutch_capacity_nm(clutch_mid),
-        hold: u.brake_torque_nm.max(0.0)
-            + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
-        t_grade: p.vehicle_mass_kg * g * u.grade_rad.sin() * r,
-        decay: std::array::from_fn(|lv| (-length(lv) / lag).exp()),
-        command,
-    };
+    let per = Period::new(dl, st.clutch_engagement, u, h, pieces);
     let CacheInner { tables, scratch } = cache;
     tables.budget = BUILDS_PER_STEP;
     scratch.size(n);
@@ -1299,6 +1358,8 @@ fn exact_pieces(
         w: wbuf,
         rate0,
         acc0,
+        quiet_qf,
+        clean,
         todo,
         resume,
     } = scratch;
@@ -1306,6 +1367,7 @@ fn exact_pieces(
     let smallest = LEVELS - 1;
     let mut current: Option<Arc<Mats>> = None;
     let mut q_level = usize::MAX;
+    let mut quiet_q = false;
     let mut fresh = true;
     let mut last_ok = false;
     todo.clear();
@@ -1332,6 +1394,7 @@ fn exact_pieces(
                 acc0.copy_from_slice(&xn[..n]);
             }
             q_level = usize::MAX;
+            quiet_q = false;
             fresh = false;
             last_ok = false;
         }
@@ -1346,8 +1409,53 @@ fn exact_pieces(
             stats.fine_s += length(smallest);
             todo.extend(lv + 1..=smallest);
             fresh = true;
+            *clean = 0;
             continue;
         };
+        // Quiet: the rest of the period in one piece, if its bound holds.
+        let run = QUIET_PIECES - 1;
+        if lv == 0
+            && dl.params.quiet_periods
+            && *clean >= QUIET_PIECES
+            && todo.len() >= run
+            && todo[todo.len() - run..].iter().all(|&v| v == 0)
+            && let Some(qt) = mats
+                .quiet
+                .get_or_init(|| mats.src.build(dl, &mats.cfg, &mats.checks, ledger))
+        {
+            if !quiet_q {
+                gemv_padded(&qt.q, qt.stride, f, zeros, quiet_qf);
+                quiet_q = true;
+            }
+            qt.product(x, quiet_qf, y);
+            if qt.holds(dl, &mats.cfg, &mats.checks, &per, x, y) {
+                let hq = QUIET_PIECES as f64 * h;
+                if ledger {
+                    let mut q = Flows::default();
+                    for (k, (phi, psib)) in qt.nodes.iter().enumerate() {
+                        gemv_padded(psib, qt.node_stride, f, zeros, c);
+                        gemv_padded(phi, qt.node_stride, x, c, xn);
+                        q.add(&flows(dl, &mats.cfg, xn, f, wbuf), GL_WEIGHTS[k]);
+                    }
+                    add_flows(st, &q, hq);
+                }
+                x.copy_from_slice(&y[..dim]);
+                rate0.copy_from_slice(&y[dim..dim + n]);
+                acc0.copy_from_slice(&y[dim + n..dim + 2 * n]);
+                st.clutch_engagement =
+                    per.command + (st.clutch_engagement - per.command) * per.decay_quiet;
+                st.t_s += hq;
+                st.gearbox.t_s += hq;
+                stats.quiet_steps += 1;
+                stats.exact_steps += QUIET_PIECES as u64;
+                stats.exact_s += hq;
+                todo.truncate(todo.len() - run);
+                last_ok = true;
+                continue;
+            }
+            stats.quiet_rejected += 1;
+            *clean = 0;
+        }
         if q_level != lv {
             gemv_padded(&level.q, level.stride, f, zeros, qf);
             q_level = lv;
@@ -1357,6 +1465,7 @@ fn exact_pieces(
             y[l.wc()] = y[l.we()];
         }
         if !piece_ok(dl, mats, &per, x, rate0, acc0, y, hl, stats) {
+            *clean = 0;
             if lv < smallest {
                 todo.push(lv + 1);
                 todo.push(lv + 1);
@@ -1387,6 +1496,7 @@ fn exact_pieces(
         st.gearbox.t_s += hl;
         stats.exact_steps += 1;
         stats.exact_s += hl;
+        *clean += 1;
         last_ok = true;
     }
     if !fresh {

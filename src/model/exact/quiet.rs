@@ -1,0 +1,617 @@
+//! Whole-period pieces for quiet stretches.
+//!
+//! Between events the exact pieces are short (the stiffest mesh turns by
+//! `event_step_rad` in one) only so that an event between their ends cannot
+//! be missed. When the driveline is quiet, a longer piece of `QUIET_PIECES`
+//! such pieces is taken in one product, with a bound that proves that
+//! nothing changes inside it:
+//!
+//! With the forcing held, `x'' = A x'` and `x''' = A x''`: the second
+//! derivative of the state obeys the homogeneous system, and the physical
+//! energy `E(v) = 1/2 v^T P v` (kinetic energy of the free inertias, spring
+//! energy of the meshes in contact, the damper and the axle) never grows
+//! along the homogeneous flow of a passive driveline (checked per
+//! configuration: `P A + A^T P <= 0` on its free coordinates). So for every
+//! output `r = e^T x` of the checks, `|r''(t)| <= nu sqrt(v0^T P v0)` on the
+//! whole piece, with `v0 = x''(0)` and `nu^2 = e^T P^-1 e`, and `r` stays
+//! within `max(r(0), r(H)) + nu sqrt(...) H^2 / 8` of its chord. A piece
+//! whose every margin exceeds that bound is exact and event-free; otherwise
+//! the short pieces are taken as before. Configurations with a mesh in the
+//! gap (a free wheel, no spring energy bounding it) get no quiet piece.
+
+use nalgebra::{DMatrix, SymmetricEigen};
+
+use super::{
+    Check, Config, Contact, GL_NODES, Layout, Period, expm_pair, gemv_padded, padded, pin,
+};
+use crate::model::driveline::Driveline;
+
+/// Short pieces per quiet piece (one 1 ms control period at the default
+/// `event_step_rad`).
+pub(super) const QUIET_PIECES: usize = 6;
+
+/// What a configuration keeps of its linear system to build its quiet piece
+/// on first use.
+#[derive(Debug)]
+pub(super) struct Source {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    /// `e^{A h}` and `Psi(h) B` of the shortest level-0 piece, pinned.
+    pub phi: DMatrix<f64>,
+    pub psib: DMatrix<f64>,
+    /// Check outputs `ex x + ef f` (rows of the checks only).
+    pub ex: DMatrix<f64>,
+    pub ef: DMatrix<f64>,
+    /// `theta'' = r2 x + r2f f`.
+    pub r2: DMatrix<f64>,
+    pub r2f: DMatrix<f64>,
+}
+
+/// The fused matrices of a quiet piece and the bound's constants.
+///
+/// Rows of the product: state at the end (`dim`), mesh rates and
+/// accelerations at the end (`n`, `n`), checks at the end (`nc`) — the same
+/// layout as a short piece — then `x''(0)` (`dim`) and the checks at the
+/// start (`nc`).
+#[derive(Debug)]
+pub(super) struct Quiet {
+    pub p: Vec<f64>,
+    pub q: Vec<f64>,
+    pub stride: usize,
+    pub rows: usize,
+    /// Ledger nodes, as in a short level.
+    pub nodes: Vec<(Vec<f64>, Vec<f64>)>,
+    pub node_stride: usize,
+    /// Energy form on the free coordinates: `free[k]` indexes `x`;
+    /// `v^T P v = sum_kl pz[k][l] v_k v_l` over the first `nz` free
+    /// coordinates (the free relative and main velocities) plus
+    /// `sum_k pd[k] v_k^2` over the rest.
+    free: Vec<usize>,
+    nz: usize,
+    pz: Vec<f64>,
+    pd: Vec<f64>,
+    nu: Nu,
+    /// `H^2 / 8`, s^2.
+    chord: f64,
+}
+
+/// Free coordinates of a configuration (the ones not pinned to others) and
+/// the energy form on them; `None` where a mesh is in the gap.
+fn energy_form(dl: &Driveline, cfg: &Config) -> Option<(Vec<usize>, usize, DMatrix<f64>)> {
+    let gb = &dl.gearbox;
+    let p = &dl.params;
+    let n = gb.n;
+    let l = Layout { n };
+    if cfg.contact[..n].contains(&Contact::Gap) {
+        return None;
+    }
+    let mut free: Vec<usize> = vec![0, 1];
+    free.extend((0..n).filter(|&i| cfg.stuck >> i & 1 == 0).map(|i| 2 + i));
+    let nz = free.len();
+    free.extend((0..n).map(|i| l.th(i)));
+    free.extend([l.thd(), l.tha()]);
+    if cfg.engine != 0 {
+        free.push(l.we());
+    }
+    if !cfg.clutch_stuck {
+        free.push(l.wc());
+    }
+    if !cfg.wheel_stuck {
+        free.push(l.wv());
+    }
+    let m = free.len();
+    let mut pm = DMatrix::zeros(m, m);
+    // Kinetic energy of the gearbox in z: J_T = diag(Delta1, Delta2, J_T2)
+    // restricted to the free coordinates.
+    for r in 0..nz {
+        for c in 0..nz {
+            pm[(r, c)] = gb.j_t[(free[r], free[c])];
+        }
+    }
+    let (je, jc) = (p.engine_inertia_kg_m2, p.clutch_disc_inertia_kg_m2);
+    for (k, &ix) in free.iter().enumerate().skip(nz) {
+        pm[(k, k)] = if ix == l.we() {
+            if cfg.clutch_stuck { je + jc } else { je }
+        } else if ix == l.wc() {
+            jc
+        } else if ix == l.thd() {
+            p.damper_stiffness_nm_rad
+        } else if ix == l.tha() {
+            p.axle_stiffness_nm_rad
+        } else if ix == l.wv() {
+            dl.wheel_inertia_eff()
+        } else {
+            gb.params.gears[ix - l.th(0)].stiffness_nm_rad
+        };
+    }
+    Some((free, nz, pm))
+}
+
+/// `e` (a row over `x`) on the free coordinates: pinned coordinates move
+/// with the ones they are pinned to (a stuck clutch's disc with the crank) or
+/// are held (stuck relative velocities, a held crank, held wheels).
+fn on_free(l: Layout, cfg: &Config, free: &[usize], e: &[f64]) -> Vec<f64> {
+    free.iter()
+        .map(|&ix| {
+            if ix == l.we() && cfg.clutch_stuck {
+                e[ix] + e[l.wc()]
+            } else {
+                e[ix]
+            }
+        })
+        .collect()
+}
+
+impl Source {
+    /// The quiet piece of `cfg`, or `None` where the bound does not apply.
+    pub(super) fn build(
+        &self,
+        dl: &Driveline,
+        cfg: &Config,
+        checks: &[Check],
+        ledger: bool,
+    ) -> Option<Quiet> {
+        let l = Layout { n: dl.gearbox.n };
+        let (n, dim, nf) = (l.n, l.dim(), l.nf());
+        let (free, nz, pm) = energy_form(dl, cfg)?;
+        if !self.passive(l, cfg, &free, &pm) {
+            return None;
+        }
+        let nu = self.nu(l, cfg, checks, &free, &pm)?;
+
+        // e^{A H} and Psi(H) B for H = QUIET_PIECES h, by composing the
+        // pinned short piece (x <- Phi x + Psi B f).
+        let mut phi = DMatrix::<f64>::identity(dim, dim);
+        let mut psib = DMatrix::<f64>::zeros(dim, nf);
+        for _ in 0..QUIET_PIECES {
+            psib = &self.phi * &psib + &self.psib;
+            phi = &self.phi * &phi;
+        }
+        if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
+            return None;
+        }
+        let nc = checks.len();
+        let rows = 2 * dim + 2 * n + 2 * nc;
+        let mut pmat = DMatrix::zeros(rows, dim);
+        let mut qmat = DMatrix::zeros(rows, nf);
+        pmat.rows_mut(0, dim).copy_from(&phi);
+        qmat.rows_mut(0, dim).copy_from(&psib);
+        let gt = dl.mesh_rate_matrix();
+        pmat.rows_mut(dim, n).copy_from(&(gt * phi.rows(0, n + 2)));
+        qmat.rows_mut(dim, n).copy_from(&(gt * psib.rows(0, n + 2)));
+        pmat.rows_mut(dim + n, n).copy_from(&(&self.r2 * &phi));
+        qmat.rows_mut(dim + n, n)
+            .copy_from(&(&self.r2 * &psib + &self.r2f));
+        pmat.rows_mut(dim + 2 * n, nc).copy_from(&(&self.ex * &phi));
+        qmat.rows_mut(dim + 2 * n, nc)
+            .copy_from(&(&self.ex * &psib + &self.ef));
+        let w0 = dim + 2 * n + nc;
+        pmat.rows_mut(w0, dim).copy_from(&(&self.a * &self.a));
+        qmat.rows_mut(w0, dim).copy_from(&(&self.a * &self.b));
+        pmat.rows_mut(w0 + dim, nc).copy_from(&self.ex);
+        qmat.rows_mut(w0 + dim, nc).copy_from(&self.ef);
+        let h = QUIET_PIECES as f64 * dl.exact_step_s();
+        let stride = rows.div_ceil(8) * 8;
+        let node_stride = dim.div_ceil(8) * 8;
+        let nodes = if ledger {
+            GL_NODES
+                .iter()
+                .map(|&c| {
+                    let (mut phi, psi) = expm_pair(&self.a, c * h);
+                    let mut psib = psi * &self.b;
+                    pin(l, cfg, &mut phi, &mut psib);
+                    (padded(&phi, node_stride), padded(&psib, node_stride))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let pz = (0..nz * nz).map(|k| pm[(k / nz, k % nz)]).collect();
+        let pd = (nz..free.len()).map(|k| pm[(k, k)]).collect();
+        Some(Quiet {
+            p: padded(&pmat, stride),
+            q: padded(&qmat, stride),
+            stride,
+            rows,
+            nodes,
+            node_stride,
+            free,
+            nz,
+            pz,
+            pd,
+            nu,
+            chord: h * h / 8.0,
+        })
+    }
+}
+
+impl Source {
+    /// Whether `E` never grows under `x' = A x` on the free coordinates
+    /// (pinned ones follow): `P A_F + A_F^T P <= 0`.
+    fn passive(&self, l: Layout, cfg: &Config, free: &[usize], pm: &DMatrix<f64>) -> bool {
+        let m = free.len();
+        let af = DMatrix::from_fn(m, m, |r, c| {
+            let mut v = self.a[(free[r], free[c])];
+            if free[c] == l.we() && cfg.clutch_stuck {
+                v += self.a[(free[r], l.wc())];
+            }
+            v
+        });
+        let s = pm * &af + af.transpose() * pm;
+        let scale = s.amax().max(f64::MIN_POSITIVE);
+        let worst = SymmetricEigen::new(s).eigenvalues.max();
+        worst <= 1e-9 * scale
+    }
+
+    /// `nu = sqrt(e^T P^-1 e)` of every output the bound watches.
+    fn nu(
+        &self,
+        l: Layout,
+        cfg: &Config,
+        checks: &[Check],
+        free: &[usize],
+        pm: &DMatrix<f64>,
+    ) -> Option<Nu> {
+        let (n, dim) = (l.n, l.dim());
+        let pinv = pm.clone().cholesky()?.inverse();
+        let nu = |e: &[f64]| {
+            let ef = nalgebra::DVector::from_vec(on_free(l, cfg, free, e));
+            ef.dot(&(&pinv * &ef)).max(0.0).sqrt()
+        };
+        let unit = |ix: usize| {
+            let mut e = vec![0.0; dim];
+            e[ix] = 1.0;
+            e
+        };
+        let mut slip = unit(l.we());
+        slip[l.wc()] = -1.0;
+        Some(Nu {
+            theta: (0..n).map(|i| nu(&unit(l.th(i)))).collect(),
+            z: (0..n).map(|i| nu(&unit(2 + i))).collect(),
+            slip: nu(&slip),
+            wheel: nu(&unit(l.wv())),
+            crank: nu(&unit(l.we())),
+            check: (0..checks.len())
+                .map(|k| nu(self.ex.row(k).clone_owned().as_slice()))
+                .collect(),
+        })
+    }
+}
+
+/// `nu` of the mesh deflections, the relative velocities (`z`), the clutch
+/// slip `w_e - w_c`, the wheel and crank speeds, and the checks: an output's
+/// second derivative is at most `nu sqrt(v^T P v)` (`v^T P v` in J/s^4).
+#[derive(Debug)]
+struct Nu {
+    theta: Vec<f64>,
+    z: Vec<f64>,
+    slip: f64,
+    wheel: f64,
+    crank: f64,
+    check: Vec<f64>,
+}
+
+impl Quiet {
+    /// The product of the quiet piece: `y = P x + qf` (`qf = Q f`).
+    pub(super) fn product(&self, x: &[f64], qf: &[f64], y: &mut [f64]) {
+        gemv_padded(&self.p, self.stride, x, qf, y);
+    }
+
+    /// Whether the quiet piece from `x` to `y` (its product) provably stays
+    /// in configuration `cfg`.
+    pub(super) fn holds(
+        &self,
+        dl: &Driveline,
+        cfg: &Config,
+        checks: &[Check],
+        per: &Period,
+        x: &[f64],
+        y: &[f64],
+    ) -> bool {
+        let l = Layout { n: dl.gearbox.n };
+        let (n, dim) = (l.n, l.dim());
+        let nc = checks.len();
+        if !y[..self.rows].iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        // sqrt(v0^T P v0), v0 = x''(0), times H^2/8: the chord bound per nu.
+        let v = &y[dim + 2 * n + nc..2 * dim + 2 * n + nc];
+        let mut e2 = 0.0;
+        for a in 0..self.nz {
+            let va = v[self.free[a]];
+            let row = &self.pz[a * self.nz..(a + 1) * self.nz];
+            let mut s = 0.0;
+            for b in 0..self.nz {
+                s += row[b] * v[self.free[b]];
+            }
+            e2 += va * s;
+        }
+        for (k, &ix) in self.free[self.nz..].iter().enumerate() {
+            e2 += self.pd[k] * v[ix] * v[ix];
+        }
+        let bound = e2.max(0.0).sqrt() * self.chord;
+        // A positive output stays positive: both ends clear the bound.
+        let clear = |r0: f64, r1: f64, nu: f64| r0.min(r1) > nu * bound;
+        for i in 0..n {
+            let g = dl.gearbox.backlash_rad(i);
+            let (t0, t1) = (x[l.th(i)], y[l.th(i)]);
+            let ok = match cfg.contact[i] {
+                Contact::Drive => clear(t0 - g, t1 - g, self.nu.theta[i]),
+                Contact::Coast => clear(-t0 - g, -t1 - g, self.nu.theta[i]),
+                Contact::Gap => false,
+            };
+            if !ok {
+                return false;
+            }
+            if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 {
+                let s = x[2 + i].signum();
+                if !clear(s * x[2 + i], s * y[2 + i], self.nu.z[i]) {
+                    return false;
+                }
+            }
+        }
+        let c0 = 2 * dim + 2 * n + nc;
+        for (k, c) in checks.iter().enumerate() {
+            let cap = match c {
+                Check::Sync(i) => per.cap[*i],
+                Check::Clutch => per.clutch_cap,
+                Check::Wheels => per.hold,
+                Check::Crank => dl.params.engine_friction_nm,
+            };
+            let (r0, r1) = (y[c0 + k], y[dim + 2 * n + k]);
+            if !clear(cap - r0.abs(), cap - r1.abs(), self.nu.check[k]) {
+                return false;
+            }
+        }
+        if !cfg.clutch_stuck && per.clutch_cap > 0.0 {
+            let s = (x[l.we()] - x[l.wc()]).signum();
+            if !clear(
+                s * (x[l.we()] - x[l.wc()]),
+                s * (y[l.we()] - y[l.wc()]),
+                self.nu.slip,
+            ) {
+                return false;
+            }
+        }
+        if !cfg.wheel_stuck {
+            let s = x[l.wv()].signum();
+            if !clear(s * x[l.wv()], s * y[l.wv()], self.nu.wheel) {
+                return false;
+            }
+        }
+        if cfg.engine != 0 {
+            let s = f64::from(cfg.engine);
+            if !clear(s * x[l.we()], s * y[l.we()], self.nu.crank) {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{CacheInner, Mats, Scratch, configuration, forcing, load};
+    use super::*;
+    use crate::model::driveline::{DrivelineInputs, DrivelineState};
+    use crate::model::{DrivelineParams, SyncCommand};
+    use std::sync::Arc;
+
+    fn cruise_inputs(n: usize, t: f64) -> DrivelineInputs {
+        let mut sync = vec![SyncCommand::Released; n];
+        sync[3] = SyncCommand::Engaged;
+        DrivelineInputs {
+            combustion_torque_nm: 40.0,
+            clutch_command: (t / 0.5).min(1.0),
+            sync,
+            brake_torque_nm: 0.0,
+            grade_rad: 0.0,
+        }
+    }
+
+    /// A driveline cruising in 4th for 3 s, and the configuration it is in.
+    fn cruising() -> (Driveline, DrivelineState, Arc<Mats>) {
+        let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+        let mut st = dl.rest();
+        st.w_engine_rad_s = 200.0;
+        st.track_energy = false;
+        let mut ev = Vec::new();
+        for k in 0..3000 {
+            dl.step(
+                &mut st,
+                &cruise_inputs(dl.gearbox.n, f64::from(k) * 1e-3),
+                1e-3,
+                &mut ev,
+            );
+        }
+        let inner: &CacheInner = st.exact.inner.as_deref().expect("exact cache");
+        let mats = inner
+            .tables
+            .last
+            .as_ref()
+            .expect("a configuration")
+            .1
+            .clone();
+        (dl, st, mats)
+    }
+
+    /// Tiny xorshift generator in [-1, 1) (the tests need no crate for it).
+    fn noise(seed: &mut u64) -> f64 {
+        *seed ^= *seed << 13;
+        *seed ^= *seed >> 7;
+        *seed ^= *seed << 17;
+        (*seed >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    /// The exact trajectory from `x` in `samples` steps of `(phi, psib)`:
+    /// its end, and whether the configuration holds at every sample.
+    fn sampled(
+        dl: &Driveline,
+        mats: &Mats,
+        per: &Period,
+        (phi, psib): (&DMatrix<f64>, &DMatrix<f64>),
+        samples: usize,
+        x: &[f64],
+        f: &[f64],
+    ) -> (nalgebra::DVector<f64>, bool) {
+        let cfg = &mats.cfg;
+        let l = Layout { n: dl.gearbox.n };
+        let n = l.n;
+        let fv = nalgebra::DVector::from_column_slice(f);
+        let bf = psib * &fv;
+        let mut xs = nalgebra::DVector::from_column_slice(x);
+        let mut truth = true;
+        for _ in 0..samples {
+            xs = phi * &xs + &bf;
+            for i in 0..n {
+                let g = dl.gearbox.backlash_rad(i);
+                let t = xs[l.th(i)];
+                truth &= match cfg.contact[i] {
+                    Contact::Drive => t > g,
+                    Contact::Coast => t < -g,
+                    Contact::Gap => t.abs() < g,
+                };
+                if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 {
+                    truth &= xs[2 + i] * x[2 + i] > 0.0;
+                }
+            }
+            let r = &mats.src.ex * &xs + &mats.src.ef * &fv;
+            for (k, c) in mats.checks.iter().enumerate() {
+                let cap = match c {
+                    Check::Sync(i) => per.cap[*i],
+                    Check::Clutch => per.clutch_cap,
+                    Check::Wheels => per.hold,
+                    Check::Crank => dl.params.engine_friction_nm,
+                };
+                truth &= r[k].abs() <= cap;
+            }
+            truth &= xs[l.wv()] * x[l.wv()] > 0.0 && xs[l.we()] > 0.0;
+        }
+        (xs, truth)
+    }
+
+    #[test]
+    fn the_quiet_bound_never_passes_a_piece_in_which_something_changes() {
+        let (dl, st, mats) = cruising();
+        let cfg = mats.cfg;
+        let l = Layout { n: dl.gearbox.n };
+        let (n, dim) = (l.n, l.dim());
+        let qt = mats
+            .src
+            .build(&dl, &cfg, &mats.checks, false)
+            .expect("a cruise in 4th gets a quiet piece");
+        let h = dl.exact_step_s();
+        let big_h = QUIET_PIECES as f64 * h;
+        let u = cruise_inputs(n, 10.0);
+        let per = Period::new(&dl, st.clutch_engagement, &u, h, QUIET_PIECES);
+        // The exact trajectory sampled every H/600.
+        let samples: usize = 600;
+        let (mut phi, psi) = expm_pair(&mats.src.a, big_h / samples as f64);
+        let mut psib = psi * &mats.src.b;
+        pin(l, &cfg, &mut phi, &mut psib);
+        let mut scratch = Scratch::default();
+        scratch.size(n);
+        let mut x0 = vec![0.0; dim];
+        load(&dl, &st, &mut x0);
+        let scale = |ix: usize| {
+            if (l.th(0)..l.th(0) + n).contains(&ix) {
+                2e-5 // rad: the flanks' preload is of this order
+            } else if ix == l.thd() || ix == l.tha() {
+                1e-3
+            } else {
+                1.0 // rad/s
+            }
+        };
+        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+        let (mut claimed, mut refused_true, mut refused_false, mut tried) = (0, 0, 0, 0);
+        for trial in 0..600 {
+            // Perturbations from 1e-6 to 10 times the scales above.
+            let s = 10f64.powf(-6.0 + 7.0 * f64::from(trial) / 600.0);
+            let mut x = x0.clone();
+            for ix in 0..dim {
+                if ix >= 2 && ix < n + 2 && cfg.stuck >> (ix - 2) & 1 == 1 {
+                    continue; // stuck: exactly 0
+                }
+                x[ix] += s * scale(ix) * noise(&mut seed);
+            }
+            if cfg.clutch_stuck {
+                x[l.wc()] = x[l.we()];
+            }
+            // Only states in the configuration (a perturbed contact is another).
+            let mut probe = st.clone();
+            super::super::store(&dl, &mut probe, &x);
+            if configuration(&dl, &probe, &per.cap, per.clutch_cap) != Some(cfg) {
+                continue;
+            }
+            tried += 1;
+            let mut f = vec![0.0; l.nf()];
+            forcing(&dl, &cfg, &per, u.combustion_torque_nm, &x, &mut f);
+            let mut qf = vec![0.0; qt.stride];
+            gemv_padded(&qt.q, qt.stride, &f, &vec![0.0; qt.stride], &mut qf);
+            let mut y = vec![0.0; qt.stride];
+            qt.product(&x, &qf, &mut y);
+            let claim = qt.holds(&dl, &cfg, &mats.checks, &per, &x, &y);
+            // The truth, sample by sample.
+            let (xs, truth) = sampled(&dl, &mats, &per, (&phi, &psib), samples, &x, &f);
+            // The quiet product lands where the fine samples do.
+            let end_err = (0..dim)
+                .map(|k| (xs[k] - y[k]).abs() / scale(k))
+                .fold(0.0, f64::max);
+            assert!(
+                end_err < 1e-6,
+                "trial {trial}: end state differs by {end_err}"
+            );
+            assert!(
+                !claim || truth,
+                "trial {trial} (s = {s:.1e}): bound passed a changing piece"
+            );
+            match (claim, truth) {
+                (true, _) => claimed += 1,
+                (false, true) => refused_true += 1,
+                (false, false) => refused_false += 1,
+            }
+        }
+        println!(
+            "{tried} pieces in the configuration: {claimed} passed by the bound, {refused_true} refused though quiet, {refused_false} refused with a change inside"
+        );
+        // Not vacuous: small perturbations pass, large ones are caught.
+        assert!(claimed >= tried / 5, "{claimed} of {tried}");
+        assert!(refused_false >= tried / 10, "{refused_false} of {tried}");
+    }
+
+    #[test]
+    fn a_configuration_that_would_create_energy_gets_no_quiet_piece() {
+        let (dl, _, mats) = cruising();
+        let src = &mats.src;
+        let dim = src.a.nrows();
+        let source = |a: DMatrix<f64>| Source {
+            a,
+            b: src.b.clone(),
+            phi: src.phi.clone(),
+            psib: src.psib.clone(),
+            ex: src.ex.clone(),
+            ef: src.ef.clone(),
+            r2: src.r2.clone(),
+            r2f: src.r2f.clone(),
+        };
+        assert!(
+            source(src.a.clone())
+                .build(&dl, &mats.cfg, &mats.checks, false)
+                .is_some()
+        );
+        // Negative damping on the crank: E grows, the bound would be unsound.
+        let mut a = src.a.clone();
+        let we = Layout { n: dl.gearbox.n }.we();
+        a[(we, we)] += 1.0;
+        assert!(
+            source(a)
+                .build(&dl, &mats.cfg, &mats.checks, false)
+                .is_none()
+        );
+        // A configuration with a free wheel in the gap has no energy bound.
+        let mut gap = mats.cfg;
+        gap.contact[0] = Contact::Gap;
+        assert!(energy_form(&dl, &gap).is_none());
+        assert_eq!(dim, Layout { n: dl.gearbox.n }.dim());
+    }
+}
