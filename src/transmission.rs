@@ -26,6 +26,10 @@ impl Transmission {
         let plant = Driveline::new(driveline).map_err(|e| format!("driveline.{e}"))?;
         let mut state = plant.rest();
         state.w_engine_rad_s = strategy.idle_rpm / RPM_PER_RAD_S;
+        // Nobody reads the plant's energy ledger here (the daemon and the
+        // closed-loop drive report speeds and torques): integrating it would
+        // triple the plant's cost per period.
+        state.track_energy = false;
         let strategy = Strategy::new(strategy, driveline)?;
         Ok(Self {
             plant,
