@@ -490,16 +490,25 @@ fn balance(a: &DMatrix<f64>) -> Vec<f64> {
 /// `(e^{A t}, int_0^t e^{A s} ds)`: balancing, then a Taylor series of `Psi`
 /// at `t / 2^k` with `|A t / 2^k| <= 1/2`, then `k` doublings
 /// `Psi(2h) = Psi + Phi Psi`, `Phi(2h) = Phi^2`.
+#[cfg(test)]
 pub(crate) fn expm_pair(a: &DMatrix<f64>, t: f64) -> (DMatrix<f64>, DMatrix<f64>) {
-    expm_chain(a, t, 1).pop().expect("one length")
+    let eye = DMatrix::<f64>::identity(a.nrows(), a.nrows());
+    expm_chain(a, &eye, t, 1).pop().expect("one length")
 }
 
-/// [`expm_pair`] at `t / 2^(m-1), ..., t / 2, t` (shortest first), from one
-/// chain of doublings.
-pub(crate) fn expm_chain(a: &DMatrix<f64>, t: f64, m: usize) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
+/// `(e^{A s}, Psi(s) B)` at `s = t / 2^(m-1), ..., t / 2, t` (shortest
+/// first), from one chain of doublings that carries `Psi B` (narrower than
+/// `Psi` when `B` has fewer columns than `A`).
+pub(crate) fn expm_chain(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    t: f64,
+    m: usize,
+) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
     let n = a.nrows();
     let d = balance(a);
     let ab = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let bb = DMatrix::from_fn(n, b.ncols(), |i, j| b[(i, j)] / d[i]);
     let t_short = t / f64::from(1u32 << (m - 1));
     let norm = (0..n)
         .map(|j| (0..n).map(|i| ab[(i, j)].abs()).sum::<f64>())
@@ -520,30 +529,49 @@ pub(crate) fn expm_chain(a: &DMatrix<f64>, t: f64, m: usize) -> Vec<(DMatrix<f64
     let x2 = &x * &x;
     let x3 = &x2 * &x;
     let x4 = &x2 * &x2;
-    let b = |k: i32| {
+    let blk = |k: i32| {
         let mut m = &eye * coef(4 * k);
         if k < 3 {
             m += &x * coef(4 * k + 1) + &x2 * coef(4 * k + 2) + &x3 * coef(4 * k + 3);
         }
         m
     };
-    let mut s = b(3);
+    let mut s = blk(3);
     for k in (0..3).rev() {
-        s = b(k) + &x4 * &s;
+        s = blk(k) + &x4 * &s;
     }
     let mut phi = &eye + &x * &s;
-    let mut psi = s * h0;
-    let unbalance = |m: &DMatrix<f64>| DMatrix::from_fn(n, n, |i, j| m[(i, j)] * d[i] / d[j]);
+    let mut psib = (&s * &bb) * h0;
+    let unbalance = |phi: &DMatrix<f64>, psib: &DMatrix<f64>| {
+        (
+            DMatrix::from_fn(n, n, |i, j| phi[(i, j)] * d[i] / d[j]),
+            DMatrix::from_fn(n, psib.ncols(), |i, j| psib[(i, j)] * d[i]),
+        )
+    };
     let mut out = Vec::with_capacity(m);
     for step in 0..k + m as i32 - 1 {
         if step >= k {
-            out.push((unbalance(&phi), unbalance(&psi)));
+            out.push(unbalance(&phi, &psib));
         }
-        psi = &psi + &phi * &psi;
+        psib = &psib + &phi * &psib;
         phi = &phi * &phi;
     }
-    out.push((unbalance(&phi), unbalance(&psi)));
+    out.push(unbalance(&phi, &psib));
     out
+}
+
+/// A ledger node: `e^{A t}` and `Psi(t) B`, pinned, rows padded to `stride`.
+fn node(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    l: Layout,
+    cfg: &Config,
+    t: f64,
+    stride: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let (mut phi, mut psib) = expm_chain(a, b, t, 1).pop().expect("one length");
+    pin(l, cfg, &mut phi, &mut psib);
+    (padded(&phi, stride), padded(&psib, stride))
 }
 
 /// Rows that the configuration pins: stuck relative velocities and held
@@ -583,15 +611,13 @@ fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
     v
 }
 
-/// The linear system of a configuration, read off [`eval`] by probing.
+/// The linear system of a configuration, read off [`eval`] by probing, and
+/// its output map: a piece's product rows are `out x + out_f f` at its end.
 struct System {
     a: DMatrix<f64>,
     b: DMatrix<f64>,
-    ex: DMatrix<f64>,
-    ef: DMatrix<f64>,
-    /// `theta'' = r2 x + r2f f`.
-    r2: DMatrix<f64>,
-    r2f: DMatrix<f64>,
+    out: DMatrix<f64>,
+    out_f: DMatrix<f64>,
 }
 
 fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
@@ -636,45 +662,40 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         checks.push(Check::Crank);
     }
     let gt = dl.mesh_rate_matrix();
-    let sys = System {
-        r2: gt * a.rows(0, n + 2),
-        r2f: gt * b.rows(0, n + 2),
-        a,
-        b,
-        ex,
-        ef,
-    };
+    let r2 = gt * a.rows(0, n + 2);
+    let r2f = gt * b.rows(0, n + 2);
+    let nc = checks.len();
+    let exc = DMatrix::from_fn(nc, dim, |k, j| ex[(check_row(checks[k], n), j)]);
+    let efc = DMatrix::from_fn(nc, nf, |k, j| ef[(check_row(checks[k], n), j)]);
+    // The rows of a piece's product from the state and forcing at its end:
+    // the state, the mesh rates G T z, the mesh accelerations, the checks.
+    let rows = dim + 2 * n + nc;
+    let mut out = DMatrix::zeros(rows, dim);
+    let mut out_f = DMatrix::zeros(rows, nf);
+    out.view_mut((0, 0), (dim, dim)).fill_with_identity();
+    out.view_mut((dim, 0), (n, n + 2)).copy_from(gt);
+    out.rows_mut(dim + n, n).copy_from(&r2);
+    out_f.rows_mut(dim + n, n).copy_from(&r2f);
+    out.rows_mut(dim + 2 * n, nc).copy_from(&exc);
+    out_f.rows_mut(dim + 2 * n, nc).copy_from(&efc);
+    let sys = System { a, b, out, out_f };
     let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
-    let chain = expm_chain(&sys.a, h, LEVELS);
-    let (mut phi0, psi0) = chain.last().cloned()?;
-    let mut psib0 = psi0 * &sys.b;
+    let chain = expm_chain(&sys.a, &sys.b, h, LEVELS);
+    let (mut phi0, mut psib0) = chain.last().cloned()?;
     pin(l, cfg, &mut phi0, &mut psib0);
     let levels = chain
         .into_iter()
         .rev()
         .enumerate()
-        .map(|(lv, (phi, psi))| {
-            sys.level(
-                dl,
-                cfg,
-                &checks,
-                ledger,
-                h / f64::from(1u32 << lv),
-                phi,
-                &psi,
-            )
-        })
+        .map(|(lv, (phi, psib))| sys.level(dl, cfg, ledger, h / f64::from(1u32 << lv), phi, psib))
         .collect::<Option<Vec<Level>>>()?;
-    let (nc, dim, nf) = (checks.len(), l.dim(), l.nf());
-    let ex = DMatrix::from_fn(nc, dim, |k, j| sys.ex[(check_row(checks[k], n), j)]);
-    let ef = DMatrix::from_fn(nc, nf, |k, j| sys.ef[(check_row(checks[k], n), j)]);
     Some(Mats {
         cfg: *cfg,
         checks,
         ledger,
-        r2p: padded(&sys.r2, r2_stride),
-        r2fp: padded(&sys.r2f, r2_stride),
+        r2p: padded(&r2, r2_stride),
+        r2fp: padded(&r2f, r2_stride),
         r2_stride,
         levels,
         src: quiet::Source {
@@ -682,10 +703,10 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
             b: sys.b,
             phi: phi0,
             psib: psib0,
-            ex,
-            ef,
-            r2: sys.r2,
-            r2f: sys.r2f,
+            ex: exc,
+            ef: efc,
+            r2,
+            r2f,
         },
         quiet: OnceLock::new(),
     })
@@ -702,54 +723,29 @@ fn check_row(c: Check, n: usize) -> usize {
 }
 
 impl System {
-    /// The fused matrices of a piece of length `h` from `e^{Ah}`, `Psi(h)`.
-    #[allow(clippy::too_many_arguments)]
+    /// The fused matrices of a piece of length `h` from `e^{Ah}`, `Psi(h) B`.
     fn level(
         &self,
         dl: &Driveline,
         cfg: &Config,
-        checks: &[Check],
         ledger: bool,
         h: f64,
         mut phi: DMatrix<f64>,
-        psi: &DMatrix<f64>,
+        mut psib: DMatrix<f64>,
     ) -> Option<Level> {
         let l = Layout { n: dl.gearbox.n };
-        let (n, dim) = (l.n, l.dim());
-        let mut psib = psi * &self.b;
         pin(l, cfg, &mut phi, &mut psib);
         if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
             return None;
         }
-        let rows = dim + 2 * n + checks.len();
-        let mut pm = DMatrix::zeros(rows, l.dim());
-        let mut qm = DMatrix::zeros(rows, l.nf());
-        pm.rows_mut(0, dim).copy_from(&phi);
-        qm.rows_mut(0, dim).copy_from(&psib);
-        let gt = dl.mesh_rate_matrix();
-        pm.rows_mut(dim, n).copy_from(&(gt * phi.rows(0, n + 2)));
-        qm.rows_mut(dim, n).copy_from(&(gt * psib.rows(0, n + 2)));
-        pm.rows_mut(dim + n, n).copy_from(&(&self.r2 * &phi));
-        qm.rows_mut(dim + n, n)
-            .copy_from(&(&self.r2 * &psib + &self.r2f));
-        for (k, c) in checks.iter().enumerate() {
-            let r = check_row(*c, n);
-            let ex_r = self.ex.row(r);
-            pm.row_mut(dim + 2 * n + k).copy_from(&(ex_r * &phi));
-            qm.row_mut(dim + 2 * n + k)
-                .copy_from(&(ex_r * &psib + self.ef.row(r)));
-        }
-        let stride = rows.div_ceil(8) * 8;
-        let node_stride = dim.div_ceil(8) * 8;
+        let pm = &self.out * &phi;
+        let qm = &self.out * &psib + &self.out_f;
+        let stride = pm.nrows().div_ceil(8) * 8;
+        let node_stride = l.dim().div_ceil(8) * 8;
         let nodes = if ledger {
             GL_NODES
                 .iter()
-                .map(|&c| {
-                    let (mut phi, psi) = expm_pair(&self.a, c * h);
-                    let mut psib = psi * &self.b;
-                    pin(l, cfg, &mut phi, &mut psib);
-                    (padded(&phi, node_stride), padded(&psib, node_stride))
-                })
+                .map(|&c| node(&self.a, &self.b, l, cfg, c * h, node_stride))
                 .collect()
         } else {
             Vec::new()

@@ -21,9 +21,7 @@
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
-use super::{
-    Check, Config, Contact, GL_NODES, Layout, Period, expm_pair, gemv_padded, padded, pin,
-};
+use super::{Check, Config, Contact, GL_NODES, Layout, Period, gemv_padded, node, padded};
 use crate::model::driveline::Driveline;
 
 /// Short pieces per quiet piece (one 1 ms control period at the default
@@ -62,14 +60,12 @@ pub(super) struct Quiet {
     /// Ledger nodes, as in a short level.
     pub nodes: Vec<(Vec<f64>, Vec<f64>)>,
     pub node_stride: usize,
-    /// Energy form on the free coordinates: `free[k]` indexes `x`;
-    /// `v^T P v = sum_kl pz[k][l] v_k v_l` over the first `nz` free
-    /// coordinates (the free relative and main velocities) plus
-    /// `sum_k pd[k] v_k^2` over the rest.
-    free: Vec<usize>,
-    nz: usize,
-    pz: Vec<f64>,
-    pd: Vec<f64>,
+    /// Rows of `L^T x''(0)` (`|.|^2 = x''^T P x''`) and of the checks at the
+    /// start.
+    energy_rows: std::ops::Range<usize>,
+    start_checks: usize,
+    /// Per mesh: the flank's sign (drive 1, coast -1), the backlash, `nu`.
+    mesh: Vec<(f64, f64, f64)>,
     nu: Nu,
     /// `H^2 / 8`, s^2.
     chord: f64,
@@ -77,7 +73,7 @@ pub(super) struct Quiet {
 
 /// Free coordinates of a configuration (the ones not pinned to others) and
 /// the energy form on them; `None` where a mesh is in the gap.
-fn energy_form(dl: &Driveline, cfg: &Config) -> Option<(Vec<usize>, usize, DMatrix<f64>)> {
+fn energy_form(dl: &Driveline, cfg: &Config) -> Option<(Vec<usize>, DMatrix<f64>)> {
     let gb = &dl.gearbox;
     let p = &dl.params;
     let n = gb.n;
@@ -124,7 +120,7 @@ fn energy_form(dl: &Driveline, cfg: &Config) -> Option<(Vec<usize>, usize, DMatr
             gb.params.gears[ix - l.th(0)].stiffness_nm_rad
         };
     }
-    Some((free, nz, pm))
+    Some((free, pm))
 }
 
 /// `e` (a row over `x`) on the free coordinates: pinned coordinates move
@@ -153,8 +149,8 @@ impl Source {
     ) -> Option<Quiet> {
         let l = Layout { n: dl.gearbox.n };
         let (n, dim, nf) = (l.n, l.dim(), l.nf());
-        let (free, nz, pm) = energy_form(dl, cfg)?;
-        if !self.passive(l, cfg, &free, &pm) {
+        let (free, pm) = energy_form(dl, cfg)?;
+        if !self.passive(l, cfg, &free, &pm, dl.exact_step_s()) {
             return None;
         }
         let nu = self.nu(l, cfg, checks, &free, &pm)?;
@@ -171,7 +167,15 @@ impl Source {
             return None;
         }
         let nc = checks.len();
-        let rows = 2 * dim + 2 * n + 2 * nc;
+        // `v^T P v = |L^T v_F|^2` (P = L L^T): the product gives `L^T x''(0)`
+        // on the free coordinates directly.
+        let m = free.len();
+        let lt = pm.clone().cholesky()?.l().transpose();
+        let sel = |mat: &DMatrix<f64>| {
+            let cols = mat.ncols();
+            &lt * DMatrix::from_fn(m, cols, |r, c| mat[(free[r], c)])
+        };
+        let rows = dim + 2 * n + nc + m + nc;
         let mut pmat = DMatrix::zeros(rows, dim);
         let mut qmat = DMatrix::zeros(rows, nf);
         pmat.rows_mut(0, dim).copy_from(&phi);
@@ -186,28 +190,30 @@ impl Source {
         qmat.rows_mut(dim + 2 * n, nc)
             .copy_from(&(&self.ex * &psib + &self.ef));
         let w0 = dim + 2 * n + nc;
-        pmat.rows_mut(w0, dim).copy_from(&(&self.a * &self.a));
-        qmat.rows_mut(w0, dim).copy_from(&(&self.a * &self.b));
-        pmat.rows_mut(w0 + dim, nc).copy_from(&self.ex);
-        qmat.rows_mut(w0 + dim, nc).copy_from(&self.ef);
+        pmat.rows_mut(w0, m).copy_from(&sel(&(&self.a * &self.a)));
+        qmat.rows_mut(w0, m).copy_from(&sel(&(&self.a * &self.b)));
+        pmat.rows_mut(w0 + m, nc).copy_from(&self.ex);
+        qmat.rows_mut(w0 + m, nc).copy_from(&self.ef);
         let h = QUIET_PIECES as f64 * dl.exact_step_s();
         let stride = rows.div_ceil(8) * 8;
         let node_stride = dim.div_ceil(8) * 8;
         let nodes = if ledger {
             GL_NODES
                 .iter()
-                .map(|&c| {
-                    let (mut phi, psi) = expm_pair(&self.a, c * h);
-                    let mut psib = psi * &self.b;
-                    pin(l, cfg, &mut phi, &mut psib);
-                    (padded(&phi, node_stride), padded(&psib, node_stride))
-                })
+                .map(|&c| node(&self.a, &self.b, l, cfg, c * h, node_stride))
                 .collect()
         } else {
             Vec::new()
         };
-        let pz = (0..nz * nz).map(|k| pm[(k / nz, k % nz)]).collect();
-        let pd = (nz..free.len()).map(|k| pm[(k, k)]).collect();
+        let mesh = (0..n)
+            .map(|i| {
+                let sign = match cfg.contact[i] {
+                    Contact::Drive => 1.0,
+                    _ => -1.0, // coast (no gaps here)
+                };
+                (sign, dl.gearbox.backlash_rad(i), nu.theta[i])
+            })
+            .collect();
         Some(Quiet {
             p: padded(&pmat, stride),
             q: padded(&qmat, stride),
@@ -215,12 +221,12 @@ impl Source {
             rows,
             nodes,
             node_stride,
-            free,
-            nz,
-            pz,
-            pd,
+            energy_rows: w0..w0 + m,
+            start_checks: w0 + m,
+            mesh,
             nu,
-            chord: h * h / 8.0,
+            // (1 + 1e-6: the energy growth that `passive` lets through.)
+            chord: h * h / 8.0 * (1.0 + 1e-6),
         })
     }
 }
@@ -228,7 +234,14 @@ impl Source {
 impl Source {
     /// Whether `E` never grows under `x' = A x` on the free coordinates
     /// (pinned ones follow): `P A_F + A_F^T P <= 0`.
-    fn passive(&self, l: Layout, cfg: &Config, free: &[usize], pm: &DMatrix<f64>) -> bool {
+    fn passive(
+        &self,
+        l: Layout,
+        cfg: &Config,
+        free: &[usize],
+        pm: &DMatrix<f64>,
+        dl_h: f64,
+    ) -> bool {
         let m = free.len();
         let af = DMatrix::from_fn(m, m, |r, c| {
             let mut v = self.a[(free[r], free[c])];
@@ -238,9 +251,23 @@ impl Source {
             v
         });
         let s = pm * &af + af.transpose() * pm;
-        let scale = s.amax().max(f64::MIN_POSITIVE);
-        let worst = SymmetricEigen::new(s).eigenvalues.max();
-        worst <= 1e-9 * scale
+        // In u = L^T v (P = L L^T): d|u|^2/dt = u^T L^-1 S L^-T u, so the
+        // energy grows at most at the top eigenvalue of L^-1 S L^-T per
+        // second. Passive to rounding: below 1e-6 over the piece, which
+        // changes the bound by under 1e-6.
+        let Some(chol) = pm.clone().cholesky() else {
+            return false;
+        };
+        let l_inv = chol
+            .l()
+            .try_inverse()
+            .unwrap_or_else(|| DMatrix::zeros(m, m));
+        let sn = &l_inv * s * l_inv.transpose();
+        let rate = SymmetricEigen::new(0.5 * (&sn + sn.transpose()))
+            .eigenvalues
+            .max();
+        let h = QUIET_PIECES as f64 * dl_h;
+        rate.is_finite() && rate * h <= 1e-6 && l_inv.iter().all(|v| v.is_finite())
     }
 
     /// `nu = sqrt(e^T P^-1 e)` of every output the bound watches.
@@ -310,37 +337,17 @@ impl Quiet {
     ) -> bool {
         let l = Layout { n: dl.gearbox.n };
         let (n, dim) = (l.n, l.dim());
-        let nc = checks.len();
-        if !y[..self.rows].iter().all(|v| v.is_finite()) {
+        // A non-finite row makes the sum non-finite (one vectorized pass).
+        if !y[..self.rows].iter().sum::<f64>().is_finite() {
             return false;
         }
         // sqrt(v0^T P v0), v0 = x''(0), times H^2/8: the chord bound per nu.
-        let v = &y[dim + 2 * n + nc..2 * dim + 2 * n + nc];
-        let mut e2 = 0.0;
-        for a in 0..self.nz {
-            let va = v[self.free[a]];
-            let row = &self.pz[a * self.nz..(a + 1) * self.nz];
-            let mut s = 0.0;
-            for b in 0..self.nz {
-                s += row[b] * v[self.free[b]];
-            }
-            e2 += va * s;
-        }
-        for (k, &ix) in self.free[self.nz..].iter().enumerate() {
-            e2 += self.pd[k] * v[ix] * v[ix];
-        }
-        let bound = e2.max(0.0).sqrt() * self.chord;
+        let e2: f64 = y[self.energy_rows.clone()].iter().map(|u| u * u).sum();
+        let bound = e2.sqrt() * self.chord;
         // A positive output stays positive: both ends clear the bound.
         let clear = |r0: f64, r1: f64, nu: f64| r0.min(r1) > nu * bound;
-        for i in 0..n {
-            let g = dl.gearbox.backlash_rad(i);
-            let (t0, t1) = (x[l.th(i)], y[l.th(i)]);
-            let ok = match cfg.contact[i] {
-                Contact::Drive => clear(t0 - g, t1 - g, self.nu.theta[i]),
-                Contact::Coast => clear(-t0 - g, -t1 - g, self.nu.theta[i]),
-                Contact::Gap => false,
-            };
-            if !ok {
+        for (i, &(sign, g, nu)) in self.mesh.iter().enumerate() {
+            if !clear(sign * x[l.th(i)] - g, sign * y[l.th(i)] - g, nu) {
                 return false;
             }
             if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 {
@@ -350,7 +357,7 @@ impl Quiet {
                 }
             }
         }
-        let c0 = 2 * dim + 2 * n + nc;
+        let c0 = self.start_checks;
         for (k, c) in checks.iter().enumerate() {
             let cap = match c {
                 Check::Sync(i) => per.cap[*i],
@@ -391,7 +398,7 @@ impl Quiet {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{CacheInner, Mats, Scratch, configuration, forcing, load};
+    use super::super::{CacheInner, Mats, Scratch, configuration, expm_pair, forcing, load, pin};
     use super::*;
     use crate::model::driveline::{DrivelineInputs, DrivelineState};
     use crate::model::{DrivelineParams, SyncCommand};
