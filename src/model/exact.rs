@@ -46,7 +46,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, OnceLock};
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
@@ -360,21 +360,54 @@ fn reduced(dl: &Driveline, stuck: u64) -> Option<Reduced> {
 /// The affine right-hand side of a configuration: `dx = A x + B f` and the
 /// event outputs. Constant terms are multiplied by `f[F_ONE]` so that the
 /// function is linear in `(x, f)` and `A`, `B` can be read off by probing.
-fn eval(dl: &Driveline, cfg: &Config, red: &Reduced, x: &[f64], f: &[f64]) -> (Vec<f64>, Vec<f64>) {
+/// Buffers of [`eval`] (it runs `dim + nf` times per build).
+struct EvalBuf {
+    w: Vec<f64>,
+    c: Vec<f64>,
+    ct: Vec<f64>,
+    rhs: Vec<f64>,
+}
+
+/// `y = M x` for a small column-major `M`.
+fn small_matvec(m: &DMatrix<f64>, x: &[f64], y: &mut [f64]) {
+    let rows = m.nrows();
+    y[..rows].fill(0.0);
+    for (col, &xj) in m.as_slice().chunks_exact(rows).zip(x) {
+        if xj != 0.0 {
+            for (yi, mij) in y.iter_mut().zip(col) {
+                *yi += mij * xj;
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval(
+    dl: &Driveline,
+    cfg: &Config,
+    red: &Reduced,
+    x: &[f64],
+    f: &[f64],
+    dx: &mut [f64],
+    ev: &mut [f64],
+    buf: &mut EvalBuf,
+) {
     let gb = &dl.gearbox;
     let p = &dl.params;
     let n = gb.n;
     let l = Layout { n };
     let s = gb.s();
-    let mut dx = vec![0.0; l.dim()];
-    let mut ev = vec![0.0; l.ne()];
-    let z = DVector::from_column_slice(&x[..n + 2]);
-    let w = &gb.t * &z;
+    dx.fill(0.0);
+    ev.fill(0.0);
+    let EvalBuf { w, c, ct, rhs } = buf;
+    small_matvec(&gb.t, &x[..n + 2], w);
     let (we, wc, thd, tha, wv) = (x[l.we()], x[l.wc()], x[l.thd()], x[l.tha()], x[l.wv()]);
     let c_p = p.damper_stiffness_nm_rad * thd + p.damper_damping_nm_s_rad * (wc - w[0]);
     let w_fd = w[s] / p.final_drive_ratio;
     let t_axle = p.axle_stiffness_nm_rad * tha + p.axle_damping_nm_s_rad * (w_fd - wv);
-    let mut c = DVector::from_fn(n + 2, |k, _| -gb.b[k] * w[k]);
+    for k in 0..n + 2 {
+        c[k] = -gb.b[k] * w[k];
+    }
     c[0] += c_p;
     c[s] -= t_axle / p.final_drive_ratio;
     for (i, &(a, b, tau)) in gb.meshes().iter().enumerate() {
@@ -396,15 +429,14 @@ fn eval(dl: &Driveline, cfg: &Config, red: &Reduced, x: &[f64], f: &[f64]) -> (V
         c[a] -= force;
         c[b] += tau * force;
     }
-    let ct = gb.t.transpose() * c;
+    for (k, col) in gb.t.as_slice().chunks_exact(n + 2).enumerate() {
+        ct[k] = col.iter().zip(c.iter()).map(|(t, c)| t * c).sum();
+    }
     dx[0] = ct[0] / gb.delta1;
     dx[1] = ct[1] / gb.delta2;
     // Free relative coordinates: z_N' = schur (c_N - F_N); stuck ones stay 0.
-    let rhs: Vec<f64> = red
-        .n_set
-        .iter()
-        .map(|&i| ct[2 + i] - f[F_SYNC + i])
-        .collect();
+    rhs.clear();
+    rhs.extend(red.n_set.iter().map(|&i| ct[2 + i] - f[F_SYNC + i]));
     for (r, &i) in red.n_set.iter().enumerate() {
         dx[2 + i] = (0..rhs.len()).map(|q| red.schur[(r, q)] * rhs[q]).sum();
     }
@@ -443,7 +475,6 @@ fn eval(dl: &Driveline, cfg: &Config, red: &Reduced, x: &[f64], f: &[f64]) -> (V
     } else {
         (drive - f[F_WHEEL]) / dl.wheel_inertia_eff()
     };
-    (dx, ev)
 }
 
 /// Parlett-Reinsch balancing with powers of two (exact in floating point):
@@ -604,10 +635,12 @@ fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>)
 /// [`gemv_padded`].
 fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
     let rows = m.nrows();
-    let mut v = vec![0.0; stride * m.ncols()];
-    for (j, col) in m.column_iter().enumerate() {
-        v[j * stride..j * stride + rows].copy_from_slice(col.as_slice());
+    let mut v = Vec::with_capacity(stride * m.ncols());
+    for col in m.as_slice().chunks_exact(rows.max(1)) {
+        v.extend_from_slice(col);
+        v.resize(v.len() + stride - rows, 0.0);
     }
+    v.resize(stride * m.ncols(), 0.0);
     v
 }
 
@@ -629,21 +662,26 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
     let mut ex = DMatrix::zeros(ne, dim);
     let mut b = DMatrix::zeros(dim, nf);
     let mut ef = DMatrix::zeros(ne, nf);
-    let zf = vec![0.0; nf];
-    let zx = vec![0.0; dim];
+    let mut buf = EvalBuf {
+        w: vec![0.0; n + 2],
+        c: vec![0.0; n + 2],
+        ct: vec![0.0; n + 2],
+        rhs: Vec::with_capacity(n),
+    };
+    let (mut x, mut f) = (vec![0.0; dim], vec![0.0; nf]);
     for j in 0..dim {
-        let mut x = zx.clone();
         x[j] = 1.0;
-        let (dx, ev) = eval(dl, cfg, &red, &x, &zf);
-        a.set_column(j, &DVector::from_vec(dx));
-        ex.set_column(j, &DVector::from_vec(ev));
+        let dx = &mut a.as_mut_slice()[j * dim..(j + 1) * dim];
+        let ev = &mut ex.as_mut_slice()[j * ne..(j + 1) * ne];
+        eval(dl, cfg, &red, &x, &f, dx, ev, &mut buf);
+        x[j] = 0.0;
     }
     for k in 0..nf {
-        let mut f = zf.clone();
         f[k] = 1.0;
-        let (dx, ev) = eval(dl, cfg, &red, &zx, &f);
-        b.set_column(k, &DVector::from_vec(dx));
-        ef.set_column(k, &DVector::from_vec(ev));
+        let dx = &mut b.as_mut_slice()[k * dim..(k + 1) * dim];
+        let ev = &mut ef.as_mut_slice()[k * ne..(k + 1) * ne];
+        eval(dl, cfg, &red, &x, &f, dx, ev, &mut buf);
+        f[k] = 0.0;
     }
     if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
         return None;
