@@ -50,6 +50,7 @@ use nalgebra::DMatrix;
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
+use super::kernel::{gemv_padded, padded};
 
 mod quiet;
 use quiet::QUIET_PIECES;
@@ -274,6 +275,8 @@ struct Scratch {
     clean: usize,
     /// Levels of the pieces still to do in the period (last one next).
     todo: Vec<usize>,
+    /// Clutch actuator decays of the last period's length.
+    decays: Option<Decays>,
     /// The configuration of the last exact piece of the previous period,
     /// whose end state `x` still holds (with `rate0`).
     resume: Option<Arc<Mats>>,
@@ -299,6 +302,7 @@ impl Scratch {
                 acc0: vec![0.0; n],
                 quiet_qf: vec![0.0; buf],
                 clean: 0,
+                decays: None,
                 todo: Vec::with_capacity(64),
                 resume: None,
             };
@@ -631,19 +635,6 @@ fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>)
     }
 }
 
-/// A column-major matrix with its rows padded to `stride` (zeros), for
-/// [`gemv_padded`].
-fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
-    let rows = m.nrows();
-    let mut v = Vec::with_capacity(stride * m.ncols());
-    for col in m.as_slice().chunks_exact(rows.max(1)) {
-        v.extend_from_slice(col);
-        v.resize(v.len() + stride - rows, 0.0);
-    }
-    v.resize(stride * m.ncols(), 0.0);
-    v
-}
-
 /// The linear system of a configuration, read off [`eval`] by probing, and
 /// its output map: a piece's product rows are `out x + out_f f` at its end.
 struct System {
@@ -796,74 +787,6 @@ impl System {
             node_stride,
         })
     }
-}
-
-/// `y = c + M x` for a column-major `M` whose rows are padded to `stride`
-/// (a multiple of 8), `c` and `y` at least `stride` long: blocks of rows
-/// whose sums stay in registers across the columns; AVX2 and FMA where the
-/// CPU has them.
-#[allow(unsafe_code)]
-fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
-            unsafe { gemv_padded_avx2(m, stride, x, c, y) };
-            return;
-        }
-    }
-    gemv_blocks(m, stride, x, c, y, |a, b, acc| a * b + acc);
-}
-
-// Inlined into the AVX2 entry point so that it is compiled with AVX2/FMA.
-#[allow(clippy::inline_always)]
-#[inline(always)]
-fn gemv_blocks(
-    m: &[f64],
-    stride: usize,
-    x: &[f64],
-    c: &[f64],
-    y: &mut [f64],
-    fma: impl Fn(f64, f64, f64) -> f64 + Copy,
-) {
-    let mut rb = 0;
-    while rb + 32 <= stride {
-        block::<32>(m, stride, rb, x, c, y, fma);
-        rb += 32;
-    }
-    while rb + 8 <= stride {
-        block::<8>(m, stride, rb, x, c, y, fma);
-        rb += 8;
-    }
-}
-
-#[allow(clippy::inline_always)] // as gemv_blocks
-#[inline(always)]
-fn block<const B: usize>(
-    m: &[f64],
-    stride: usize,
-    rb: usize,
-    x: &[f64],
-    c: &[f64],
-    y: &mut [f64],
-    fma: impl Fn(f64, f64, f64) -> f64,
-) {
-    let mut acc = [0.0f64; B];
-    acc.copy_from_slice(&c[rb..rb + B]);
-    for (col, &xj) in m.chunks_exact(stride).zip(x) {
-        let col = &col[rb..rb + B];
-        for k in 0..B {
-            acc[k] = fma(col[k], xj, acc[k]);
-        }
-    }
-    y[rb..rb + B].copy_from_slice(&acc);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
-    gemv_blocks(m, stride, x, c, y, f64::mul_add);
 }
 
 /// Whether the quintic Hermite interpolant of a margin stays positive on
@@ -1186,20 +1109,53 @@ struct Period {
     command: f64,
 }
 
+/// The clutch actuator's decay factors over a period of `pieces` pieces of
+/// `h` seconds: the same from one period to the next, kept in the scratch.
+#[derive(Copy, Clone, Debug)]
+struct Decays {
+    key: (usize, u64, u64),
+    half_period: f64,
+    level: [f64; LEVELS],
+    quiet: f64,
+}
+
+impl Decays {
+    fn new(dl: &Driveline, h: f64, pieces: usize) -> Self {
+        let lag = dl.params.clutch_actuator_lag_s;
+        let length = |lv: usize| h / f64::from(1u32 << lv);
+        Self {
+            key: (pieces, h.to_bits(), lag.to_bits()),
+            half_period: (-0.5 * pieces as f64 * h / lag).exp(),
+            level: std::array::from_fn(|lv| (-length(lv) / lag).exp()),
+            quiet: (-(QUIET_PIECES as f64) * h / lag).exp(),
+        }
+    }
+
+    /// Kept ones if they still apply, else new ones.
+    fn cached(kept: &mut Option<Decays>, dl: &Driveline, h: f64, pieces: usize) -> Decays {
+        let key = (
+            pieces,
+            h.to_bits(),
+            dl.params.clutch_actuator_lag_s.to_bits(),
+        );
+        match kept {
+            Some(d) if d.key == key => *d,
+            _ => *kept.insert(Self::new(dl, h, pieces)),
+        }
+    }
+}
+
 impl Period {
-    /// The inputs held over a period of `pieces` pieces of `h` seconds, from
-    /// the clutch actuator's engagement at its start.
-    fn new(dl: &Driveline, engagement: f64, u: &DrivelineInputs, h: f64, pieces: usize) -> Self {
+    /// The inputs held over a period, from the clutch actuator's engagement
+    /// at its start.
+    fn new(dl: &Driveline, engagement: f64, u: &DrivelineInputs, d: &Decays) -> Self {
         let p = &dl.params;
         let n = dl.gearbox.n;
         let command = u.clutch_command.clamp(0.0, 1.0);
         let r = p.wheel_radius_m;
         let g = super::driveline::GRAVITY_M_S2;
-        let period = pieces as f64 * h;
-        let lag = p.clutch_actuator_lag_s;
         // The actuator's engagement at mid-period sets the capacity held over it.
-        let clutch_mid = command + (engagement - command) * (-0.5 * period / lag).exp();
-        let length = |lv: usize| h / f64::from(1u32 << lv);
+        let clutch_mid = command + (engagement - command) * d.half_period;
         Self {
             cap: std::array::from_fn(|i| {
                 if i < n {
@@ -1212,8 +1168,8 @@ impl Period {
             hold: u.brake_torque_nm.max(0.0)
                 + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
             t_grade: p.vehicle_mass_kg * g * u.grade_rad.sin() * r,
-            decay: std::array::from_fn(|lv| (-length(lv) / lag).exp()),
-            decay_quiet: (-(QUIET_PIECES as f64) * h / lag).exp(),
+            decay: d.level,
+            decay_quiet: d.quiet,
             command,
         }
     }
@@ -1377,8 +1333,9 @@ fn exact_pieces(
     let dim = l.dim();
     let ledger = st.track_energy;
     let length = |lv: usize| h / f64::from(1u32 << lv);
-    let per = Period::new(dl, st.clutch_engagement, u, h, pieces);
     let CacheInner { tables, scratch } = cache;
+    let decays = Decays::cached(&mut scratch.decays, dl, h, pieces);
+    let per = Period::new(dl, st.clutch_engagement, u, &decays);
     tables.budget = BUILDS_PER_STEP;
     scratch.size(n);
     let Scratch {
@@ -1396,6 +1353,7 @@ fn exact_pieces(
         clean,
         todo,
         resume,
+        ..
     } = scratch;
     let gt = dl.mesh_rate_matrix();
     let smallest = LEVELS - 1;

@@ -22,6 +22,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::kernel::Dense;
 use super::params::{GearboxParams, ParamError, Shaft};
 
 /// Matrices of one layout, built once.
@@ -49,7 +50,11 @@ pub struct Gearbox {
     pub delta2: f64,
     /// `A = J_T2^-1` (n x n).
     pub a: DMatrix<f64>,
-    tt: DMatrix<f64>,
+    /// `T`, `T^T`, `A` and `J_T2` padded for the fine step's products.
+    t_dense: Dense,
+    tt_dense: Dense,
+    a_dense: Dense,
+    jt2_dense: Dense,
     /// Mesh `i`: `theta_i' = w[mesh[i].0] - tau_i w[mesh[i].1]`.
     mesh: Vec<(usize, usize, f64)>,
     /// Stiffness, backlash and damping of each mesh, packed for the step.
@@ -123,6 +128,7 @@ impl Gearbox {
         })?;
         let j_t = t.transpose() * DMatrix::from_diagonal(&j) * &t;
         let j_t2 = j_t.view((2, 2), (n, n)).clone_owned();
+        let jt2_dense = Dense::new(&j_t2);
         let a = j_t2.try_inverse().ok_or_else(|| ParamError {
             field: "gears".into(),
             problem: "J_T2 is singular".into(),
@@ -148,7 +154,10 @@ impl Gearbox {
             n,
             mesh,
             mesh_params,
-            tt: t.transpose(),
+            t_dense: Dense::new(&t),
+            tt_dense: Dense::new(&t.transpose()),
+            a_dense: Dense::new(&a),
+            jt2_dense,
             j,
             b,
             g,
@@ -406,7 +415,7 @@ impl GearboxState {
     /// for integrators that advance the state outside [`Gearbox::step`].
     pub(crate) fn set_z(&mut self, gb: &Gearbox, z: &[f64]) {
         self.z.as_mut_slice().copy_from_slice(z);
-        matvec(&gb.t, z, self.work.w.as_mut_slice());
+        gb.t_dense.apply(z, self.work.w.as_mut_slice());
     }
 
     /// Synchronizer slips `v`, rad/s (exactly 0 while stuck).
@@ -452,19 +461,6 @@ fn torques(gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) {
         // -G^T f
         c[a] -= f;
         c[b] += tau * f;
-    }
-}
-
-/// `y = M x` for a small square column-major `M` (no allocation, no
-/// per-element bounds checks).
-fn matvec(m: &DMatrix<f64>, x: &[f64], y: &mut [f64]) {
-    let n = m.nrows();
-    let y = &mut y[..n];
-    y.fill(0.0);
-    for (col, &xj) in m.as_slice().chunks_exact(n).zip(x) {
-        for (yi, mij) in y.iter_mut().zip(col) {
-            *yi += mij * xj;
-        }
     }
 }
 
@@ -572,7 +568,7 @@ impl Gearbox {
         torques(self, st, u);
         {
             let wk = &mut st.work;
-            matvec(&self.tt, wk.c.as_slice(), wk.ct.as_mut_slice());
+            self.tt_dense.apply(wk.c.as_slice(), wk.ct.as_mut_slice());
         }
         let a = self.a.as_slice(); // column-major n x n
         for i in 0..n {
@@ -592,14 +588,9 @@ impl Gearbox {
             wk.zr_old[i] = st.z[2 + i];
             wk.dz[i] = wk.ct[2 + i] - st.sync_torque_nm[i];
         }
-        // acc = A dz, column by column.
-        let acc = &mut wk.acc.as_mut_slice()[..n];
-        acc.fill(0.0);
-        for (col, &dzj) in a.chunks_exact(n).zip(wk.dz.as_slice()) {
-            for (ai, cij) in acc.iter_mut().zip(col) {
-                *ai += cij * dzj;
-            }
-        }
+        // acc = A dz.
+        self.a_dense.apply(wk.dz.as_slice(), wk.acc.as_mut_slice());
+        let acc = &wk.acc.as_slice()[..n];
         let zr = &mut st.z.as_mut_slice()[2..];
         for i in 0..n {
             zr[i] = if st.stuck[i] {
@@ -651,27 +642,21 @@ impl Gearbox {
         st.z[1] += h * wk.ct[1] / self.delta2;
         // Friction work from the discrete impulse actually applied:
         // phi = h c_rel - J_T2 dz_rel, work = phi . (z_old + z_new) / 2.
-        let dim = n + 2;
-        let jt = self.j_t.as_slice(); // column-major dim x dim
         let zr = &st.z.as_slice()[2..];
         let zr_old = &wk.zr_old.as_slice()[..n];
-        // phi = h c_rel - J_T2 (z_new - z_old), column by column.
+        // phi = h c_rel - J_T2 (z_new - z_old).
+        for ((d, a), b) in wk.dz.as_mut_slice().iter_mut().zip(zr).zip(zr_old) {
+            *d = a - b;
+        }
+        self.jt2_dense
+            .apply(wk.dz.as_slice(), wk.acc.as_mut_slice());
         let phi = &mut wk.acc.as_mut_slice()[..n];
         for (p, c) in phi.iter_mut().zip(&wk.ct.as_slice()[2..]) {
-            *p = h * c;
-        }
-        for j in 0..n {
-            let dzj = zr[j] - zr_old[j];
-            if dzj != 0.0 {
-                let col = &jt[(2 + j) * dim + 2..(2 + j) * dim + 2 + n];
-                for (p, jij) in phi.iter_mut().zip(col) {
-                    *p -= jij * dzj;
-                }
-            }
+            *p = h * c - *p;
         }
         let work: f64 = (0..n).map(|i| phi[i] * 0.5 * (zr[i] + zr_old[i])).sum();
         st.ledger.friction_j += work;
-        matvec(&self.t, st.z.as_slice(), wk.w_new.as_mut_slice());
+        self.t_dense.apply(st.z.as_slice(), wk.w_new.as_mut_slice());
         self.finish(st, u, h, events);
     }
 

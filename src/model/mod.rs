@@ -16,6 +16,7 @@
 pub mod driveline;
 pub mod exact;
 pub mod gearbox;
+mod kernel;
 pub mod params;
 
 pub use driveline::{

@@ -510,7 +510,12 @@ mod tests {
         let h = dl.exact_step_s();
         let big_h = QUIET_PIECES as f64 * h;
         let u = cruise_inputs(n, 10.0);
-        let per = Period::new(&dl, st.clutch_engagement, &u, h, QUIET_PIECES);
+        let per = Period::new(
+            &dl,
+            st.clutch_engagement,
+            &u,
+            &super::super::Decays::new(&dl, h, QUIET_PIECES),
+        );
         // The exact trajectory sampled every H/600.
         let samples: usize = 600;
         let (mut phi, psi) = expm_pair(&mats.src.a, big_h / samples as f64);

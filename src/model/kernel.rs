@@ -1,0 +1,118 @@
+//! Small dense products of the model's hot loops: a matrix-vector product
+//! over column-major matrices whose rows are padded to a multiple of 8, with
+//! an AVX2/FMA path chosen at run time (safe fallback elsewhere).
+
+use nalgebra::DMatrix;
+
+/// A column-major matrix with its rows padded to `stride` (zeros), for
+/// [`gemv_padded`].
+pub(crate) fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
+    let rows = m.nrows();
+    let mut v = Vec::with_capacity(stride * m.ncols());
+    for col in m.as_slice().chunks_exact(rows.max(1)) {
+        v.extend_from_slice(col);
+        v.resize(v.len() + stride - rows, 0.0);
+    }
+    v.resize(stride * m.ncols(), 0.0);
+    v
+}
+
+/// A small matrix kept padded for [`gemv_padded`].
+#[derive(Clone, Debug)]
+pub(crate) struct Dense {
+    m: Vec<f64>,
+    stride: usize,
+    rows: usize,
+    zeros: Vec<f64>,
+}
+
+impl Dense {
+    pub(crate) fn new(m: &DMatrix<f64>) -> Self {
+        let stride = m.nrows().div_ceil(8) * 8;
+        Self {
+            m: padded(m, stride),
+            stride,
+            rows: m.nrows(),
+            zeros: vec![0.0; stride],
+        }
+    }
+
+    /// `y[..rows] = M x`.
+    #[inline]
+    pub(crate) fn apply(&self, x: &[f64], y: &mut [f64]) {
+        gemv_padded(&self.m, self.stride, x, &self.zeros, &mut y[..self.rows]);
+    }
+}
+
+/// `y = c + M x` for a column-major `M` whose rows are padded to `stride`
+/// (a multiple of 8), `c` at least `stride` long, `y` as many rows as are
+/// wanted (up to `stride`): blocks of rows
+/// whose sums stay in registers across the columns; AVX2 and FMA where the
+/// CPU has them.
+#[allow(unsafe_code)]
+pub(crate) fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            unsafe { gemv_padded_avx2(m, stride, x, c, y) };
+            return;
+        }
+    }
+    gemv_blocks(m, stride, x, c, y, |a, b, acc| a * b + acc);
+}
+
+// Inlined into the AVX2 entry point so that it is compiled with AVX2/FMA.
+#[allow(clippy::inline_always)]
+#[inline(always)]
+fn gemv_blocks(
+    m: &[f64],
+    stride: usize,
+    x: &[f64],
+    c: &[f64],
+    y: &mut [f64],
+    fma: impl Fn(f64, f64, f64) -> f64 + Copy,
+) {
+    let mut rb = 0;
+    while rb + 32 <= stride && rb + 32 <= y.len() {
+        block::<32>(m, stride, rb, x, c, y, fma);
+        rb += 32;
+    }
+    while rb + 8 <= stride && rb < y.len() {
+        block::<8>(m, stride, rb, x, c, y, fma);
+        rb += 8;
+    }
+}
+
+#[allow(clippy::inline_always)] // as gemv_blocks
+#[inline(always)]
+fn block<const B: usize>(
+    m: &[f64],
+    stride: usize,
+    rb: usize,
+    x: &[f64],
+    c: &[f64],
+    y: &mut [f64],
+    fma: impl Fn(f64, f64, f64) -> f64,
+) {
+    let mut acc = [0.0f64; B];
+    acc.copy_from_slice(&c[rb..rb + B]);
+    for (col, &xj) in m.chunks_exact(stride).zip(x) {
+        let col = &col[rb..rb + B];
+        for k in 0..B {
+            acc[k] = fma(col[k], xj, acc[k]);
+        }
+    }
+    // The last block may be cut short by `y` (an unpadded output).
+    let end = (rb + B).min(y.len());
+    for (o, a) in y[rb..end].iter_mut().zip(acc) {
+        *o = a;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
+    gemv_blocks(m, stride, x, c, y, f64::mul_add);
+}
