@@ -273,6 +273,8 @@ struct Scratch {
     /// Short exact pieces in a row without an event: a quiet piece is tried
     /// after `QUIET_PIECES` of them.
     clean: usize,
+    /// `rate0`/`acc0` are not `x`'s (a quiet piece does not compute them).
+    rates_stale: bool,
     /// Levels of the pieces still to do in the period (last one next).
     todo: Vec<usize>,
     /// Clutch actuator decays of the last period's length.
@@ -302,6 +304,7 @@ impl Scratch {
                 acc0: vec![0.0; n],
                 quiet_qf: vec![0.0; buf],
                 clean: 0,
+                rates_stale: false,
                 decays: None,
                 todo: Vec::with_capacity(64),
                 resume: None,
@@ -734,8 +737,6 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
             psib: psib0,
             ex: exc,
             ef: efc,
-            r2,
-            r2f,
         },
         quiet: OnceLock::new(),
     })
@@ -1289,9 +1290,9 @@ fn outputs(
     per: &Period,
     f: &[f64],
     y: &[f64],
+    checks_at: usize,
 ) {
     let n = dl.gearbox.n;
-    let dim = Layout { n }.dim();
     let cfg = &mats.cfg;
     for i in 0..n {
         if cfg.stuck >> i & 1 == 0 {
@@ -1301,8 +1302,8 @@ fn outputs(
     st.clutch_torque_nm = f[F_CLUTCH];
     for (k, c) in mats.checks.iter().enumerate() {
         match c {
-            Check::Sync(i) => st.gearbox.sync_torque_nm[*i] = y[dim + 2 * n + k],
-            Check::Clutch => st.clutch_torque_nm = y[dim + 2 * n + k],
+            Check::Sync(i) => st.gearbox.sync_torque_nm[*i] = y[checks_at + k],
+            Check::Clutch => st.clutch_torque_nm = y[checks_at + k],
             Check::Wheels | Check::Crank => {}
         }
     }
@@ -1351,6 +1352,7 @@ fn exact_pieces(
         acc0,
         quiet_qf,
         clean,
+        rates_stale,
         todo,
         resume,
         ..
@@ -1362,6 +1364,8 @@ fn exact_pieces(
     let mut quiet_q = false;
     let mut fresh = true;
     let mut last_ok = false;
+    let mut last_quiet = false;
+    let mut acc_stale = true;
     todo.clear();
     todo.resize(pieces, 0);
     let mut resumed = resume
@@ -1375,16 +1379,16 @@ fn exact_pieces(
                 current = Some(m);
             } else {
                 load(dl, st, x);
-                mesh_rates(gt, x, n, rate0);
+                *rates_stale = true;
                 current = configuration(dl, st, &per.cap, per.clutch_cap)
                     .and_then(|cfg| lookup(dl, tables, stats, &cfg, ledger));
             }
             if let Some(m) = &current {
                 forcing(dl, &m.cfg, &per, u.combustion_torque_nm, x, f);
-                gemv_padded(&m.r2fp, m.r2_stride, f, zeros, c);
-                gemv_padded(&m.r2p, m.r2_stride, x, c, xn);
-                acc0.copy_from_slice(&xn[..n]);
             }
+            // The mesh accelerations depend on the forcing: computed for
+            // the first short piece (a quiet piece needs none).
+            acc_stale = true;
             q_level = usize::MAX;
             quiet_q = false;
             fresh = false;
@@ -1432,8 +1436,9 @@ fn exact_pieces(
                     add_flows(st, &q, hq);
                 }
                 x.copy_from_slice(&y[..dim]);
-                rate0.copy_from_slice(&y[dim..dim + n]);
-                acc0.copy_from_slice(&y[dim + n..dim + 2 * n]);
+                // A following short piece needs the mesh rates there.
+                *rates_stale = true;
+                acc_stale = true;
                 st.clutch_engagement =
                     per.command + (st.clutch_engagement - per.command) * per.decay_quiet;
                 st.t_s += hq;
@@ -1443,10 +1448,21 @@ fn exact_pieces(
                 stats.exact_s += hq;
                 todo.truncate(todo.len() - run);
                 last_ok = true;
+                last_quiet = true;
                 continue;
             }
             stats.quiet_rejected += 1;
             *clean = 0;
+        }
+        if *rates_stale {
+            mesh_rates(gt, x, n, rate0);
+            *rates_stale = false;
+        }
+        if acc_stale {
+            gemv_padded(&mats.r2fp, mats.r2_stride, f, zeros, c);
+            gemv_padded(&mats.r2p, mats.r2_stride, x, c, xn);
+            acc0.copy_from_slice(&xn[..n]);
+            acc_stale = false;
         }
         if q_level != lv {
             gemv_padded(&level.q, level.stride, f, zeros, qf);
@@ -1490,11 +1506,15 @@ fn exact_pieces(
         stats.exact_s += hl;
         *clean += 1;
         last_ok = true;
+        last_quiet = false;
+        *rates_stale = false;
+        acc_stale = false;
     }
     if !fresh {
         store(dl, st, x);
         if let (true, Some(mats)) = (last_ok, current.as_ref()) {
-            outputs(dl, st, mats, &per, f, y);
+            let checks_at = if last_quiet { dim } else { dim + 2 * n };
+            outputs(dl, st, mats, &per, f, y, checks_at);
             *resume = Some(mats.clone());
         }
     }

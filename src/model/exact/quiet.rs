@@ -40,17 +40,14 @@ pub(super) struct Source {
     /// Check outputs `ex x + ef f` (rows of the checks only).
     pub ex: DMatrix<f64>,
     pub ef: DMatrix<f64>,
-    /// `theta'' = r2 x + r2f f`.
-    pub r2: DMatrix<f64>,
-    pub r2f: DMatrix<f64>,
 }
 
 /// The fused matrices of a quiet piece and the bound's constants.
 ///
-/// Rows of the product: state at the end (`dim`), mesh rates and
-/// accelerations at the end (`n`, `n`), checks at the end (`nc`) — the same
-/// layout as a short piece — then `x''(0)` (`dim`) and the checks at the
-/// start (`nc`).
+/// Rows of the product: state at the end (`dim`), checks at the end
+/// (`nc`), `L^T x''(0)` on the free coordinates (`m`), checks at the start
+/// (`nc`). (The mesh rates and accelerations at the end that a following
+/// short piece needs are computed only then.)
 #[derive(Debug)]
 pub(super) struct Quiet {
     pub p: Vec<f64>,
@@ -175,21 +172,15 @@ impl Source {
             let cols = mat.ncols();
             &lt * DMatrix::from_fn(m, cols, |r, c| mat[(free[r], c)])
         };
-        let rows = dim + 2 * n + nc + m + nc;
+        let rows = dim + nc + m + nc;
         let mut pmat = DMatrix::zeros(rows, dim);
         let mut qmat = DMatrix::zeros(rows, nf);
         pmat.rows_mut(0, dim).copy_from(&phi);
         qmat.rows_mut(0, dim).copy_from(&psib);
-        let gt = dl.mesh_rate_matrix();
-        pmat.rows_mut(dim, n).copy_from(&(gt * phi.rows(0, n + 2)));
-        qmat.rows_mut(dim, n).copy_from(&(gt * psib.rows(0, n + 2)));
-        pmat.rows_mut(dim + n, n).copy_from(&(&self.r2 * &phi));
-        qmat.rows_mut(dim + n, n)
-            .copy_from(&(&self.r2 * &psib + &self.r2f));
-        pmat.rows_mut(dim + 2 * n, nc).copy_from(&(&self.ex * &phi));
-        qmat.rows_mut(dim + 2 * n, nc)
+        pmat.rows_mut(dim, nc).copy_from(&(&self.ex * &phi));
+        qmat.rows_mut(dim, nc)
             .copy_from(&(&self.ex * &psib + &self.ef));
-        let w0 = dim + 2 * n + nc;
+        let w0 = dim + nc;
         pmat.rows_mut(w0, m).copy_from(&sel(&(&self.a * &self.a)));
         qmat.rows_mut(w0, m).copy_from(&sel(&(&self.a * &self.b)));
         pmat.rows_mut(w0 + m, nc).copy_from(&self.ex);
@@ -336,7 +327,7 @@ impl Quiet {
         y: &[f64],
     ) -> bool {
         let l = Layout { n: dl.gearbox.n };
-        let (n, dim) = (l.n, l.dim());
+        let dim = l.dim();
         // A non-finite row makes the sum non-finite (one vectorized pass).
         if !y[..self.rows].iter().sum::<f64>().is_finite() {
             return false;
@@ -365,7 +356,7 @@ impl Quiet {
                 Check::Wheels => per.hold,
                 Check::Crank => dl.params.engine_friction_nm,
             };
-            let (r0, r1) = (y[c0 + k], y[dim + 2 * n + k]);
+            let (r0, r1) = (y[c0 + k], y[dim + k]);
             if !clear(cap - r0.abs(), cap - r1.abs(), self.nu.check[k]) {
                 return false;
             }
@@ -603,8 +594,6 @@ mod tests {
             psib: src.psib.clone(),
             ex: src.ex.clone(),
             ef: src.ef.clone(),
-            r2: src.r2.clone(),
-            r2f: src.r2f.clone(),
         };
         assert!(
             source(src.a.clone())
