@@ -50,7 +50,7 @@ use nalgebra::DMatrix;
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
-use super::kernel::{gemv_padded, padded};
+use super::kernel::{all_finite, gemv_padded, padded};
 
 mod quiet;
 use quiet::QUIET_PIECES;
@@ -1222,7 +1222,7 @@ fn piece_ok(
     let l = Layout { n };
     let dim = l.dim();
     let cfg = &mats.cfg;
-    if !y[..dim + 2 * n].iter().all(|v| v.is_finite()) {
+    if !all_finite(&y[..dim + 2 * n]) {
         stats.by_clutch_wheel_engine += 1;
         return false;
     }

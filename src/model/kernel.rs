@@ -116,3 +116,62 @@ fn block<const B: usize>(
 fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     gemv_blocks(m, stride, x, c, y, f64::mul_add);
 }
+
+/// Whether every value is finite: `0 * v` is NaN exactly for an infinite or
+/// NaN `v`, summed in four lanes (vectorizes; `all(is_finite)` does not).
+#[inline]
+pub(crate) fn all_finite(v: &[f64]) -> bool {
+    let mut acc = [0.0f64; 4];
+    let chunks = v.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += c[k] * 0.0;
+        }
+    }
+    for (k, x) in rest.iter().enumerate() {
+        acc[k] += x * 0.0;
+    }
+    (acc[0] + acc[1] + acc[2] + acc[3]) == 0.0
+}
+
+/// `sum v_k^2` in four lanes.
+#[inline]
+pub(crate) fn sum_squares(v: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let chunks = v.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += c[k] * c[k];
+        }
+    }
+    for (k, x) in rest.iter().enumerate() {
+        acc[k] += x * x;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finiteness_and_squares_in_lanes() {
+        let mut v: Vec<f64> = (0..11).map(f64::from).collect();
+        assert!(all_finite(&v));
+        assert_eq!(
+            sum_squares(&v),
+            (0..11).map(|k| f64::from(k * k)).sum::<f64>()
+        );
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for at in [0, 5, 10] {
+                let keep = v[at];
+                v[at] = bad;
+                assert!(!all_finite(&v), "{bad} at {at}");
+                v[at] = keep;
+            }
+        }
+        assert!(all_finite(&[]));
+    }
+}

@@ -23,6 +23,7 @@ use nalgebra::{DMatrix, SymmetricEigen};
 
 use super::{Check, Config, Contact, GL_NODES, Layout, Period, gemv_padded, node, padded};
 use crate::model::driveline::Driveline;
+use crate::model::kernel::{all_finite, sum_squares};
 
 /// Short pieces per quiet piece (one 1 ms control period at the default
 /// `event_step_rad`).
@@ -328,12 +329,11 @@ impl Quiet {
     ) -> bool {
         let l = Layout { n: dl.gearbox.n };
         let dim = l.dim();
-        // A non-finite row makes the sum non-finite (one vectorized pass).
-        if !y[..self.rows].iter().sum::<f64>().is_finite() {
+        if !all_finite(&y[..self.rows]) {
             return false;
         }
         // sqrt(v0^T P v0), v0 = x''(0), times H^2/8: the chord bound per nu.
-        let e2: f64 = y[self.energy_rows.clone()].iter().map(|u| u * u).sum();
+        let e2 = sum_squares(&y[self.energy_rows.clone()]);
         let bound = e2.sqrt() * self.chord;
         // A positive output stays positive: both ends clear the bound.
         let clear = |r0: f64, r1: f64, nu: f64| r0.min(r1) > nu * bound;
