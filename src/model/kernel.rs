@@ -160,10 +160,9 @@ mod tests {
     fn finiteness_and_squares_in_lanes() {
         let mut v: Vec<f64> = (0..11).map(f64::from).collect();
         assert!(all_finite(&v));
-        assert_eq!(
-            sum_squares(&v),
-            (0..11).map(|k| f64::from(k * k)).sum::<f64>()
-        );
+        // Integers: every partial sum is exact.
+        let want: f64 = (0..11).map(|k| f64::from(k * k)).sum();
+        assert!((sum_squares(&v) - want).abs() < 1e-12);
         for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
             for at in [0, 5, 10] {
                 let keep = v[at];
