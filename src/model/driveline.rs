@@ -567,6 +567,14 @@ impl Driveline {
             c_s_nm: 0.0,
             capacity_nm: capacity,
         };
+        // Brakes and rolling resistance (held torque) and grade, N m at the wheels.
+        let hold = u.brake_torque_nm.max(0.0)
+            + p.rolling_coefficient
+                * p.vehicle_mass_kg
+                * GRAVITY_M_S2
+                * u.grade_rad.cos()
+                * p.wheel_radius_m;
+        let t_grade = p.vehicle_mass_kg * GRAVITY_M_S2 * u.grade_rad.sin() * p.wheel_radius_m;
         for _ in 0..steps {
             // Clutch actuator lag, then capacity.
             st.clutch_engagement += h * (command - st.clutch_engagement) / p.clutch_actuator_lag_s;
@@ -682,9 +690,6 @@ impl Driveline {
             // Wheels and vehicle, stick/slip of brakes and rolling resistance.
             let r = p.wheel_radius_m;
             let v = st.w_wheel_rad_s * r;
-            let hold = u.brake_torque_nm.max(0.0)
-                + p.rolling_coefficient * p.vehicle_mass_kg * GRAVITY_M_S2 * u.grade_rad.cos() * r;
-            let t_grade = p.vehicle_mass_kg * GRAVITY_M_S2 * u.grade_rad.sin() * r;
             let t_aero = 0.5 * p.air_density_kg_m3 * p.drag_area_m2 * v * v.abs() * r;
             let ww0 = st.w_wheel_rad_s;
             let drive = t_axle - t_grade - t_aero;
