@@ -690,7 +690,8 @@ impl Gearbox {
             .as_slice()
             .iter()
             .chain(st.theta.as_slice())
-            .all(|x| x.is_finite() && x.abs() < 1e6)
+            .all(|x| x.abs() < 1e6)
+        // false for NaN and infinities too
         {
             events.push(Event::Diverged {
                 what: format!(
