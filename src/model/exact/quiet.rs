@@ -11,13 +11,16 @@
 //! energy `E(v) = 1/2 v^T P v` (kinetic energy of the free inertias, spring
 //! energy of the meshes in contact, the damper and the axle) never grows
 //! along the homogeneous flow of a passive driveline (checked per
-//! configuration: `P A + A^T P <= 0` on its free coordinates). So for every
-//! output `r = e^T x` of the checks, `|r''(t)| <= nu sqrt(v0^T P v0)` on the
-//! whole piece, with `v0 = x''(0)` and `nu^2 = e^T P^-1 e`, and `r` stays
-//! within `max(r(0), r(H)) + nu sqrt(...) H^2 / 8` of its chord. A piece
-//! whose every margin exceeds that bound is exact and event-free; otherwise
-//! the short pieces are taken as before. Configurations with a mesh in the
-//! gap (a free wheel, no spring energy bounding it) get no quiet piece.
+//! configuration on its free coordinates: the growth rate of `E`, the top
+//! eigenvalue of `L^-1 (P A + A^T P) L^-T` with `P = L L^T`, must stay below
+//! 1e-6 per piece). So for every output `r = e^T x` of the checks,
+//! `|r''(t)| <= nu sqrt(v0^T P v0)` on the whole piece, with `v0 = x''(0)` and
+//! `nu^2 = e^T P^-1 e`, and `r` stays within `nu sqrt(v0^T P v0) H^2 / 8` of
+//! its chord (the line between `r(0)` and `r(H)`). A piece whose every
+//! margin, at both ends, exceeds that bound is exact and event-free;
+//! otherwise the short pieces are taken as before. Configurations with a
+//! mesh in the gap (a free wheel, no spring energy bounding it) get no quiet
+//! piece.
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
