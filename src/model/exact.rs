@@ -13,8 +13,8 @@
 //! Such a piece is integrated exactly, whatever the mesh stiffness, with
 //! `x(t + h) = Phi(h) x(t) + Psi(h) B f`, `Phi = e^{A h}`, `Psi = int_0^h
 //! e^{A s} ds` (scaling and squaring of a Taylor series after balancing),
-//! computed per configuration (on its [`BUILD_AFTER`]th meeting, at most
-//! [`BUILDS_PER_STEP`] per call) and cached in the state. The piece length
+//! computed per configuration (on its `BUILD_AFTER`th meeting, at most
+//! `BUILDS_PER_STEP` per call) and cached in the state. The piece length
 //! `h` only serves event detection: it advances the stiffest mesh by
 //! `event_step_rad` of its oscillation, and a quintic Hermite interpolation
 //! of every mesh deflection (value, rate and acceleration at both ends) tells
@@ -28,7 +28,7 @@
 //!
 //! In quiet stretches the rest of a control period (six pieces) is taken in
 //! one product where an energy bound proves that nothing changes inside it
-//! ([`quiet`]; `DrivelineParams::quiet_periods`).
+//! (`exact/quiet.rs`; `DrivelineParams::quiet_periods`).
 //!
 //! The energy flows of an exact piece are integrated with 3-point
 //! Gauss-Legendre quadrature on the exact trajectory (`DrivelineState::
