@@ -410,17 +410,38 @@ mod tests {
         }
     }
 
+    /// Launching in 1st with the clutch held half closed (it slips all along).
+    fn slipping_inputs(n: usize, _t: f64) -> DrivelineInputs {
+        let mut sync = vec![SyncCommand::Released; n];
+        sync[0] = SyncCommand::Engaged;
+        DrivelineInputs {
+            combustion_torque_nm: 75.0,
+            clutch_command: 0.45,
+            sync,
+            brake_torque_nm: 0.0,
+            grade_rad: 0.0,
+        }
+    }
+
+    type Inputs = fn(usize, f64) -> DrivelineInputs;
+
     /// A driveline cruising in 4th for 3 s, and the configuration it is in.
     fn cruising() -> (Driveline, DrivelineState, Arc<Mats>) {
+        settled(cruise_inputs, 3000)
+    }
+
+    /// The driveline after `ms` periods under `inputs` from 200 rad/s, and
+    /// the configuration it is in.
+    fn settled(inputs: Inputs, ms: u32) -> (Driveline, DrivelineState, Arc<Mats>) {
         let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
         let mut st = dl.rest();
         st.w_engine_rad_s = 200.0;
         st.track_energy = false;
         let mut ev = Vec::new();
-        for k in 0..3000 {
+        for k in 0..ms {
             dl.step(
                 &mut st,
-                &cruise_inputs(dl.gearbox.n, f64::from(k) * 1e-3),
+                &inputs(dl.gearbox.n, f64::from(k) * 1e-3),
                 1e-3,
                 &mut ev,
             );
@@ -487,6 +508,9 @@ mod tests {
                 truth &= r[k].abs() <= cap;
             }
             truth &= xs[l.wv()] * x[l.wv()] > 0.0 && xs[l.we()] > 0.0;
+            if !cfg.clutch_stuck && per.clutch_cap > 0.0 {
+                truth &= (xs[l.we()] - xs[l.wc()]) * (x[l.we()] - x[l.wc()]) > 0.0;
+            }
         }
         (xs, truth)
     }
@@ -494,16 +518,37 @@ mod tests {
     #[test]
     fn the_quiet_bound_never_passes_a_piece_in_which_something_changes() {
         let (dl, st, mats) = cruising();
+        bound_against_samples("cruise in 4th", cruise_inputs, &dl, &st, &mats);
+    }
+
+    #[test]
+    fn the_quiet_bound_holds_with_a_slipping_clutch_too() {
+        let (dl, st, mats) = settled(slipping_inputs, 1000);
+        assert!(!mats.cfg.clutch_stuck, "the clutch slips");
+        bound_against_samples("clutch slipping in 1st", slipping_inputs, &dl, &st, &mats);
+    }
+
+    /// Perturbed states of `mats`' configuration around `st`: the bound
+    /// never passes a period in which the sampled exact trajectory changes
+    /// configuration, passes some, and refuses some that do change.
+    fn bound_against_samples(
+        name: &str,
+        inputs: Inputs,
+        dl: &Driveline,
+        st: &DrivelineState,
+        mats: &Mats,
+    ) {
+        let dl = dl.clone();
         let cfg = mats.cfg;
         let l = Layout { n: dl.gearbox.n };
         let (n, dim) = (l.n, l.dim());
         let qt = mats
             .src
             .build(&dl, &cfg, &mats.checks, false)
-            .expect("a cruise in 4th gets a quiet piece");
+            .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
         let h = dl.exact_step_s();
         let big_h = QUIET_PIECES as f64 * h;
-        let u = cruise_inputs(n, 10.0);
+        let u = inputs(n, 10.0);
         let per = Period::new(
             &dl,
             st.clutch_engagement,
@@ -565,11 +610,11 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(
                 end_err < 1e-6,
-                "trial {trial}: end state differs by {end_err}"
+                "{name}, trial {trial}: end state differs by {end_err}"
             );
             assert!(
                 !claim || truth,
-                "trial {trial} (s = {s:.1e}): bound passed a changing piece"
+                "{name}, trial {trial} (s = {s:.1e}): bound passed a changing piece"
             );
             match (claim, truth) {
                 (true, _) => claimed += 1,
@@ -578,11 +623,14 @@ mod tests {
             }
         }
         println!(
-            "{tried} pieces in the configuration: {claimed} passed by the bound, {refused_true} refused though quiet, {refused_false} refused with a change inside"
+            "{name}: {tried} pieces in the configuration: {claimed} passed by the bound, {refused_true} refused though quiet, {refused_false} refused with a change inside"
         );
         // Not vacuous: small perturbations pass, large ones are caught.
-        assert!(claimed >= tried / 5, "{claimed} of {tried}");
-        assert!(refused_false >= tried / 10, "{refused_false} of {tried}");
+        assert!(claimed >= tried / 5, "{name}: {claimed} of {tried}");
+        assert!(
+            refused_false >= tried / 10,
+            "{name}: {refused_false} of {tried}"
+        );
     }
 
     #[test]
