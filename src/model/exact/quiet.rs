@@ -538,22 +538,21 @@ mod tests {
         st: &DrivelineState,
         mats: &Mats,
     ) {
-        let dl = dl.clone();
         let cfg = mats.cfg;
         let l = Layout { n: dl.gearbox.n };
         let (n, dim) = (l.n, l.dim());
         let qt = mats
             .src
-            .build(&dl, &cfg, &mats.checks, false)
+            .build(dl, &cfg, &mats.checks, false)
             .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
         let h = dl.exact_step_s();
         let big_h = QUIET_PIECES as f64 * h;
         let u = inputs(n, 10.0);
         let per = Period::new(
-            &dl,
+            dl,
             st.clutch_engagement,
             &u,
-            &super::super::Decays::new(&dl, h, QUIET_PIECES),
+            &super::super::Decays::new(dl, h, QUIET_PIECES),
         );
         // The exact trajectory sampled every H/600.
         let samples: usize = 600;
@@ -563,7 +562,7 @@ mod tests {
         let mut scratch = Scratch::default();
         scratch.size(n);
         let mut x0 = vec![0.0; dim];
-        load(&dl, &st, &mut x0);
+        load(dl, st, &mut x0);
         let scale = |ix: usize| {
             if (l.th(0)..l.th(0) + n).contains(&ix) {
                 2e-5 // rad: the flanks' preload is of this order
@@ -590,20 +589,20 @@ mod tests {
             }
             // Only states in the configuration (a perturbed contact is another).
             let mut probe = st.clone();
-            super::super::store(&dl, &mut probe, &x);
-            if configuration(&dl, &probe, &per.cap, per.clutch_cap) != Some(cfg) {
+            super::super::store(dl, &mut probe, &x);
+            if configuration(dl, &probe, &per.cap, per.clutch_cap) != Some(cfg) {
                 continue;
             }
             tried += 1;
             let mut f = vec![0.0; l.nf()];
-            forcing(&dl, &cfg, &per, u.combustion_torque_nm, &x, &mut f);
+            forcing(dl, &cfg, &per, u.combustion_torque_nm, &x, &mut f);
             let mut qf = vec![0.0; qt.stride];
             gemv_padded(&qt.q, qt.stride, &f, &vec![0.0; qt.stride], &mut qf);
             let mut y = vec![0.0; qt.stride];
             qt.product(&x, &qf, &mut y);
-            let claim = qt.holds(&dl, &cfg, &mats.checks, &per, &x, &y);
+            let claim = qt.holds(dl, &cfg, &mats.checks, &per, &x, &y);
             // The truth, sample by sample.
-            let (xs, truth) = sampled(&dl, &mats, &per, (&phi, &psib), samples, &x, &f);
+            let (xs, truth) = sampled(dl, mats, &per, (&phi, &psib), samples, &x, &f);
             // The quiet product lands where the fine samples do.
             let end_err = (0..dim)
                 .map(|k| (xs[k] - y[k]).abs() / scale(k))
