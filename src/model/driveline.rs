@@ -438,6 +438,25 @@ impl Driveline {
         self.j_wheel_eff
     }
 
+    /// Torques at the wheels from the inputs, N m: what brakes and rolling
+    /// resistance can hold (they oppose motion up to it), and the grade's.
+    pub(crate) fn wheel_loads_nm(&self, u: &DrivelineInputs) -> (f64, f64) {
+        let p = &self.params;
+        // (In the order the integrators had it, to the last bit.)
+        let (m, r) = (p.vehicle_mass_kg, p.wheel_radius_m);
+        let hold = u.brake_torque_nm.max(0.0)
+            + p.rolling_coefficient * m * GRAVITY_M_S2 * u.grade_rad.cos() * r;
+        (hold, m * GRAVITY_M_S2 * u.grade_rad.sin() * r)
+    }
+
+    /// Aerodynamic drag at the wheels at wheel speed `w_wheel_rad_s`, N m
+    /// (signed with the motion).
+    pub(crate) fn aero_nm(&self, w_wheel_rad_s: f64) -> f64 {
+        let p = &self.params;
+        let v = w_wheel_rad_s * p.wheel_radius_m;
+        0.5 * p.air_density_kg_m3 * p.drag_area_m2 * v * v.abs() * p.wheel_radius_m
+    }
+
     /// Capacity of synchronizer `i` under the command, N m.
     pub(crate) fn sync_capacity_nm(&self, i: usize, u: &DrivelineInputs) -> f64 {
         let gbp = &self.params.gearbox;
@@ -567,14 +586,7 @@ impl Driveline {
             c_s_nm: 0.0,
             capacity_nm: capacity,
         };
-        // Brakes and rolling resistance (held torque) and grade, N m at the wheels.
-        let hold = u.brake_torque_nm.max(0.0)
-            + p.rolling_coefficient
-                * p.vehicle_mass_kg
-                * GRAVITY_M_S2
-                * u.grade_rad.cos()
-                * p.wheel_radius_m;
-        let t_grade = p.vehicle_mass_kg * GRAVITY_M_S2 * u.grade_rad.sin() * p.wheel_radius_m;
+        let (hold, t_grade) = self.wheel_loads_nm(u);
         for _ in 0..steps {
             // Clutch actuator lag, then capacity.
             st.clutch_engagement += h * (command - st.clutch_engagement) / p.clutch_actuator_lag_s;
@@ -688,9 +700,7 @@ impl Driveline {
             self.gearbox.step(&mut st.gearbox, &gu, h, &mut gb_events);
             events.extend(gb_events.drain(..).map(Event::Gearbox));
             // Wheels and vehicle, stick/slip of brakes and rolling resistance.
-            let r = p.wheel_radius_m;
-            let v = st.w_wheel_rad_s * r;
-            let t_aero = 0.5 * p.air_density_kg_m3 * p.drag_area_m2 * v * v.abs() * r;
+            let t_aero = self.aero_nm(st.w_wheel_rad_s);
             let ww0 = st.w_wheel_rad_s;
             let drive = t_axle - t_grade - t_aero;
             if st.wheel_stuck && drive.abs() <= hold {

@@ -174,10 +174,66 @@ struct Level {
     p: Vec<f64>,
     q: Vec<f64>,
     stride: usize,
-    /// At the Gauss-Legendre nodes (only with the energy ledger): `e^{A c h}`
-    /// and `Psi(c h) B`, rows padded to `node_stride`.
-    nodes: Vec<(Vec<f64>, Vec<f64>)>,
-    node_stride: usize,
+    nodes: Nodes,
+}
+
+/// The energy ledger of a piece of length `h`: `e^{A c h}` and `Psi(c h) B`
+/// at the 3-point Gauss-Legendre nodes `c`, pinned, rows padded to `stride`
+/// (none without the ledger).
+#[derive(Debug)]
+struct Nodes {
+    at: Vec<(Vec<f64>, Vec<f64>)>,
+    stride: usize,
+}
+
+impl Nodes {
+    fn new(
+        sys_a: &DMatrix<f64>,
+        sys_b: &DMatrix<f64>,
+        l: Layout,
+        cfg: &Config,
+        h: f64,
+        ledger: bool,
+    ) -> Self {
+        let stride = l.dim().div_ceil(8) * 8;
+        let at = if ledger {
+            GL_NODES
+                .iter()
+                .map(|&c| {
+                    let (mut phi, mut psib) = expm_chain(sys_a, sys_b, c * h, 1)
+                        .pop()
+                        .expect("one length");
+                    pin(l, cfg, &mut phi, &mut psib);
+                    (padded(&phi, stride), padded(&psib, stride))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { at, stride }
+    }
+
+    /// Adds the energy flows of the piece from `x` under `f` to the ledgers
+    /// (`zeros`, `c`, `xn`, `w`: buffers).
+    #[allow(clippy::too_many_arguments)]
+    fn integrate(
+        &self,
+        dl: &Driveline,
+        cfg: &Config,
+        st: &mut DrivelineState,
+        h: f64,
+        x: &[f64],
+        f: &[f64],
+        (zeros, c, xn, w): (&[f64], &mut [f64], &mut [f64], &mut [f64]),
+    ) {
+        let mut q = Flows::default();
+        for (k, (phi, psib)) in self.at.iter().enumerate() {
+            gemv_padded(psib, self.stride, f, zeros, c);
+            gemv_padded(phi, self.stride, x, c, xn);
+            q.add(&flows(dl, cfg, xn, f, w), GL_WEIGHTS[k]);
+        }
+        add_flows(st, &q, h);
+    }
 }
 
 /// One configuration: its linear system and the fused matrices of each
@@ -287,8 +343,9 @@ struct Scratch {
 impl Scratch {
     fn size(&mut self, n: usize) {
         let dim = Layout { n }.dim();
-        // Rows: state, rates, accelerations, checks; then (quiet piece)
-        // the state's second derivative and the checks at the start.
+        // The longest product: a short piece (state, mesh rates and
+        // accelerations, checks: dim + 2n + nc) or a quiet one (state, checks
+        // at both ends, L^T x'' on up to dim free coordinates); nc <= n + 3.
         let buf = (2 * dim + 4 * n + 6).div_ceil(8) * 8;
         if self.x.len() != dim {
             *self = Self {
@@ -598,20 +655,6 @@ pub(crate) fn expm_chain(
     out
 }
 
-/// A ledger node: `e^{A t}` and `Psi(t) B`, pinned, rows padded to `stride`.
-fn node(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    l: Layout,
-    cfg: &Config,
-    t: f64,
-    stride: usize,
-) -> (Vec<f64>, Vec<f64>) {
-    let (mut phi, mut psib) = expm_chain(a, b, t, 1).pop().expect("one length");
-    pin(l, cfg, &mut phi, &mut psib);
-    (padded(&phi, stride), padded(&psib, stride))
-}
-
 /// Rows that the configuration pins: stuck relative velocities and held
 /// wheels stay exactly 0, a stuck clutch's disc turns with the engine.
 fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>) {
@@ -771,21 +814,11 @@ impl System {
         let pm = &self.out * &phi;
         let qm = &self.out * &psib + &self.out_f;
         let stride = pm.nrows().div_ceil(8) * 8;
-        let node_stride = l.dim().div_ceil(8) * 8;
-        let nodes = if ledger {
-            GL_NODES
-                .iter()
-                .map(|&c| node(&self.a, &self.b, l, cfg, c * h, node_stride))
-                .collect()
-        } else {
-            Vec::new()
-        };
         Some(Level {
             p: padded(&pm, stride),
             q: padded(&qm, stride),
             stride,
-            nodes,
-            node_stride,
+            nodes: Nodes::new(&self.a, &self.b, l, cfg, h, ledger),
         })
     }
 }
@@ -1153,8 +1186,7 @@ impl Period {
         let p = &dl.params;
         let n = dl.gearbox.n;
         let command = u.clutch_command.clamp(0.0, 1.0);
-        let r = p.wheel_radius_m;
-        let g = super::driveline::GRAVITY_M_S2;
+        let (hold, t_grade) = dl.wheel_loads_nm(u);
         // The actuator's engagement at mid-period sets the capacity held over it.
         let clutch_mid = command + (engagement - command) * d.half_period;
         Self {
@@ -1166,9 +1198,8 @@ impl Period {
                 }
             }),
             clutch_cap: p.clutch_capacity_nm(clutch_mid),
-            hold: u.brake_torque_nm.max(0.0)
-                + p.rolling_coefficient * p.vehicle_mass_kg * g * u.grade_rad.cos() * r,
-            t_grade: p.vehicle_mass_kg * g * u.grade_rad.sin() * r,
+            hold,
+            t_grade,
             decay: d.level,
             decay_quiet: d.quiet,
             command,
@@ -1178,7 +1209,6 @@ impl Period {
 
 /// The forcing `f` of a configuration at state `x`.
 fn forcing(dl: &Driveline, cfg: &Config, per: &Period, comb: f64, x: &[f64], f: &mut [f64]) {
-    let p = &dl.params;
     let l = Layout { n: dl.gearbox.n };
     f.fill(0.0);
     f[F_ONE] = 1.0;
@@ -1194,8 +1224,7 @@ fn forcing(dl: &Driveline, cfg: &Config, per: &Period, comb: f64, x: &[f64], f: 
         per.hold * x[l.wv()].signum()
     };
     f[F_GRADE] = per.t_grade;
-    let v = x[l.wv()] * p.wheel_radius_m;
-    f[F_AERO] = 0.5 * p.air_density_kg_m3 * p.drag_area_m2 * v * v.abs() * p.wheel_radius_m;
+    f[F_AERO] = dl.aero_nm(x[l.wv()]);
     for i in 0..l.n {
         if cfg.stuck >> i & 1 == 0 {
             f[F_SYNC + i] = per.cap[i] * x[2 + i].signum();
@@ -1427,13 +1456,8 @@ fn exact_pieces(
             if qt.holds(dl, &mats.cfg, &mats.checks, &per, x, y) {
                 let hq = QUIET_PIECES as f64 * h;
                 if ledger {
-                    let mut q = Flows::default();
-                    for (k, (phi, psib)) in qt.nodes.iter().enumerate() {
-                        gemv_padded(psib, qt.node_stride, f, zeros, c);
-                        gemv_padded(phi, qt.node_stride, x, c, xn);
-                        q.add(&flows(dl, &mats.cfg, xn, f, wbuf), GL_WEIGHTS[k]);
-                    }
-                    add_flows(st, &q, hq);
+                    let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
+                    qt.nodes.integrate(dl, &mats.cfg, st, hq, x, f, bufs);
                 }
                 x.copy_from_slice(&y[..dim]);
                 // A following short piece needs the mesh rates there.
@@ -1488,13 +1512,8 @@ fn exact_pieces(
             continue;
         }
         if ledger {
-            let mut q = Flows::default();
-            for (k, (phi, psib)) in level.nodes.iter().enumerate() {
-                gemv_padded(psib, level.node_stride, f, zeros, c);
-                gemv_padded(phi, level.node_stride, x, c, xn);
-                q.add(&flows(dl, &mats.cfg, xn, f, wbuf), GL_WEIGHTS[k]);
-            }
-            add_flows(st, &q, hl);
+            let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
+            level.nodes.integrate(dl, &mats.cfg, st, hl, x, f, bufs);
         }
         x.copy_from_slice(&y[..dim]);
         rate0.copy_from_slice(&y[dim..dim + n]);

@@ -24,7 +24,7 @@
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
-use super::{Check, Config, Contact, GL_NODES, Layout, Period, gemv_padded, node, padded};
+use super::{Check, Config, Contact, Layout, Nodes, Period, gemv_padded, padded};
 use crate::model::driveline::Driveline;
 use crate::model::kernel::{all_finite, sum_squares};
 
@@ -59,8 +59,7 @@ pub(super) struct Quiet {
     pub stride: usize,
     pub rows: usize,
     /// Ledger nodes, as in a short level.
-    pub nodes: Vec<(Vec<f64>, Vec<f64>)>,
-    pub node_stride: usize,
+    pub nodes: Nodes,
     /// Rows of `L^T x''(0)` (`|.|^2 = x''^T P x''`) and of the checks at the
     /// start.
     energy_rows: std::ops::Range<usize>,
@@ -191,15 +190,6 @@ impl Source {
         qmat.rows_mut(w0 + m, nc).copy_from(&self.ef);
         let h = QUIET_PIECES as f64 * dl.exact_step_s();
         let stride = rows.div_ceil(8) * 8;
-        let node_stride = dim.div_ceil(8) * 8;
-        let nodes = if ledger {
-            GL_NODES
-                .iter()
-                .map(|&c| node(&self.a, &self.b, l, cfg, c * h, node_stride))
-                .collect()
-        } else {
-            Vec::new()
-        };
         let mesh = (0..n)
             .map(|i| {
                 let sign = match cfg.contact[i] {
@@ -214,8 +204,7 @@ impl Source {
             q: padded(&qmat, stride),
             stride,
             rows,
-            nodes,
-            node_stride,
+            nodes: Nodes::new(&self.a, &self.b, l, cfg, h, ledger),
             energy_rows: w0..w0 + m,
             start_checks: w0 + m,
             mesh,
@@ -636,7 +625,6 @@ mod tests {
     fn a_configuration_that_would_create_energy_gets_no_quiet_piece() {
         let (dl, _, mats) = cruising();
         let src = &mats.src;
-        let dim = src.a.nrows();
         let source = |a: DMatrix<f64>| Source {
             a,
             b: src.b.clone(),
@@ -663,6 +651,5 @@ mod tests {
         let mut gap = mats.cfg;
         gap.contact[0] = Contact::Gap;
         assert!(energy_form(&dl, &gap).is_none());
-        assert_eq!(dim, Layout { n: dl.gearbox.n }.dim());
     }
 }
