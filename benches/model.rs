@@ -118,7 +118,13 @@ fn drive(
 
 /// `-- once`: one run each (for instruction counts under callgrind).
 fn once() -> bool {
-    std::env::args().any(|a| a == "once")
+    std::env::args().any(|a| a == "once") || cold_only()
+}
+
+/// `-- cold`: only the exact drive from a cold cache, once, and no cruise
+/// (for profiling the builds and the pieces before them).
+fn cold_only() -> bool {
+    std::env::args().any(|a| a == "cold")
 }
 
 fn driveline_speed(only_exact: bool) {
@@ -153,6 +159,9 @@ fn driveline_speed(only_exact: bool) {
         ),
     ] {
         if only_exact && (ledger || integrator != Integrator::Exact) {
+            continue;
+        }
+        if cold_only() && (ledger || warm) {
             continue;
         }
         // Best of three runs (the wall time of a shared machine is noisy).
@@ -350,7 +359,10 @@ fn main() {
         steady_cruise();
         return;
     }
-    driveline_speed(only_exact);
+    driveline_speed(only_exact || cold_only());
+    if cold_only() {
+        return;
+    }
     steady_cruise();
     if !only_exact {
         method_comparison();

@@ -259,6 +259,71 @@ fn quiet_cruise_runs_in_exact_pieces_with_locks_held_exactly() {
     assert!(fine <= 20, "{s:?}");
 }
 
+/// In 3rd with the clutch closed: 60 N m, then the throttle closed at 2 s
+/// (the engine's friction brakes the car through the box).
+fn overrun_in_third(n: usize, t: f64) -> DrivelineInputs {
+    let mut sync = vec![SyncCommand::Released; n];
+    sync[2] = SyncCommand::Engaged;
+    DrivelineInputs {
+        combustion_torque_nm: if t < 2.0 { 60.0 } else { 0.0 },
+        clutch_command: (t / 0.8).min(1.0),
+        sync,
+        brake_torque_nm: 0.0,
+        grade_rad: 0.0,
+    }
+}
+
+#[test]
+fn a_torque_reversal_runs_exactly_on_the_coast_flank() {
+    // The drive and the coast flank of a mesh share one linear system (the
+    // backlash offset's sign is forcing): the reversal of 3rd's mesh must
+    // still follow the fine method, and the coast side run in exact pieces.
+    let mut runs = Vec::new();
+    for integrator in [Integrator::Exact, Integrator::Substep] {
+        let dl = driveline(integrator);
+        let mut st = dl.rest();
+        st.w_engine_rad_s = 150.0;
+        let g = dl.params.gearbox.gears[2].backlash_rad;
+        let mut flanks = Vec::new();
+        let mut ev = Vec::new();
+        for k in 0..3500 {
+            ev.clear();
+            dl.step(
+                &mut st,
+                &overrun_in_third(dl.gearbox.n, k as f64 * 1e-3),
+                1e-3,
+                &mut ev,
+            );
+            if k == 1999 || k == 3499 {
+                flanks.push(st.gearbox.theta[2] / g);
+            }
+        }
+        runs.push((st, flanks));
+    }
+    let ((exact, flanks), (fine, fine_flanks)) = (&runs[0], &runs[1]);
+    let de = (exact.w_engine_rad_s - fine.w_engine_rad_s).abs();
+    let dv = (exact.w_wheel_rad_s - fine.w_wheel_rad_s).abs();
+    let s = exact.exact.stats;
+    println!(
+        "overrun in 3rd: theta_3 / backlash {:.2} -> {:.2} (fine {:.2} -> {:.2}); |dw_e| {de:.4} rad/s, |dw_wheel| {dv:.5} rad/s; {:.3} of 3.5 s exact",
+        flanks[0], flanks[1], fine_flanks[0], fine_flanks[1], s.exact_s
+    );
+    // On the drive flank (theta > g) under throttle, on the coast flank
+    // (theta < -g) in the overrun, with both methods.
+    assert!(
+        flanks[0] > 1.0 && fine_flanks[0] > 1.0,
+        "{flanks:?} {fine_flanks:?}"
+    );
+    assert!(
+        flanks[1] < -1.0 && fine_flanks[1] < -1.0,
+        "{flanks:?} {fine_flanks:?}"
+    );
+    // Same speeds within 0.1 rad/s (the tolerance), and the coast
+    // side done exactly, not by the fine method (over 95 % of the time).
+    assert!(de < 0.1 && dv < 0.1, "{de} {dv}");
+    assert!(s.exact_s > 0.95 * 3.5, "{s:?}");
+}
+
 #[test]
 fn a_stalled_engine_comes_to_rest_and_is_held_exactly_by_both_methods() {
     // In 1st, clutch closed, no fuel, hard brakes: the car stops and stalls

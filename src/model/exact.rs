@@ -61,13 +61,15 @@ use quiet::QUIET_PIECES;
 pub const MAX_EXACT_GEARS: usize = 16;
 
 /// Columns of the forcing vector `f`.
-const F_ONE: usize = 0; // constant terms (backlash offsets, engine friction at rest)
+const F_ONE: usize = 0; // constant terms (engine friction at rest)
 const F_COMBUSTION: usize = 1;
 const F_CLUTCH: usize = 2; // slipping clutch torque, engine to disc, signed
 const F_WHEEL: usize = 3; // rolling resistance and brakes, signed against motion
 const F_GRADE: usize = 4;
 const F_AERO: usize = 5;
 const F_SYNC: usize = 6; // + gear: slipping synchronizer torque, signed
+// Then, at `Layout::flank(gear)`: the flank a mesh in contact is on (drive 1,
+// coast -1, 0 in the gap), so that both flanks share one linear system.
 
 /// 3-point Gauss-Legendre nodes on [0, 1] and their weights.
 const GL_NODES: [f64; 3] = [0.112_701_665_379_258_3, 0.5, 0.887_298_334_620_741_7];
@@ -102,7 +104,10 @@ impl Layout {
         2 * self.n + 7
     }
     fn nf(self) -> usize {
-        F_SYNC + self.n
+        F_SYNC + 2 * self.n
+    }
+    fn flank(self, i: usize) -> usize {
+        F_SYNC + self.n + i
     }
     /// Event outputs: stuck synchronizer torques (n), clutch torque while
     /// stuck, wheel drive torque, torque on the crank while held.
@@ -124,6 +129,19 @@ struct Config {
 }
 
 impl Config {
+    /// The configuration whose linear system applies: the drive and the
+    /// coast flank of a mesh differ only in the sign of the backlash offset,
+    /// which is forcing (`Layout::flank`), so both map to `Drive`.
+    fn shape(&self) -> Config {
+        let mut s = *self;
+        for c in &mut s.contact {
+            if *c == Contact::Coast {
+                *c = Contact::Drive;
+            }
+        }
+        s
+    }
+
     fn key(&self, ledger: bool) -> u64 {
         let mut k = 0u64;
         for (i, c) in self.contact.iter().enumerate() {
@@ -240,7 +258,8 @@ impl Nodes {
 /// piece length.
 #[derive(Debug)]
 struct Mats {
-    cfg: Config,
+    /// The configuration's [`Config::shape`].
+    shape: Config,
     checks: Vec<Check>,
     ledger: bool,
     /// Mesh deflection accelerations `theta'' = R x + R_f f` (n x dim, n x nf),
@@ -335,9 +354,9 @@ struct Scratch {
     todo: Vec<usize>,
     /// Clutch actuator decays of the last period's length.
     decays: Option<Decays>,
-    /// The configuration of the last exact piece of the previous period,
-    /// whose end state `x` still holds (with `rate0`).
-    resume: Option<Arc<Mats>>,
+    /// The configuration (and its matrices) of the last exact piece of the
+    /// previous period, whose end state `x` still holds (with `rate0`).
+    resume: Option<(Config, Arc<Mats>)>,
 }
 
 impl Scratch {
@@ -479,16 +498,11 @@ fn eval(
         dx[l.th(i)] = rel;
         let g = &gb.params.gears[i];
         let th = x[l.th(i)];
-        let force = match cfg.contact[i] {
-            Contact::Gap => 0.0,
-            Contact::Drive => {
-                g.stiffness_nm_rad * (th - g.backlash_rad * f[F_ONE])
-                    + g.mesh_damping_nm_s_rad * rel
-            }
-            Contact::Coast => {
-                g.stiffness_nm_rad * (th + g.backlash_rad * f[F_ONE])
-                    + g.mesh_damping_nm_s_rad * rel
-            }
+        let force = if cfg.contact[i] == Contact::Gap {
+            0.0
+        } else {
+            g.stiffness_nm_rad * (th - g.backlash_rad * f[l.flank(i)])
+                + g.mesh_damping_nm_s_rad * rel
         };
         c[a] -= force;
         c[b] += tau * force;
@@ -766,7 +780,7 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         .map(|(lv, (phi, psib))| sys.level(dl, cfg, ledger, h / f64::from(1u32 << lv), phi, psib))
         .collect::<Option<Vec<Level>>>()?;
     Some(Mats {
-        cfg: *cfg,
+        shape: *cfg,
         checks,
         ledger,
         r2p: padded(&r2, r2_stride),
@@ -1066,14 +1080,15 @@ fn lookup(
     cfg: &Config,
     ledger: bool,
 ) -> Option<Arc<Mats>> {
+    let cfg = &cfg.shape();
     let key = cfg.key(ledger);
     if let Some((k, m)) = &cache.last
         && *k == key
-        && m.cfg == *cfg
+        && m.shape == *cfg
     {
         return Some(m.clone());
     }
-    let m = if let Some(m) = cache.mats.get(&key).filter(|m| m.cfg == *cfg) {
+    let m = if let Some(m) = cache.mats.get(&key).filter(|m| m.shape == *cfg) {
         m.clone()
     } else {
         // Many configurations are passing ones (a rattle): a new one runs
@@ -1229,6 +1244,11 @@ fn forcing(dl: &Driveline, cfg: &Config, per: &Period, comb: f64, x: &[f64], f: 
         if cfg.stuck >> i & 1 == 0 {
             f[F_SYNC + i] = per.cap[i] * x[2 + i].signum();
         }
+        f[l.flank(i)] = match cfg.contact[i] {
+            Contact::Drive => 1.0,
+            Contact::Coast => -1.0,
+            Contact::Gap => 0.0,
+        };
     }
 }
 
@@ -1237,6 +1257,7 @@ fn forcing(dl: &Driveline, cfg: &Config, per: &Period, comb: f64, x: &[f64], f: 
 #[allow(clippy::too_many_arguments)]
 fn piece_ok(
     dl: &Driveline,
+    cfg: &Config,
     mats: &Mats,
     per: &Period,
     x: &[f64],
@@ -1250,7 +1271,6 @@ fn piece_ok(
     let n = gb.n;
     let l = Layout { n };
     let dim = l.dim();
-    let cfg = &mats.cfg;
     if !all_finite(&y[..dim + 2 * n]) {
         stats.by_clutch_wheel_engine += 1;
         return false;
@@ -1315,14 +1335,13 @@ fn piece_ok(
 fn outputs(
     dl: &Driveline,
     st: &mut DrivelineState,
-    mats: &Mats,
+    (cfg, mats): (&Config, &Mats),
     per: &Period,
     f: &[f64],
     y: &[f64],
     checks_at: usize,
 ) {
     let n = dl.gearbox.n;
-    let cfg = &mats.cfg;
     for i in 0..n {
         if cfg.stuck >> i & 1 == 0 {
             st.gearbox.sync_torque_nm[i] = f[F_SYNC + i];
@@ -1388,7 +1407,7 @@ fn exact_pieces(
     } = scratch;
     let gt = dl.mesh_rate_matrix();
     let smallest = LEVELS - 1;
-    let mut current: Option<Arc<Mats>> = None;
+    let mut current: Option<(Config, Arc<Mats>)> = None;
     let mut q_level = usize::MAX;
     let mut quiet_q = false;
     let mut fresh = true;
@@ -1399,7 +1418,7 @@ fn exact_pieces(
     todo.resize(pieces, 0);
     let mut resumed = resume
         .take()
-        .filter(|m| m.ledger == ledger && unchanged(dl, st, &m.cfg, x, per.clutch_cap));
+        .filter(|(cfg, m)| m.ledger == ledger && unchanged(dl, st, cfg, x, per.clutch_cap));
     while let Some(lv) = todo.pop() {
         let hl = length(lv);
         if fresh {
@@ -1410,10 +1429,10 @@ fn exact_pieces(
                 load(dl, st, x);
                 *rates_stale = true;
                 current = configuration(dl, st, &per.cap, per.clutch_cap)
-                    .and_then(|cfg| lookup(dl, tables, stats, &cfg, ledger));
+                    .and_then(|cfg| lookup(dl, tables, stats, &cfg, ledger).map(|m| (cfg, m)));
             }
-            if let Some(m) = &current {
-                forcing(dl, &m.cfg, &per, u.combustion_torque_nm, x, f);
+            if let Some((cfg, _)) = &current {
+                forcing(dl, cfg, &per, u.combustion_torque_nm, x, f);
             }
             // The mesh accelerations depend on the forcing: computed for
             // the first short piece (a quiet piece needs none).
@@ -1423,8 +1442,10 @@ fn exact_pieces(
             fresh = false;
             last_ok = false;
         }
-        let level = current.as_deref().map(|m| (m, &m.levels[lv]));
-        let Some((mats, level)) = level else {
+        let level = current
+            .as_ref()
+            .map(|(cfg, m)| (cfg, m.as_ref(), &m.levels[lv]));
+        let Some((cfg, mats, level)) = level else {
             // Undetermined, met for the first time, or unbuildable: a
             // smallest piece with the fine method, the rest back in pieces.
             stats.by_undetermined += 1;
@@ -1446,18 +1467,18 @@ fn exact_pieces(
             && todo[todo.len() - run..].iter().all(|&v| v == 0)
             && let Some(qt) = mats
                 .quiet
-                .get_or_init(|| mats.src.build(dl, &mats.cfg, &mats.checks, ledger))
+                .get_or_init(|| mats.src.build(dl, &mats.shape, &mats.checks, ledger))
         {
             if !quiet_q {
                 gemv_padded(&qt.q, qt.stride, f, zeros, quiet_qf);
                 quiet_q = true;
             }
             qt.product(x, quiet_qf, y);
-            if qt.holds(dl, &mats.cfg, &mats.checks, &per, x, y) {
+            if qt.holds(dl, cfg, &mats.checks, &per, x, y) {
                 let hq = QUIET_PIECES as f64 * h;
                 if ledger {
                     let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
-                    qt.nodes.integrate(dl, &mats.cfg, st, hq, x, f, bufs);
+                    qt.nodes.integrate(dl, cfg, st, hq, x, f, bufs);
                 }
                 x.copy_from_slice(&y[..dim]);
                 // A following short piece needs the mesh rates there.
@@ -1493,10 +1514,10 @@ fn exact_pieces(
             q_level = lv;
         }
         gemv_padded(&level.p, level.stride, x, qf, y);
-        if mats.cfg.clutch_stuck {
+        if cfg.clutch_stuck {
             y[l.wc()] = y[l.we()];
         }
-        if !piece_ok(dl, mats, &per, x, rate0, acc0, y, hl, stats) {
+        if !piece_ok(dl, cfg, mats, &per, x, rate0, acc0, y, hl, stats) {
             *clean = 0;
             if lv < smallest {
                 todo.push(lv + 1);
@@ -1513,7 +1534,7 @@ fn exact_pieces(
         }
         if ledger {
             let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
-            level.nodes.integrate(dl, &mats.cfg, st, hl, x, f, bufs);
+            level.nodes.integrate(dl, cfg, st, hl, x, f, bufs);
         }
         x.copy_from_slice(&y[..dim]);
         rate0.copy_from_slice(&y[dim..dim + n]);
@@ -1531,10 +1552,10 @@ fn exact_pieces(
     }
     if !fresh {
         store(dl, st, x);
-        if let (true, Some(mats)) = (last_ok, current.as_ref()) {
+        if let (true, Some((cfg, mats))) = (last_ok, current.as_ref()) {
             let checks_at = if last_quiet { dim } else { dim + 2 * n };
-            outputs(dl, st, mats, &per, f, y, checks_at);
-            *resume = Some(mats.clone());
+            outputs(dl, st, (cfg, mats), &per, f, y, checks_at);
+            *resume = Some((*cfg, mats.clone()));
         }
     }
 }

@@ -64,8 +64,8 @@ pub(super) struct Quiet {
     /// start.
     energy_rows: std::ops::Range<usize>,
     start_checks: usize,
-    /// Per mesh: the flank's sign (drive 1, coast -1), the backlash, `nu`.
-    mesh: Vec<(f64, f64, f64)>,
+    /// Per mesh: the backlash and `nu` (the flank is the state's).
+    mesh: Vec<(f64, f64)>,
     nu: Nu,
     /// `H^2 / 8`, s^2.
     chord: f64,
@@ -191,13 +191,7 @@ impl Source {
         let h = QUIET_PIECES as f64 * dl.exact_step_s();
         let stride = rows.div_ceil(8) * 8;
         let mesh = (0..n)
-            .map(|i| {
-                let sign = match cfg.contact[i] {
-                    Contact::Drive => 1.0,
-                    _ => -1.0, // coast (no gaps here)
-                };
-                (sign, dl.gearbox.backlash_rad(i), nu.theta[i])
-            })
+            .map(|i| (dl.gearbox.backlash_rad(i), nu.theta[i]))
             .collect();
         Some(Quiet {
             p: padded(&pmat, stride),
@@ -329,7 +323,12 @@ impl Quiet {
         let bound = e2.sqrt() * self.chord;
         // A positive output stays positive: both ends clear the bound.
         let clear = |r0: f64, r1: f64, nu: f64| r0.min(r1) > nu * bound;
-        for (i, &(sign, g, nu)) in self.mesh.iter().enumerate() {
+        for (i, &(g, nu)) in self.mesh.iter().enumerate() {
+            let sign = match cfg.contact[i] {
+                Contact::Drive => 1.0,
+                Contact::Coast => -1.0,
+                Contact::Gap => return false, // (no quiet piece is built then)
+            };
             if !clear(sign * x[l.th(i)] - g, sign * y[l.th(i)] - g, nu) {
                 return false;
             }
@@ -415,13 +414,13 @@ mod tests {
     type Inputs = fn(usize, f64) -> DrivelineInputs;
 
     /// A driveline cruising in 4th for 3 s, and the configuration it is in.
-    fn cruising() -> (Driveline, DrivelineState, Arc<Mats>) {
+    fn cruising() -> (Driveline, DrivelineState, Config, Arc<Mats>) {
         settled(cruise_inputs, 3000)
     }
 
     /// The driveline after `ms` periods under `inputs` from 200 rad/s, and
-    /// the configuration it is in.
-    fn settled(inputs: Inputs, ms: u32) -> (Driveline, DrivelineState, Arc<Mats>) {
+    /// the configuration it is in (that of its last exact piece).
+    fn settled(inputs: Inputs, ms: u32) -> (Driveline, DrivelineState, Config, Arc<Mats>) {
         let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
         let mut st = dl.rest();
         st.w_engine_rad_s = 200.0;
@@ -436,14 +435,12 @@ mod tests {
             );
         }
         let inner: &CacheInner = st.exact.inner.as_deref().expect("exact cache");
-        let mats = inner
-            .tables
-            .last
-            .as_ref()
-            .expect("a configuration")
-            .1
-            .clone();
-        (dl, st, mats)
+        let (cfg, mats) = inner
+            .scratch
+            .resume
+            .clone()
+            .expect("ends in an exact piece");
+        (dl, st, cfg, mats)
     }
 
     /// Tiny xorshift generator in [-1, 1) (the tests need no crate for it).
@@ -456,8 +453,10 @@ mod tests {
 
     /// The exact trajectory from `x` in `samples` steps of `(phi, psib)`:
     /// its end, and whether the configuration holds at every sample.
+    #[allow(clippy::too_many_arguments)]
     fn sampled(
         dl: &Driveline,
+        cfg: &Config,
         mats: &Mats,
         per: &Period,
         (phi, psib): (&DMatrix<f64>, &DMatrix<f64>),
@@ -465,7 +464,6 @@ mod tests {
         x: &[f64],
         f: &[f64],
     ) -> (nalgebra::DVector<f64>, bool) {
-        let cfg = &mats.cfg;
         let l = Layout { n: dl.gearbox.n };
         let n = l.n;
         let fv = nalgebra::DVector::from_column_slice(f);
@@ -506,15 +504,22 @@ mod tests {
 
     #[test]
     fn the_quiet_bound_never_passes_a_piece_in_which_something_changes() {
-        let (dl, st, mats) = cruising();
-        bound_against_samples("cruise in 4th", cruise_inputs, &dl, &st, &mats);
+        let (dl, st, cfg, mats) = cruising();
+        bound_against_samples("cruise in 4th", cruise_inputs, &dl, &st, cfg, &mats);
     }
 
     #[test]
     fn the_quiet_bound_holds_with_a_slipping_clutch_too() {
-        let (dl, st, mats) = settled(slipping_inputs, 1000);
-        assert!(!mats.cfg.clutch_stuck, "the clutch slips");
-        bound_against_samples("clutch slipping in 1st", slipping_inputs, &dl, &st, &mats);
+        let (dl, st, cfg, mats) = settled(slipping_inputs, 1000);
+        assert!(!cfg.clutch_stuck, "the clutch slips");
+        bound_against_samples(
+            "clutch slipping in 1st",
+            slipping_inputs,
+            &dl,
+            &st,
+            cfg,
+            &mats,
+        );
     }
 
     /// Perturbed states of `mats`' configuration around `st`: the bound
@@ -525,14 +530,14 @@ mod tests {
         inputs: Inputs,
         dl: &Driveline,
         st: &DrivelineState,
+        cfg: Config,
         mats: &Mats,
     ) {
-        let cfg = mats.cfg;
         let l = Layout { n: dl.gearbox.n };
         let (n, dim) = (l.n, l.dim());
         let qt = mats
             .src
-            .build(dl, &cfg, &mats.checks, false)
+            .build(dl, &mats.shape, &mats.checks, false)
             .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
         let h = dl.exact_step_s();
         let big_h = QUIET_PIECES as f64 * h;
@@ -591,7 +596,7 @@ mod tests {
             qt.product(&x, &qf, &mut y);
             let claim = qt.holds(dl, &cfg, &mats.checks, &per, &x, &y);
             // The truth, sample by sample.
-            let (xs, truth) = sampled(dl, mats, &per, (&phi, &psib), samples, &x, &f);
+            let (xs, truth) = sampled(dl, &cfg, mats, &per, (&phi, &psib), samples, &x, &f);
             // The quiet product lands where the fine samples do.
             let end_err = (0..dim)
                 .map(|k| (xs[k] - y[k]).abs() / scale(k))
@@ -623,7 +628,7 @@ mod tests {
 
     #[test]
     fn a_configuration_that_would_create_energy_gets_no_quiet_piece() {
-        let (dl, _, mats) = cruising();
+        let (dl, _, _, mats) = cruising();
         let src = &mats.src;
         let source = |a: DMatrix<f64>| Source {
             a,
@@ -635,7 +640,7 @@ mod tests {
         };
         assert!(
             source(src.a.clone())
-                .build(&dl, &mats.cfg, &mats.checks, false)
+                .build(&dl, &mats.shape, &mats.checks, false)
                 .is_some()
         );
         // Negative damping on the crank: E grows, the bound would be unsound.
@@ -644,11 +649,11 @@ mod tests {
         a[(we, we)] += 1.0;
         assert!(
             source(a)
-                .build(&dl, &mats.cfg, &mats.checks, false)
+                .build(&dl, &mats.shape, &mats.checks, false)
                 .is_none()
         );
         // A configuration with a free wheel in the gap has no energy bound.
-        let mut gap = mats.cfg;
+        let mut gap = mats.shape;
         gap.contact[0] = Contact::Gap;
         assert!(energy_form(&dl, &gap).is_none());
     }
