@@ -499,3 +499,39 @@ fn a_layout_beyond_the_exact_limit_runs_with_the_fine_method() {
     assert!((st.t_s - 0.05).abs() < 1e-9);
     assert!(st.w_engine_rad_s.is_finite() && st.w_wheel_rad_s > 0.0);
 }
+
+#[test]
+fn the_energy_ledger_only_watches_the_trajectory() {
+    // Switching the ledger off (as the daemon does) skips its bookkeeping
+    // in both methods and changes nothing else: the same trajectory to the
+    // bit, and ledgers left at zero.
+    for integrator in [Integrator::Exact, Integrator::Substep] {
+        let dl = driveline(integrator);
+        let mut runs = Vec::new();
+        for track in [true, false] {
+            let mut st = dl.rest();
+            st.w_engine_rad_s = 120.0;
+            st.track_energy = track;
+            let mut ev = Vec::new();
+            for k in 0..2600 {
+                ev.clear();
+                dl.step(
+                    &mut st,
+                    &launch_and_shift(dl.gearbox.n, k as f64 * 1e-3),
+                    1e-3,
+                    &mut ev,
+                );
+            }
+            runs.push(st);
+        }
+        let (on, off) = (&runs[0], &runs[1]);
+        assert!(on.ledger.combustion_j > 1e3 && on.gearbox.ledger.viscous_j > 0.0);
+        assert_eq!(off.ledger.combustion_j, 0.0, "{integrator:?}");
+        assert_eq!(off.gearbox.ledger.viscous_j, 0.0, "{integrator:?}");
+        assert_eq!(off.gearbox.ledger.friction_j, 0.0, "{integrator:?}");
+        assert_eq!(on.w_engine_rad_s, off.w_engine_rad_s, "{integrator:?}");
+        assert_eq!(on.w_wheel_rad_s, off.w_wheel_rad_s, "{integrator:?}");
+        assert_eq!(on.gearbox.theta, off.gearbox.theta, "{integrator:?}");
+        assert_eq!(on.gearbox.z(), off.gearbox.z(), "{integrator:?}");
+    }
+}

@@ -587,6 +587,7 @@ impl Driveline {
             capacity_nm: capacity,
         };
         let (hold, t_grade) = self.wheel_loads_nm(u);
+        st.gearbox.track_energy = st.track_energy;
         for _ in 0..steps {
             // Clutch actuator lag, then capacity.
             st.clutch_engagement += h * (command - st.clutch_engagement) / p.clutch_actuator_lag_s;
@@ -722,8 +723,15 @@ impl Driveline {
                     events.push(Event::WheelsHeld);
                 }
             }
-            // Energy flows with the average speeds of the step.
             let (wp_new, ws_new) = st.gearbox.shaft_speeds(&self.gearbox);
+            // Springs: semi-implicit (new speeds).
+            st.theta_damper_rad += h * (st.w_disc_rad_s - wp_new);
+            st.theta_axle_rad += h * (ws_new / p.final_drive_ratio - st.w_wheel_rad_s);
+            st.t_s += h;
+            if !st.track_energy {
+                continue;
+            }
+            // Energy flows with the average speeds of the step.
             let we_avg = 0.5 * (we0 + st.w_engine_rad_s);
             let wc_avg = 0.5 * (wc0 + st.w_disc_rad_s);
             let wp_avg = 0.5 * (w_p + wp_new);
@@ -741,10 +749,6 @@ impl Driveline {
             let wheel_work = h * (t_axle - t_grade - t_aero) * ww_avg;
             let dke = 0.5 * self.j_wheel_eff * (st.w_wheel_rad_s.powi(2) - ww0.powi(2));
             l.wheel_friction_j += wheel_work - dke;
-            // Springs: semi-implicit (new speeds).
-            st.theta_damper_rad += h * (st.w_disc_rad_s - wp_new);
-            st.theta_axle_rad += h * (ws_new / p.final_drive_ratio - st.w_wheel_rad_s);
-            st.t_s += h;
         }
     }
 }

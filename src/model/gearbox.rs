@@ -302,6 +302,9 @@ pub struct GearboxState {
     /// Slip direction used while a slipping variable sits at 0.
     dir: Vec<f64>,
     pub ledger: EnergyLedger,
+    /// Integrate the energy flows into `ledger` (default true; off, a step
+    /// skips that bookkeeping and the ledger stays as it was).
+    pub track_energy: bool,
     pub t_s: f64,
     /// Synchronizer friction torques of the last step, N m (positive opposes positive slip).
     pub sync_torque_nm: DVector<f64>,
@@ -376,6 +379,7 @@ impl GearboxState {
             stuck,
             dir: vec![0.0; gb.n],
             ledger: EnergyLedger::default(),
+            track_energy: true,
             t_s: 0.0,
             sync_torque_nm: DVector::zeros(gb.n),
             work,
@@ -640,6 +644,11 @@ impl Gearbox {
         // Main dynamics: no synchronizer friction enters here.
         st.z[0] += h * wk.ct[0] / self.delta1;
         st.z[1] += h * wk.ct[1] / self.delta2;
+        if !st.track_energy {
+            self.t_dense.apply(st.z.as_slice(), wk.w_new.as_mut_slice());
+            self.finish(st, u, h, events);
+            return;
+        }
         // Friction work from the discrete impulse actually applied:
         // phi = h c_rel - J_T2 dz_rel, work = phi . (z_old + z_new) / 2.
         let zr = &st.z.as_slice()[2..];
@@ -663,24 +672,26 @@ impl Gearbox {
     /// Bookkeeping shared by both methods: energy flows, deflections, contact
     /// events; `work.w` (old) and `work.w_new` hold the speeds of the step.
     fn finish(&self, st: &mut GearboxState, u: &GearboxInputs, h: f64, events: &mut Vec<Event>) {
-        let s = self.s();
-        let wk = &st.work;
-        let (w, w_new, fd) = (wk.w.as_slice(), wk.w_new.as_slice(), wk.fd.as_slice());
-        let avg = |k: usize| 0.5 * (w[k] + w_new[k]);
-        st.ledger.input_j += h * (u.c_p_nm * avg(P) - u.c_s_nm * avg(s));
-        st.ledger.viscous_j += h * self
-            .b
-            .as_slice()
-            .iter()
-            .zip(w.iter().zip(w_new))
-            .map(|(bk, (a, b))| bk * a * 0.5 * (a + b))
-            .sum::<f64>();
-        st.ledger.mesh_damping_j += h * self
-            .mesh
-            .iter()
-            .zip(fd)
-            .map(|(&(a, b, tau), fdi)| fdi * (avg(a) - tau * avg(b)))
-            .sum::<f64>();
+        if st.track_energy {
+            let s = self.s();
+            let wk = &st.work;
+            let (w, w_new, fd) = (wk.w.as_slice(), wk.w_new.as_slice(), wk.fd.as_slice());
+            let avg = |k: usize| 0.5 * (w[k] + w_new[k]);
+            st.ledger.input_j += h * (u.c_p_nm * avg(P) - u.c_s_nm * avg(s));
+            st.ledger.viscous_j += h * self
+                .b
+                .as_slice()
+                .iter()
+                .zip(w.iter().zip(w_new))
+                .map(|(bk, (a, b))| bk * a * 0.5 * (a + b))
+                .sum::<f64>();
+            st.ledger.mesh_damping_j += h * self
+                .mesh
+                .iter()
+                .zip(fd)
+                .map(|(&(a, b, tau), fdi)| fdi * (avg(a) - tau * avg(b)))
+                .sum::<f64>();
+        }
         contact_change(self, st, h, events);
         st.t_s += h;
         std::mem::swap(&mut st.work.w, &mut st.work.w_new);
