@@ -50,7 +50,7 @@ use nalgebra::DMatrix;
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
-use super::kernel::{all_finite, gemv_padded, padded};
+use super::kernel::{all_finite, gemv_padded, padded, padded_stack};
 
 mod quiet;
 use quiet::QUIET_PIECES;
@@ -696,7 +696,8 @@ fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>)
 }
 
 /// The linear system of a configuration, read off [`eval`] by probing, and
-/// its output map: a piece's product rows are `out x + out_f f` at its end.
+/// its output map: a piece's product rows are the state, then `out x +
+/// out_f f` at its end (mesh rates and accelerations, checks).
 struct System {
     a: DMatrix<f64>,
     b: DMatrix<f64>,
@@ -734,7 +735,7 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         eval(dl, cfg, &red, &x, &f, dx, ev, &mut buf);
         f[k] = 0.0;
     }
-    if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
+    if !(all_finite(a.as_slice()) && all_finite(b.as_slice())) {
         return None;
     }
     let mut checks: Vec<Check> = (0..n)
@@ -758,15 +759,14 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
     let efc = DMatrix::from_fn(nc, nf, |k, j| ef[(check_row(checks[k], n), j)]);
     // The rows of a piece's product from the state and forcing at its end:
     // the state, the mesh rates G T z, the mesh accelerations, the checks.
-    let rows = dim + 2 * n + nc;
+    let rows = 2 * n + nc;
     let mut out = DMatrix::zeros(rows, dim);
     let mut out_f = DMatrix::zeros(rows, nf);
-    out.view_mut((0, 0), (dim, dim)).fill_with_identity();
-    out.view_mut((dim, 0), (n, n + 2)).copy_from(gt);
-    out.rows_mut(dim + n, n).copy_from(&r2);
-    out_f.rows_mut(dim + n, n).copy_from(&r2f);
-    out.rows_mut(dim + 2 * n, nc).copy_from(&exc);
-    out_f.rows_mut(dim + 2 * n, nc).copy_from(&efc);
+    out.view_mut((0, 0), (n, n + 2)).copy_from(gt);
+    out.rows_mut(n, n).copy_from(&r2);
+    out_f.rows_mut(n, n).copy_from(&r2f);
+    out.rows_mut(2 * n, nc).copy_from(&exc);
+    out_f.rows_mut(2 * n, nc).copy_from(&efc);
     let sys = System { a, b, out, out_f };
     let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
@@ -822,15 +822,16 @@ impl System {
     ) -> Option<Level> {
         let l = Layout { n: dl.gearbox.n };
         pin(l, cfg, &mut phi, &mut psib);
-        if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
+        if !(all_finite(phi.as_slice()) && all_finite(psib.as_slice())) {
             return None;
         }
+        // The state's rows are Phi and Psi B themselves.
         let pm = &self.out * &phi;
         let qm = &self.out * &psib + &self.out_f;
-        let stride = pm.nrows().div_ceil(8) * 8;
+        let stride = (phi.nrows() + pm.nrows()).div_ceil(8) * 8;
         Some(Level {
-            p: padded(&pm, stride),
-            q: padded(&qm, stride),
+            p: padded_stack(&phi, &pm, stride),
+            q: padded_stack(&psib, &qm, stride),
             stride,
             nodes: Nodes::new(&self.a, &self.b, l, cfg, h, ledger),
         })

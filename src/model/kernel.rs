@@ -17,6 +17,25 @@ pub(crate) fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
     v
 }
 
+/// `[top; bottom]` (same columns), column-major with the rows padded to
+/// `stride`, for [`gemv_padded`].
+pub(crate) fn padded_stack(top: &DMatrix<f64>, bottom: &DMatrix<f64>, stride: usize) -> Vec<f64> {
+    let (rt, rb) = (top.nrows(), bottom.nrows());
+    assert!(top.ncols() == bottom.ncols() && rt + rb <= stride);
+    let mut v = Vec::with_capacity(stride * top.ncols());
+    for (t, b) in top
+        .as_slice()
+        .chunks_exact(rt.max(1))
+        .zip(bottom.as_slice().chunks_exact(rb.max(1)))
+    {
+        v.extend_from_slice(&t[..rt]);
+        v.extend_from_slice(&b[..rb]);
+        v.extend(std::iter::repeat_n(0.0, stride - rt - rb));
+    }
+    v.resize(stride * top.ncols(), 0.0);
+    v
+}
+
 /// A small matrix kept padded for [`gemv_padded`].
 #[derive(Clone, Debug)]
 pub(crate) struct Dense {
@@ -155,6 +174,28 @@ pub(crate) fn sum_squares(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_padded_stack_is_the_stacked_matrix_padded() {
+        let top = DMatrix::from_fn(3, 4, |i, j| (10 * i + j) as f64);
+        let bottom = DMatrix::from_fn(2, 4, |i, j| -((10 * i + j) as f64) - 1.0);
+        let mut both = DMatrix::zeros(5, 4);
+        both.rows_mut(0, 3).copy_from(&top);
+        both.rows_mut(3, 2).copy_from(&bottom);
+        assert_eq!(padded_stack(&top, &bottom, 8), padded(&both, 8));
+        // And as a product: y = [top; bottom] x.
+        let x = [1.0, -2.0, 0.5, 3.0];
+        let mut y = vec![0.0; 8];
+        gemv_padded(
+            &padded_stack(&top, &bottom, 8),
+            8,
+            &x,
+            &[0.0; 8],
+            &mut y[..5],
+        );
+        let want = &both * nalgebra::DVector::from_column_slice(&x);
+        assert_eq!(&y[..5], want.as_slice());
+    }
 
     #[test]
     fn finiteness_and_squares_in_lanes() {

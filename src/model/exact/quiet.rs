@@ -163,7 +163,7 @@ impl Source {
             psib = &self.phi * &psib + &self.psib;
             phi = &self.phi * &phi;
         }
-        if !phi.iter().chain(psib.iter()).all(|v| v.is_finite()) {
+        if !(all_finite(phi.as_slice()) && all_finite(psib.as_slice())) {
             return None;
         }
         let nc = checks.len();
