@@ -185,7 +185,7 @@ mod tests {
         assert_eq!(padded_stack(&top, &bottom, 8), padded(&both, 8));
         // And as a product: y = [top; bottom] x.
         let x = [1.0, -2.0, 0.5, 3.0];
-        let mut y = vec![0.0; 8];
+        let mut y = [0.0; 8];
         gemv_padded(
             &padded_stack(&top, &bottom, 8),
             8,
