@@ -118,7 +118,13 @@ fn drive(
 
 /// `-- once`: one run each (for instruction counts under callgrind).
 fn once() -> bool {
-    std::env::args().any(|a| a == "once") || cold_only()
+    std::env::args().any(|a| a == "once") || cold_only() || warm_only()
+}
+
+/// `-- warm`: the exact drives from a cold and a warm cache, once each, and
+/// no cruise (the warm drive's cost is this one's less `-- cold`'s).
+fn warm_only() -> bool {
+    std::env::args().any(|a| a == "warm")
 }
 
 /// `-- cold`: only the exact drive from a cold cache, once, and no cruise
@@ -162,6 +168,9 @@ fn driveline_speed(only_exact: bool) {
             continue;
         }
         if cold_only() && (ledger || warm) {
+            continue;
+        }
+        if warm_only() && ledger {
             continue;
         }
         // Best of three runs (the wall time of a shared machine is noisy).
@@ -359,8 +368,8 @@ fn main() {
         steady_cruise();
         return;
     }
-    driveline_speed(only_exact || cold_only());
-    if cold_only() {
+    driveline_speed(only_exact || cold_only() || warm_only());
+    if cold_only() || warm_only() {
         return;
     }
     steady_cruise();

@@ -391,7 +391,7 @@ impl Scratch {
 
 /// Smallest fine pieces a configuration runs before its matrices are built
 /// (a build costs about as much as this many such pieces).
-const BUILD_AFTER: u32 = 32;
+const BUILD_AFTER: u32 = 20;
 
 /// Builds allowed in one call of [`step`]: bounds the cost of a control
 /// period (about 100 us per build here) for a real-time caller; a further
