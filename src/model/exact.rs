@@ -50,7 +50,7 @@ use nalgebra::DMatrix;
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
-use super::kernel::{all_finite, gemv_padded, padded, padded_stack};
+use super::kernel::{Padded, all_finite, gemv_padded, padded, padded_stack};
 
 mod quiet;
 use quiet::QUIET_PIECES;
@@ -616,11 +616,11 @@ pub(crate) fn expm_chain(
 ) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
     let n = a.nrows();
     let d = balance(a);
-    let ab = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
-    let bb = DMatrix::from_fn(n, b.ncols(), |i, j| b[(i, j)] / d[i]);
+    let ab = Padded::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let bb = Padded::from_fn(n, b.ncols(), |i, j| b[(i, j)] / d[i]);
     let t_short = t / f64::from(1u32 << (m - 1));
     let norm = (0..n)
-        .map(|j| (0..n).map(|i| ab[(i, j)].abs()).sum::<f64>())
+        .map(|j| (0..n).map(|i| ab.at(i, j).abs()).sum::<f64>())
         .fold(0.0, f64::max)
         * t_short;
     let k = if norm > 0.5 {
@@ -629,41 +629,52 @@ pub(crate) fn expm_chain(
         0
     };
     let h0 = t_short / 2f64.powi(k);
-    let x = &ab * h0;
-    let eye = DMatrix::<f64>::identity(n, n);
+    let mut x = ab;
+    x.scale(h0);
     // S = sum_{j<=12} X^j / (j+1)!, truncation below 0.5^13 / 14!, by
     // Paterson-Stockmeyer: S = B0 + X^4 (B1 + X^4 (B2 + X^4 B3)) with
     // B_k = sum_i c_{4k+i} X^i: six products instead of twelve.
     let coef = |j: i32| 1.0 / (1..=j + 1).map(f64::from).product::<f64>();
-    let x2 = &x * &x;
-    let x3 = &x2 * &x;
-    let x4 = &x2 * &x2;
-    let blk = |k: i32| {
-        let mut m = &eye * coef(4 * k);
-        if k < 3 {
-            m += &x * coef(4 * k + 1) + &x2 * coef(4 * k + 2) + &x3 * coef(4 * k + 3);
-        }
-        m
-    };
-    let mut s = blk(3);
+    let mut x2 = Padded::zeros(n, n);
+    let mut x3 = Padded::zeros(n, n);
+    let mut x4 = Padded::zeros(n, n);
+    x.mul_into(&x, &mut x2);
+    x2.mul_into(&x, &mut x3);
+    x2.mul_into(&x2, &mut x4);
+    // s <- B_k + X^4 s, from s = B_3 = c_12 I.
+    let mut s = Padded::zeros(n, n);
+    let mut tmp = Padded::zeros(n, n);
+    s.add_diagonal(coef(12));
     for k in (0..3).rev() {
-        s = blk(k) + &x4 * &s;
+        x4.mul_into(&s, &mut tmp);
+        std::mem::swap(&mut s, &mut tmp);
+        s.add_diagonal(coef(4 * k));
+        s.axpy(coef(4 * k + 1), &x);
+        s.axpy(coef(4 * k + 2), &x2);
+        s.axpy(coef(4 * k + 3), &x3);
     }
-    let mut phi = &eye + &x * &s;
-    let mut psib = (&s * &bb) * h0;
-    let unbalance = |phi: &DMatrix<f64>, psib: &DMatrix<f64>| {
+    let mut phi = Padded::zeros(n, n);
+    x.mul_into(&s, &mut phi);
+    phi.add_diagonal(1.0);
+    let mut psib = s.mul(&bb);
+    psib.scale(h0);
+    let unbalance = |phi: &Padded, psib: &Padded| {
         (
-            DMatrix::from_fn(n, n, |i, j| phi[(i, j)] * d[i] / d[j]),
-            DMatrix::from_fn(n, psib.ncols(), |i, j| psib[(i, j)] * d[i]),
+            DMatrix::from_fn(n, n, |i, j| phi.at(i, j) * d[i] / d[j]),
+            DMatrix::from_fn(n, psib.cols, |i, j| psib.at(i, j) * d[i]),
         )
     };
     let mut out = Vec::with_capacity(m);
+    let mut next_phi = tmp;
+    let mut prod = Padded::zeros(n, psib.cols);
     for step in 0..k + m as i32 - 1 {
         if step >= k {
             out.push(unbalance(&phi, &psib));
         }
-        psib = &psib + &phi * &psib;
-        phi = &phi * &phi;
+        phi.mul_into(&psib, &mut prod);
+        psib.axpy(1.0, &prod);
+        phi.mul_into(&phi, &mut next_phi);
+        std::mem::swap(&mut phi, &mut next_phi);
     }
     out.push(unbalance(&phi, &psib));
     out

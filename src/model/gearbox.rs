@@ -504,16 +504,23 @@ fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<E
         }
     }
     loop {
-        let mask = (0..n)
-            .filter(|&i| st.stuck[i])
-            .fold(0u64, |m, i| m | 1 << i);
-        for i in 0..n {
-            st.sync_torque_nm[i] = if st.stuck[i] { 0.0 } else { cap[i] * st.dir[i] };
+        let mut mask = 0u64;
+        {
+            let (stuck, dir) = (&st.stuck[..n], &st.dir[..n]);
+            let sync = &mut st.sync_torque_nm.as_mut_slice()[..n];
+            for i in 0..n {
+                if stuck[i] {
+                    mask |= 1 << i;
+                    sync[i] = 0.0;
+                } else {
+                    sync[i] = cap[i] * dir[i];
+                }
+            }
         }
         if mask == 0 {
             return;
         }
-        let ct = &st.work.ct;
+        let ct = &st.work.ct.as_slice()[2..];
         let Some((_, s_set, n_set, m)) = stick_solve(gb, &mut st.work.stick, mask) else {
             // Cannot happen for an SPD A; release everything rather than panic.
             st.stuck.iter_mut().for_each(|x| *x = false);
@@ -522,10 +529,12 @@ fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<E
         // F_S = c_S + A_SS^-1 A_SN (c_N - F_N)
         let mut worst: Option<(usize, f64, f64)> = None;
         let mut f_s = [0.0f64; 64];
+        let (rows, mv) = (m.nrows(), m.as_slice());
+        let sync = st.sync_torque_nm.as_slice();
         for (r, &i) in s_set.iter().enumerate() {
-            let mut v = ct[2 + i];
+            let mut v = ct[i];
             for (q, &j) in n_set.iter().enumerate() {
-                v += m[(r, q)] * (ct[2 + j] - st.sync_torque_nm[j]);
+                v += mv[r + q * rows] * (ct[j] - sync[j]);
             }
             f_s[r] = v;
             let excess = (v.abs() - cap[i]) / cap[i].max(1e-12);
@@ -575,43 +584,54 @@ impl Gearbox {
             self.tt_dense.apply(wk.c.as_slice(), wk.ct.as_mut_slice());
         }
         let a = self.a.as_slice(); // column-major n x n
-        for i in 0..n {
-            let zi = st.z[2 + i];
-            if zi != 0.0 {
-                st.dir[i] = zi.signum();
-            } else if !st.stuck[i] {
-                // Sitting at zero without sticking (no capacity): move with the torque.
-                let ct = &st.work.ct.as_slice()[2..];
-                let acc: f64 = (0..n).map(|j| a[i + j * n] * ct[j]).sum();
-                st.dir[i] = acc.signum();
+        {
+            let zr = &st.z.as_slice()[2..2 + n];
+            let ct = &st.work.ct.as_slice()[2..2 + n];
+            let (dir, stuck) = (&mut st.dir[..n], &st.stuck[..n]);
+            for i in 0..n {
+                if zr[i] != 0.0 {
+                    dir[i] = zr[i].signum();
+                } else if !stuck[i] {
+                    // Sitting at zero without sticking (no capacity): move with the torque.
+                    let acc: f64 = (0..n).map(|j| a[i + j * n] * ct[j]).sum();
+                    dir[i] = acc.signum();
+                }
             }
         }
         friction(self, st, &u.capacity_nm, events);
         let wk = &mut st.work;
-        for i in 0..n {
-            wk.zr_old[i] = st.z[2 + i];
-            wk.dz[i] = wk.ct[2 + i] - st.sync_torque_nm[i];
+        {
+            let zr = &st.z.as_slice()[2..2 + n];
+            let ct = &wk.ct.as_slice()[2..2 + n];
+            let sync = &st.sync_torque_nm.as_slice()[..n];
+            let (zr_old, dz) = (
+                &mut wk.zr_old.as_mut_slice()[..n],
+                &mut wk.dz.as_mut_slice()[..n],
+            );
+            for i in 0..n {
+                zr_old[i] = zr[i];
+                dz[i] = ct[i] - sync[i];
+            }
         }
         // acc = A dz.
         self.a_dense.apply(wk.dz.as_slice(), wk.acc.as_mut_slice());
         let acc = &wk.acc.as_slice()[..n];
-        let zr = &mut st.z.as_mut_slice()[2..];
+        let zr = &mut st.z.as_mut_slice()[2..2 + n];
+        let zr_old = &wk.zr_old.as_slice()[..n];
+        let stuck = &st.stuck[..n];
+        let cap = &u.capacity_nm[..n];
         for i in 0..n {
-            zr[i] = if st.stuck[i] {
+            zr[i] = if stuck[i] {
                 0.0
             } else {
-                wk.zr_old[i] + h * acc[i]
+                zr_old[i] + h * acc[i]
             };
         }
         // Slipping variables that reach or cross zero: an impulse consistent
         // with A brings them (and keeps the stuck ones) exactly to 0; they are
         // then tested for sticking on the next step.
-        let crossed = (0..n).any(|i| {
-            !st.stuck[i]
-                && u.capacity_nm[i] > 0.0
-                && wk.zr_old[i] != 0.0
-                && st.z[2 + i] * wk.zr_old[i] <= 0.0
-        });
+        let crossed = (0..n)
+            .any(|i| !stuck[i] && cap[i] > 0.0 && zr_old[i] != 0.0 && zr[i] * zr_old[i] <= 0.0);
         if crossed {
             let crossed: Vec<usize> = (0..n)
                 .filter(|&i| {

@@ -136,6 +136,136 @@ fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64
     gemv_blocks(m, stride, x, c, y, f64::mul_add);
 }
 
+/// A small dense matrix, column-major, its rows padded with zeros to a
+/// multiple of 8: the operand of [`Padded::mul`], a product kernel for the
+/// sizes of the exact method (about 20 x 20), where a general GEMM spends
+/// more on packing than on arithmetic.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Padded {
+    pub rows: usize,
+    pub cols: usize,
+    pub stride: usize,
+    pub v: Vec<f64>,
+}
+
+impl Padded {
+    pub(crate) fn zeros(rows: usize, cols: usize) -> Self {
+        let stride = rows.div_ceil(8) * 8;
+        Self {
+            rows,
+            cols,
+            stride,
+            v: vec![0.0; stride * cols],
+        }
+    }
+
+    /// `f(i, j)` at every entry.
+    pub(crate) fn from_fn(rows: usize, cols: usize, f: impl Fn(usize, usize) -> f64) -> Self {
+        let mut m = Self::zeros(rows, cols);
+        for j in 0..cols {
+            for i in 0..rows {
+                m.v[j * m.stride + i] = f(i, j);
+            }
+        }
+        m
+    }
+
+    pub(crate) fn at(&self, i: usize, j: usize) -> f64 {
+        self.v[j * self.stride + i]
+    }
+
+    #[cfg(test)]
+    pub(crate) fn to_dmatrix(&self) -> DMatrix<f64> {
+        DMatrix::from_fn(self.rows, self.cols, |i, j| self.at(i, j))
+    }
+
+    /// `self += c I` (square).
+    pub(crate) fn add_diagonal(&mut self, c: f64) {
+        for i in 0..self.rows.min(self.cols) {
+            self.v[i * self.stride + i] += c;
+        }
+    }
+
+    /// `self * c` in place.
+    pub(crate) fn scale(&mut self, c: f64) {
+        self.v.iter_mut().for_each(|x| *x *= c);
+    }
+
+    /// `self += c * o` (same shape).
+    pub(crate) fn axpy(&mut self, c: f64, o: &Padded) {
+        assert_eq!((self.rows, self.cols), (o.rows, o.cols));
+        for (x, y) in self.v.iter_mut().zip(&o.v) {
+            *x += c * y;
+        }
+    }
+
+    /// `self * o` (`o.rows == self.cols`).
+    pub(crate) fn mul(&self, o: &Padded) -> Padded {
+        let mut out = Padded::zeros(self.rows, o.cols);
+        self.mul_into(o, &mut out);
+        out
+    }
+
+    /// `out = self * o`.
+    #[allow(unsafe_code)]
+    pub(crate) fn mul_into(&self, o: &Padded, out: &mut Padded) {
+        assert!(o.rows == self.cols && out.rows == self.rows && out.cols == o.cols);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+                unsafe { gemm_avx2(self, o, out) };
+                return;
+            }
+        }
+        gemm_blocks(self, o, out, |a, b, acc| a * b + acc);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemm_avx2(a: &Padded, b: &Padded, c: &mut Padded) {
+    gemm_blocks(a, b, c, f64::mul_add);
+}
+
+/// Two columns of the product at a time, in blocks of 8 rows whose sums stay
+/// in registers along the inner dimension.
+#[allow(clippy::inline_always)] // as gemv_blocks
+#[inline(always)]
+fn gemm_blocks(a: &Padded, b: &Padded, c: &mut Padded, fma: impl Fn(f64, f64, f64) -> f64 + Copy) {
+    let (k, s) = (a.cols, a.stride);
+    let mut j = 0;
+    while j < b.cols {
+        let two = j + 1 < b.cols;
+        let b0 = &b.v[j * b.stride..j * b.stride + k];
+        let b1 = if two {
+            &b.v[(j + 1) * b.stride..(j + 1) * b.stride + k]
+        } else {
+            b0
+        };
+        let mut rb = 0;
+        while rb < s {
+            let mut acc0 = [0.0f64; 8];
+            let mut acc1 = [0.0f64; 8];
+            for ((col, &x0), &x1) in a.v.chunks_exact(s).zip(b0).zip(b1) {
+                let col = &col[rb..rb + 8];
+                for r in 0..8 {
+                    acc0[r] = fma(col[r], x0, acc0[r]);
+                    acc1[r] = fma(col[r], x1, acc1[r]);
+                }
+            }
+            c.v[j * c.stride + rb..j * c.stride + rb + 8].copy_from_slice(&acc0);
+            if two {
+                c.v[(j + 1) * c.stride + rb..(j + 1) * c.stride + rb + 8].copy_from_slice(&acc1);
+            }
+            rb += 8;
+        }
+        j += 2;
+    }
+}
+
 /// Whether every value is finite: `0 * v` is NaN exactly for an infinite or
 /// NaN `v`, summed in four lanes (vectorizes; `all(is_finite)` does not).
 #[inline]
@@ -174,6 +304,27 @@ pub(crate) fn sum_squares(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn padded_products_match_nalgebra() {
+        for (m, k, n) in [
+            (21, 21, 21),
+            (21, 21, 13),
+            (16, 21, 20),
+            (3, 5, 1),
+            (9, 9, 9),
+        ] {
+            let a = DMatrix::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
+            let b = DMatrix::from_fn(k, n, |i, j| ((i * 5 + j * 2) % 13) as f64 * 0.25 - 1.0);
+            let pa = Padded::from_fn(m, k, |i, j| a[(i, j)]);
+            let pb = Padded::from_fn(k, n, |i, j| b[(i, j)]);
+            let pc = pa.mul(&pb);
+            // Small integers and quarters: exact in any summation order.
+            assert_eq!(pc.to_dmatrix(), &a * &b, "{m}x{k}x{n}");
+            // The padding rows stay zero.
+            assert!((0..n).all(|j| (m..pc.stride).all(|i| pc.at(i, j) == 0.0)));
+        }
+    }
 
     #[test]
     fn a_padded_stack_is_the_stacked_matrix_padded() {
