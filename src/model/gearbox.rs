@@ -633,34 +633,9 @@ impl Gearbox {
         let crossed = (0..n)
             .any(|i| !stuck[i] && cap[i] > 0.0 && zr_old[i] != 0.0 && zr[i] * zr_old[i] <= 0.0);
         if crossed {
-            let crossed: Vec<usize> = (0..n)
-                .filter(|&i| {
-                    !st.stuck[i]
-                        && u.capacity_nm[i] > 0.0
-                        && wk.zr_old[i] != 0.0
-                        && st.z[2 + i] * wk.zr_old[i] <= 0.0
-                })
-                .collect();
-            let k_set: Vec<usize> = (0..n)
-                .filter(|&i| st.stuck[i] || crossed.contains(&i))
-                .collect();
-            if let Some(chol) = sub(&self.a, &k_set, &k_set).cholesky() {
-                let target = DVector::from_fn(k_set.len(), |r, _| -st.z[2 + k_set[r]]);
-                let p = chol.solve(&target);
-                let all: Vec<usize> = (0..n).collect();
-                let dzr = sub(&self.a, &all, &k_set) * p;
-                for i in 0..n {
-                    st.z[2 + i] += dzr[i];
-                }
-            }
-            for &i in &k_set {
-                st.z[2 + i] = 0.0;
-            }
-            for &i in &crossed {
-                st.stuck[i] = true;
-                events.push(Event::SyncLocked { gear: i });
-            }
+            self.lock_crossed(st, u, events);
         }
+        let wk = &mut st.work;
         // Main dynamics: no synchronizer friction enters here.
         st.z[0] += h * wk.ct[0] / self.delta1;
         st.z[1] += h * wk.ct[1] / self.delta2;
@@ -687,6 +662,41 @@ impl Gearbox {
         st.ledger.friction_j += work;
         self.t_dense.apply(st.z.as_slice(), wk.w_new.as_mut_slice());
         self.finish(st, u, h, events);
+    }
+
+    /// Slipping variables that reached or crossed zero in this step: an
+    /// impulse consistent with `A` brings them (and keeps the stuck ones)
+    /// exactly to 0, and they lock.
+    fn lock_crossed(&self, st: &mut GearboxState, u: &GearboxInputs, events: &mut Vec<Event>) {
+        let n = self.n;
+        let wk = &st.work;
+        let crossed: Vec<usize> = (0..n)
+            .filter(|&i| {
+                !st.stuck[i]
+                    && u.capacity_nm[i] > 0.0
+                    && wk.zr_old[i] != 0.0
+                    && st.z[2 + i] * wk.zr_old[i] <= 0.0
+            })
+            .collect();
+        let k_set: Vec<usize> = (0..n)
+            .filter(|&i| st.stuck[i] || crossed.contains(&i))
+            .collect();
+        if let Some(chol) = sub(&self.a, &k_set, &k_set).cholesky() {
+            let target = DVector::from_fn(k_set.len(), |r, _| -st.z[2 + k_set[r]]);
+            let p = chol.solve(&target);
+            let all: Vec<usize> = (0..n).collect();
+            let dzr = sub(&self.a, &all, &k_set) * p;
+            for i in 0..n {
+                st.z[2 + i] += dzr[i];
+            }
+        }
+        for &i in &k_set {
+            st.z[2 + i] = 0.0;
+        }
+        for &i in &crossed {
+            st.stuck[i] = true;
+            events.push(Event::SyncLocked { gear: i });
+        }
     }
 
     /// Bookkeeping shared by both methods: energy flows, deflections, contact

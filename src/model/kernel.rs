@@ -234,35 +234,42 @@ fn gemm_avx2(a: &Padded, b: &Padded, c: &mut Padded) {
 /// in registers along the inner dimension.
 #[allow(clippy::inline_always)] // as gemv_blocks
 #[inline(always)]
-fn gemm_blocks(a: &Padded, b: &Padded, c: &mut Padded, fma: impl Fn(f64, f64, f64) -> f64 + Copy) {
-    let (k, s) = (a.cols, a.stride);
-    let mut j = 0;
-    while j < b.cols {
-        let two = j + 1 < b.cols;
-        let b0 = &b.v[j * b.stride..j * b.stride + k];
-        let b1 = if two {
-            &b.v[(j + 1) * b.stride..(j + 1) * b.stride + k]
+fn gemm_blocks(
+    lhs: &Padded,
+    rhs: &Padded,
+    out: &mut Padded,
+    fma: impl Fn(f64, f64, f64) -> f64 + Copy,
+) {
+    let (inner, stride) = (lhs.cols, lhs.stride);
+    let mut col = 0;
+    while col < rhs.cols {
+        let two = col + 1 < rhs.cols;
+        let r0 = &rhs.v[col * rhs.stride..col * rhs.stride + inner];
+        let r1 = if two {
+            &rhs.v[(col + 1) * rhs.stride..(col + 1) * rhs.stride + inner]
         } else {
-            b0
+            r0
         };
         let mut rb = 0;
-        while rb < s {
+        while rb < stride {
             let mut acc0 = [0.0f64; 8];
             let mut acc1 = [0.0f64; 8];
-            for ((col, &x0), &x1) in a.v.chunks_exact(s).zip(b0).zip(b1) {
-                let col = &col[rb..rb + 8];
+            for ((lc, &x0), &x1) in lhs.v.chunks_exact(stride).zip(r0).zip(r1) {
+                let lc = &lc[rb..rb + 8];
                 for r in 0..8 {
-                    acc0[r] = fma(col[r], x0, acc0[r]);
-                    acc1[r] = fma(col[r], x1, acc1[r]);
+                    acc0[r] = fma(lc[r], x0, acc0[r]);
+                    acc1[r] = fma(lc[r], x1, acc1[r]);
                 }
             }
-            c.v[j * c.stride + rb..j * c.stride + rb + 8].copy_from_slice(&acc0);
+            let o = col * out.stride + rb;
+            out.v[o..o + 8].copy_from_slice(&acc0);
             if two {
-                c.v[(j + 1) * c.stride + rb..(j + 1) * c.stride + rb + 8].copy_from_slice(&acc1);
+                let o = o + out.stride;
+                out.v[o..o + 8].copy_from_slice(&acc1);
             }
             rb += 8;
         }
-        j += 2;
+        col += 2;
     }
 }
 
