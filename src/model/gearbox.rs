@@ -526,29 +526,24 @@ fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<E
             st.stuck.iter_mut().for_each(|x| *x = false);
             continue;
         };
-        // F_S = c_S + A_SS^-1 A_SN (c_N - F_N)
+        // F_S = c_S + A_SS^-1 A_SN (c_N - F_N), written in place: it reads
+        // only the free ones' torques, and a release redoes them all.
         let mut worst: Option<(usize, f64, f64)> = None;
-        let mut f_s = [0.0f64; 64];
         let (rows, mv) = (m.nrows(), m.as_slice());
-        let sync = st.sync_torque_nm.as_slice();
+        let sync = st.sync_torque_nm.as_mut_slice();
         for (r, &i) in s_set.iter().enumerate() {
             let mut v = ct[i];
             for (q, &j) in n_set.iter().enumerate() {
                 v += mv[r + q * rows] * (ct[j] - sync[j]);
             }
-            f_s[r] = v;
+            sync[i] = v;
             let excess = (v.abs() - cap[i]) / cap[i].max(1e-12);
             if excess > 0.0 && worst.is_none_or(|w| excess > w.2) {
                 worst = Some((i, v, excess));
             }
         }
         match worst {
-            None => {
-                for (r, &i) in s_set.iter().enumerate() {
-                    st.sync_torque_nm[i] = f_s[r];
-                }
-                return;
-            }
+            None => return,
             Some((i, fi, _)) => {
                 st.stuck[i] = false;
                 st.dir[i] = fi.signum();
