@@ -46,7 +46,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, OnceLock};
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
@@ -323,6 +323,8 @@ struct CacheInner {
 #[derive(Clone, Debug, Default)]
 struct Tables {
     mats: HashMap<u64, Arc<Mats>>,
+    /// Per mode (a configuration key without the contacts).
+    modes: HashMap<u64, Arc<ModeSys>>,
     met: HashMap<u64, u32>,
     last: Option<(u64, Arc<Mats>)>,
     /// Builds left in this step (see [`BUILDS_PER_STEP`]).
@@ -716,10 +718,12 @@ struct System {
     out_f: DMatrix<f64>,
 }
 
-fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
+/// `A`, `EX`, `B`, `EF` of a configuration read off [`eval`] by probing.
+type Probed = (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>);
+
+fn probe(dl: &Driveline, cfg: &Config, red: &Reduced) -> Probed {
     let l = Layout { n: dl.gearbox.n };
     let n = l.n;
-    let red = reduced(dl, cfg.stuck)?;
     let (dim, nf, ne) = (l.dim(), l.nf(), l.ne());
     let mut a = DMatrix::zeros(dim, dim);
     let mut ex = DMatrix::zeros(ne, dim);
@@ -736,16 +740,129 @@ fn build(dl: &Driveline, cfg: &Config, ledger: bool) -> Option<Mats> {
         x[j] = 1.0;
         let dx = &mut a.as_mut_slice()[j * dim..(j + 1) * dim];
         let ev = &mut ex.as_mut_slice()[j * ne..(j + 1) * ne];
-        eval(dl, cfg, &red, &x, &f, dx, ev, &mut buf);
+        eval(dl, cfg, red, &x, &f, dx, ev, &mut buf);
         x[j] = 0.0;
     }
     for k in 0..nf {
         f[k] = 1.0;
         let dx = &mut b.as_mut_slice()[k * dim..(k + 1) * dim];
         let ev = &mut ef.as_mut_slice()[k * ne..(k + 1) * ne];
-        eval(dl, cfg, &red, &x, &f, dx, ev, &mut buf);
+        eval(dl, cfg, red, &x, &f, dx, ev, &mut buf);
         f[k] = 0.0;
     }
+    (a, ex, b, ef)
+}
+
+/// The systems of a mode (stuck set, clutch, wheels, crank: a
+/// configuration but for its contacts). A mesh in contact adds its force
+/// `f_i = k_i (theta_i - g_i s_i) + c_i theta_i'` through a fixed response
+/// `u_i` (`eval` is linear in the forces), so a configuration's system is
+/// the all-gap one plus one rank-one term per mesh in contact: probed once
+/// per mode instead of once per configuration.
+#[derive(Debug)]
+struct ModeSys {
+    gaps: Probed,
+    /// Per mesh: the response of `dx` and of the event outputs to a unit
+    /// force, the force's coefficients on the state, and `k g`.
+    u: Vec<(DVector<f64>, DVector<f64>)>,
+    v: Vec<Vec<(usize, f64)>>,
+    kg: Vec<f64>,
+}
+
+impl ModeSys {
+    fn new(dl: &Driveline, cfg: &Config, red: &Reduced) -> Self {
+        let gb = &dl.gearbox;
+        let l = Layout { n: gb.n };
+        let n = l.n;
+        let mut gaps = *cfg;
+        gaps.contact = [Contact::Gap; MAX_EXACT_GEARS];
+        let mut all = gaps;
+        for i in 0..n {
+            all.contact[i] = Contact::Drive;
+        }
+        let mut buf = EvalBuf {
+            w: vec![0.0; n + 2],
+            c: vec![0.0; n + 2],
+            ct: vec![0.0; n + 2],
+            rhs: Vec::with_capacity(n),
+        };
+        let (mut x, f) = (vec![0.0; l.dim()], vec![0.0; l.nf()]);
+        let gt = dl.mesh_rate_matrix();
+        let (mut u, mut v, mut kg) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            // Every mesh in contact, only theta_i = 1: mesh i alone pushes,
+            // with force k_i.
+            let g = &gb.params.gears[i];
+            let k = g.stiffness_nm_rad;
+            let mut dx = DVector::zeros(l.dim());
+            let mut ev = DVector::zeros(l.ne());
+            x[l.th(i)] = 1.0;
+            eval(
+                dl,
+                &all,
+                red,
+                &x,
+                &f,
+                dx.as_mut_slice(),
+                ev.as_mut_slice(),
+                &mut buf,
+            );
+            x[l.th(i)] = 0.0;
+            u.push((dx / k, ev / k));
+            let mut coef = vec![(l.th(i), k)];
+            coef.extend(
+                (0..n + 2)
+                    .map(|z| (z, g.mesh_damping_nm_s_rad * gt[(i, z)]))
+                    .filter(|&(_, c)| c != 0.0),
+            );
+            v.push(coef);
+            kg.push(k * g.backlash_rad);
+        }
+        Self {
+            gaps: probe(dl, &gaps, red),
+            u,
+            v,
+            kg,
+        }
+    }
+
+    /// The system of `cfg` (of this mode).
+    fn system(&self, l: Layout, cfg: &Config) -> Probed {
+        let (mut a, mut ex, mut b, mut ef) = self.gaps.clone();
+        for i in 0..l.n {
+            if cfg.contact[i] == Contact::Gap {
+                continue;
+            }
+            let (u, uex) = &self.u[i];
+            for &(col, c) in &self.v[i] {
+                a.column_mut(col).axpy(c, u, 1.0);
+                ex.column_mut(col).axpy(c, uex, 1.0);
+            }
+            b.column_mut(l.flank(i)).axpy(-self.kg[i], u, 1.0);
+            ef.column_mut(l.flank(i)).axpy(-self.kg[i], uex, 1.0);
+        }
+        (a, ex, b, ef)
+    }
+}
+
+fn build(
+    dl: &Driveline,
+    cfg: &Config,
+    ledger: bool,
+    modes: &mut HashMap<u64, Arc<ModeSys>>,
+) -> Option<Mats> {
+    let l = Layout { n: dl.gearbox.n };
+    let n = l.n;
+    let (dim, nf) = (l.dim(), l.nf());
+    let red = reduced(dl, cfg.stuck)?;
+    if modes.len() >= CACHE_LIMIT {
+        modes.clear();
+    }
+    let mode = modes
+        .entry(cfg.key(false) & !0xffff_ffff)
+        .or_insert_with(|| Arc::new(ModeSys::new(dl, cfg, &red)))
+        .clone();
+    let (a, ex, b, ef) = mode.system(l, cfg);
     if !(all_finite(a.as_slice()) && all_finite(b.as_slice())) {
         return None;
     }
@@ -1115,7 +1232,7 @@ fn lookup(
             return None;
         }
         cache.budget -= 1;
-        let m = Arc::new(build(dl, cfg, ledger)?);
+        let m = Arc::new(build(dl, cfg, ledger, &mut cache.modes)?);
         stats.configs_built += 1;
         if cache.mats.len() >= CACHE_LIMIT {
             cache.mats.clear();
@@ -1603,6 +1720,56 @@ mod tests {
         let want =
             a.clone().try_inverse().expect("invertible") * (&phi - DMatrix::<f64>::identity(2, 2));
         assert!((&psi - &want).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn a_configurations_system_from_its_mode_equals_the_probed_one() {
+        let dl = Driveline::new(&crate::model::DrivelineParams::default()).expect("valid");
+        let n = dl.gearbox.n;
+        let l = Layout { n };
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = |m: u64| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed % m
+        };
+        for stuck in [0u64, 1 << 3, 1 << 0 | 1 << 2] {
+            for (clutch_stuck, wheel_stuck, engine) in
+                [(true, false, 1), (false, true, 0), (false, false, -1)]
+            {
+                let base = Config {
+                    contact: [Contact::Gap; MAX_EXACT_GEARS],
+                    stuck,
+                    clutch_stuck,
+                    wheel_stuck,
+                    engine,
+                };
+                let Some(red) = reduced(&dl, stuck) else {
+                    continue;
+                };
+                let mode = ModeSys::new(&dl, &base, &red);
+                for _ in 0..8 {
+                    let mut cfg = base;
+                    for i in 0..n {
+                        cfg.contact[i] =
+                            [Contact::Gap, Contact::Drive, Contact::Coast][next(3) as usize];
+                    }
+                    let (a, ex, b, ef) = mode.system(l, &cfg.shape());
+                    let (pa, pex, pb, pef) = probe(&dl, &cfg.shape(), &red);
+                    for (got, want, what) in [
+                        (&a, &pa, "A"),
+                        (&ex, &pex, "EX"),
+                        (&b, &pb, "B"),
+                        (&ef, &pef, "EF"),
+                    ] {
+                        let scale = want.abs().max().max(1.0);
+                        let err = (got - want).abs().max();
+                        assert!(err <= 1e-13 * scale, "{what} of {cfg:?}: {err} of {scale}");
+                    }
+                }
+            }
+        }
     }
 
     /// A piece of a mesh oscillation 3 rad long (the default piece): margin
