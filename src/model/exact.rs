@@ -8,7 +8,15 @@
 //! relative velocities are removed from the dynamics (they stay exactly 0:
 //! the variable dynamic dimension) and their torques are outputs
 //! `F_S = c_S + A_SS^-1 A_SN (c_N - F_N)`. Slipping Coulomb elements apply
-//! their constant torques through `f`.
+//! their constant torques through `f`. So does the backlash offset of a
+//! mesh in contact (`k (theta - g s)`, flank `s = +-1`): the drive and the
+//! coast flank share one linear system, and the matrices are keyed by which
+//! meshes are in contact, not on which flank.
+//!
+//! A configuration's `A` and `B` are not probed anew: `eval` is linear in
+//! the mesh forces, so they are those of its *mode* (stuck set, clutch,
+//! wheels, crank) with every mesh in the gap, plus one rank-one term per
+//! mesh in contact (`ModeSys`, probed once per mode).
 //!
 //! Such a piece is integrated exactly, whatever the mesh stiffness, with
 //! `x(t + h) = Phi(h) x(t) + Psi(h) B f`, `Phi = e^{A h}`, `Psi = int_0^h
