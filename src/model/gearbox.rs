@@ -453,14 +453,27 @@ fn torques(gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) {
     let s = gb.s();
     c[s] -= u.c_s_nm;
     let theta = st.theta.as_slice();
-    for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
-        let spring = gb.spring(i, theta[i]);
+    for (((&(a, b, tau), m), &th), fd_i) in gb
+        .mesh
+        .iter()
+        .zip(&gb.mesh_params)
+        .zip(theta)
+        .zip(fd_out.iter_mut())
+    {
+        // As `Gearbox::spring`, inlined.
+        let spring = if th > m.backlash {
+            m.stiffness * (th - m.backlash)
+        } else if th < -m.backlash {
+            m.stiffness * (th + m.backlash)
+        } else {
+            0.0
+        };
         let fd = if spring == 0.0 {
             0.0
         } else {
-            gb.mesh_params[i].damping * (w[a] - tau * w[b])
+            m.damping * (w[a] - tau * w[b])
         };
-        fd_out[i] = fd;
+        *fd_i = fd;
         let f = spring + fd;
         // -G^T f
         c[a] -= f;
@@ -555,14 +568,22 @@ fn friction(gb: &Gearbox, st: &mut GearboxState, cap: &[f64], events: &mut Vec<E
 
 fn contact_change(gb: &Gearbox, st: &mut GearboxState, h: f64, events: &mut Vec<Event>) {
     let (theta, w_new) = (st.theta.as_mut_slice(), st.work.w_new.as_slice());
-    for (i, &(a, b, tau)) in gb.mesh.iter().enumerate() {
-        let before = contact_of(gb, i, theta[i]);
-        theta[i] += h * (w_new[a] - tau * w_new[b]);
-        let after = contact_of(gb, i, theta[i]);
+    for (i, ((&(a, b, tau), m), th)) in gb
+        .mesh
+        .iter()
+        .zip(&gb.mesh_params)
+        .zip(theta.iter_mut())
+        .enumerate()
+    {
+        let g = m.backlash;
+        let side = |t: f64| i8::from(t > g) - i8::from(t < -g);
+        let before = side(*th);
+        *th += h * (w_new[a] - tau * w_new[b]);
+        let after = side(*th);
         if after != before {
             events.push(Event::ContactChanged {
                 gear: i,
-                contact: after,
+                contact: contact_of(gb, i, *th),
             });
         }
     }
@@ -720,15 +741,9 @@ impl Gearbox {
         contact_change(self, st, h, events);
         st.t_s += h;
         std::mem::swap(&mut st.work.w, &mut st.work.w_new);
-        if !st
-            .work
-            .w
-            .as_slice()
-            .iter()
-            .chain(st.theta.as_slice())
-            .all(|x| x.abs() < 1e6)
-        // false for NaN and infinities too
-        {
+        // `!(|x| < 1e6)` is true for NaN and infinities too.
+        let out = |v: &[f64]| v.iter().fold(false, |o, x| o | !(x.abs() < 1e6));
+        if out(st.work.w.as_slice()) | out(st.theta.as_slice()) {
             events.push(Event::Diverged {
                 what: format!(
                     "gearbox state left the physical range at t = {:.6} s",
