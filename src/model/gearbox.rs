@@ -741,7 +741,8 @@ impl Gearbox {
         contact_change(self, st, h, events);
         st.t_s += h;
         std::mem::swap(&mut st.work.w, &mut st.work.w_new);
-        // `!(|x| < 1e6)` is true for NaN and infinities too.
+        // `!(|x| < 1e6)` is true for NaN and infinities too (on purpose).
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         let out = |v: &[f64]| v.iter().fold(false, |o, x| o | !(x.abs() < 1e6));
         if out(st.work.w.as_slice()) | out(st.theta.as_slice()) {
             events.push(Event::Diverged {
