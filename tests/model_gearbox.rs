@@ -509,3 +509,25 @@ fn invalid_parameters_are_rejected_naming_the_field() {
         "gears[3].stiffness_nm_rad"
     );
 }
+
+#[test]
+fn a_state_leaving_the_physical_range_is_reported_not_hidden() {
+    // A speed of 2e6 rad/s, or a NaN deflection: one step reports Diverged
+    // (the daemon turns it into a fault), and a sane state does not.
+    let gb = Gearbox::new(&six_speed()).expect("valid");
+    let u = inputs(&gb, 10.0, 0.0, &[]);
+    let run = |w: DVector<f64>, theta: DVector<f64>| {
+        let mut st = GearboxState::new(&gb, &w, &theta);
+        let mut ev = Vec::new();
+        gb.step(&mut st, &u, H, &mut ev);
+        ev.iter().any(|e| matches!(e, Event::Diverged { .. }))
+    };
+    let w = DVector::from_fn(gb.n + 2, |i, _| 100.0 + i as f64);
+    assert!(!run(w.clone(), DVector::zeros(gb.n)), "a sane state");
+    let mut fast = w.clone();
+    fast[0] = 2e6;
+    assert!(run(fast, DVector::zeros(gb.n)), "2e6 rad/s");
+    let mut theta = DVector::zeros(gb.n);
+    theta[1] = f64::NAN;
+    assert!(run(w, theta), "a NaN deflection");
+}
