@@ -93,10 +93,16 @@ fn gemv_blocks(
     y: &mut [f64],
     fma: impl Fn(f64, f64, f64) -> f64 + Copy,
 ) {
+    // One pass over the columns per block: 32 rows while they fill it, then
+    // 16, then 8 (the small matrices of the fine step are 9 or 16 rows).
     let mut rb = 0;
     while rb + 32 <= stride && rb + 32 <= y.len() {
         block::<32>(m, stride, rb, x, c, y, fma);
         rb += 32;
+    }
+    if rb + 16 <= stride && rb + 8 < y.len() {
+        block::<16>(m, stride, rb, x, c, y, fma);
+        rb += 16;
     }
     while rb + 8 <= stride && rb < y.len() {
         block::<8>(m, stride, rb, x, c, y, fma);
@@ -311,6 +317,29 @@ pub(crate) fn sum_squares(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::DVector;
+
+    #[test]
+    #[allow(clippy::float_cmp)] // exact on small integers
+    fn the_padded_matrix_vector_product_at_every_block_size() {
+        // Strides 8..64 (blocks of 32, 16 and 8 rows), outputs shorter than
+        // the stride: y = c + M x, exact on small integers.
+        for rows in [1usize, 7, 9, 16, 17, 21, 24, 33, 37, 44, 57, 64] {
+            let stride = rows.div_ceil(8) * 8;
+            let cols = 13;
+            let m = DMatrix::from_fn(rows, cols, |i, j| ((i * 3 + j * 5) % 7) as f64 - 3.0);
+            let x: Vec<f64> = (0..cols).map(|j| (j % 5) as f64 - 2.0).collect();
+            let c: Vec<f64> = (0..stride).map(|i| (i % 3) as f64).collect();
+            let want = &m * DVector::from_column_slice(&x);
+            for wanted in [rows, rows.saturating_sub(3).max(1)] {
+                let mut y = vec![f64::NAN; wanted];
+                gemv_padded(&padded(&m, stride), stride, &x, &c, &mut y);
+                for i in 0..wanted {
+                    assert_eq!(y[i], want[i] + c[i], "rows {rows}, row {i} of {wanted}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn padded_products_match_nalgebra() {
