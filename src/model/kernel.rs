@@ -69,6 +69,7 @@ impl Dense {
 /// whose sums stay in registers across the columns; AVX2 and FMA where the
 /// CPU has them.
 #[allow(unsafe_code)]
+#[inline]
 pub(crate) fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -79,6 +80,12 @@ pub(crate) fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mu
             return;
         }
     }
+    gemv_padded_plain(m, stride, x, c, y);
+}
+
+// Out of line: keeps the dispatching entry point small.
+#[inline(never)]
+fn gemv_padded_plain(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     gemv_blocks(m, stride, x, c, y, |a, b, acc| a * b + acc);
 }
 
