@@ -243,9 +243,23 @@ BA_ "GenSigStartValue" SG_ 1792 Tail 171;
     cfg.write_text("[signals]\n" + "".join(f'{k} = ""\n' for k in keys) + VM_PLANT)
     dump = candump("fd.log")
     d = sp.Popen([BIN, "run", "--can", IFACE, "--dbc", fd_dbc, "--config", cfg], stderr=sp.PIPE, text=True)
+    # Ready once it logs its receive set-up (start-up is slow under QEMU/TCG:
+    # a signal before the handler is installed would kill it), then 2 s of
+    # frames.
+    head = []
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        line = d.stderr.readline()
+        if not line:
+            break
+        head.append(line)
+        if "receiving" in line:
+            break
+    assert d.poll() is None and head and "receiving" in head[-1], "".join(head)
     time.sleep(2.0)
     d.send_signal(2)
     _, err = d.communicate(timeout=10)
+    err = "".join(head) + err
     lines = dump.stop()
     assert d.returncode == 0, err
     fd = [l for l in lines if " 700##" in l]
