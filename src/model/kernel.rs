@@ -59,7 +59,65 @@ impl Dense {
     /// `y[..rows] = M x`.
     #[inline]
     pub(crate) fn apply(&self, x: &[f64], y: &mut [f64]) {
-        gemv_padded(&self.m, self.stride, x, &self.zeros, &mut y[..self.rows]);
+        if self.stride <= 16 {
+            gemv_small(&self.m, self.stride, x, &mut y[..self.rows]);
+        } else {
+            gemv_padded(&self.m, self.stride, x, &self.zeros, &mut y[..self.rows]);
+        }
+    }
+}
+
+/// `y = M x` for a matrix of at most 16 rows (`stride` 8 or 16): one pass
+/// over the columns with the sums in registers (the fine step's 9 x 9).
+#[allow(unsafe_code)]
+fn gemv_small(m: &[f64], stride: usize, x: &[f64], y: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            unsafe { gemv_small_avx2(m, stride, x, y) };
+            return;
+        }
+    }
+    gemv_small_blocks(m, stride, x, y, |a, b, acc| a * b + acc);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemv_small_avx2(m: &[f64], stride: usize, x: &[f64], y: &mut [f64]) {
+    gemv_small_blocks(m, stride, x, y, f64::mul_add);
+}
+
+#[allow(clippy::inline_always)] // as gemv_blocks
+#[inline(always)]
+fn gemv_small_blocks(
+    m: &[f64],
+    stride: usize,
+    x: &[f64],
+    y: &mut [f64],
+    fma: impl Fn(f64, f64, f64) -> f64 + Copy,
+) {
+    #[allow(clippy::inline_always)]
+    #[inline(always)]
+    fn one<const B: usize>(
+        m: &[f64],
+        x: &[f64],
+        y: &mut [f64],
+        fma: impl Fn(f64, f64, f64) -> f64,
+    ) {
+        let mut acc = [0.0f64; B];
+        for (col, &xj) in m.chunks_exact(B).zip(x) {
+            for k in 0..B {
+                acc[k] = fma(col[k], xj, acc[k]);
+            }
+        }
+        y.copy_from_slice(&acc[..y.len()]);
+    }
+    if stride == 8 {
+        one::<8>(m, x, y, fma);
+    } else {
+        one::<16>(m, x, y, fma);
     }
 }
 
@@ -345,6 +403,20 @@ mod tests {
                     assert_eq!(y[i], want[i] + c[i], "rows {rows}, row {i} of {wanted}");
                 }
             }
+        }
+    }
+
+    #[test]
+    #[allow(clippy::float_cmp)] // exact on small integers
+    fn a_small_dense_product_matches_nalgebra() {
+        for (rows, cols) in [(1, 1), (7, 9), (8, 8), (9, 9), (13, 4), (16, 16)] {
+            let m = DMatrix::from_fn(rows, cols, |i, j| ((i * 5 + j * 3) % 7) as f64 - 3.0);
+            let x: Vec<f64> = (0..cols).map(|j| (j % 4) as f64 - 1.5).collect();
+            let mut y = vec![f64::NAN; rows + 2];
+            Dense::new(&m).apply(&x, &mut y);
+            let want = &m * DVector::from_column_slice(&x);
+            assert_eq!(&y[..rows], want.as_slice(), "{rows}x{cols}");
+            assert!(y[rows..].iter().all(|v| v.is_nan()), "writes only its rows");
         }
     }
 
