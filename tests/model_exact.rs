@@ -259,6 +259,25 @@ fn quiet_cruise_runs_in_exact_pieces_with_locks_held_exactly() {
     assert!(fine <= 20, "{s:?}");
 }
 
+/// Control periods `from..to` (ms) of `inputs`, 1 ms each.
+fn periods(
+    dl: &Driveline,
+    st: &mut DrivelineState,
+    inputs: fn(usize, f64) -> DrivelineInputs,
+    ms: std::ops::Range<u32>,
+) {
+    let mut ev = Vec::new();
+    for k in ms {
+        ev.clear();
+        dl.step(
+            st,
+            &inputs(dl.gearbox.n, f64::from(k) * 1e-3),
+            1e-3,
+            &mut ev,
+        );
+    }
+}
+
 /// In 3rd with the clutch closed: 60 N m, then the throttle closed at 2 s
 /// (the engine's friction brakes the car through the box).
 fn overrun_in_third(n: usize, t: f64) -> DrivelineInputs {
@@ -285,18 +304,9 @@ fn a_torque_reversal_runs_exactly_on_the_coast_flank() {
         st.w_engine_rad_s = 150.0;
         let g = dl.params.gearbox.gears[2].backlash_rad;
         let mut flanks = Vec::new();
-        let mut ev = Vec::new();
-        for k in 0..3500 {
-            ev.clear();
-            dl.step(
-                &mut st,
-                &overrun_in_third(dl.gearbox.n, k as f64 * 1e-3),
-                1e-3,
-                &mut ev,
-            );
-            if k == 1999 || k == 3499 {
-                flanks.push(st.gearbox.theta[2] / g);
-            }
+        for ms in [0..2000, 2000..3500] {
+            periods(&dl, &mut st, overrun_in_third, ms);
+            flanks.push(st.gearbox.theta[2] / g);
         }
         runs.push((st, flanks));
     }
@@ -512,16 +522,7 @@ fn the_energy_ledger_only_watches_the_trajectory() {
             let mut st = dl.rest();
             st.w_engine_rad_s = 120.0;
             st.track_energy = track;
-            let mut ev = Vec::new();
-            for k in 0..2600 {
-                ev.clear();
-                dl.step(
-                    &mut st,
-                    &launch_and_shift(dl.gearbox.n, k as f64 * 1e-3),
-                    1e-3,
-                    &mut ev,
-                );
-            }
+            periods(&dl, &mut st, launch_and_shift, 0..2600);
             runs.push(st);
         }
         let (on, off) = (&runs[0], &runs[1]);

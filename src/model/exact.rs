@@ -168,6 +168,12 @@ impl Config {
         k |= u64::from(ledger) << 52;
         k
     }
+
+    /// The key of its mode: the stuck set, clutch, wheels and crank (the
+    /// contacts, bits 0..32 of [`Config::key`], cleared).
+    fn mode_key(&self) -> u64 {
+        self.key(false) & !0xffff_ffff
+    }
 }
 
 /// What an extra output row of a piece checks.
@@ -461,6 +467,17 @@ struct EvalBuf {
     rhs: Vec<f64>,
 }
 
+impl EvalBuf {
+    fn new(n: usize) -> Self {
+        Self {
+            w: vec![0.0; n + 2],
+            c: vec![0.0; n + 2],
+            ct: vec![0.0; n + 2],
+            rhs: Vec::with_capacity(n),
+        }
+    }
+}
+
 /// `y = M x` for a small column-major `M`.
 fn small_matvec(m: &DMatrix<f64>, x: &[f64], y: &mut [f64]) {
     let rows = m.nrows();
@@ -737,12 +754,7 @@ fn probe(dl: &Driveline, cfg: &Config, red: &Reduced) -> Probed {
     let mut ex = DMatrix::zeros(ne, dim);
     let mut b = DMatrix::zeros(dim, nf);
     let mut ef = DMatrix::zeros(ne, nf);
-    let mut buf = EvalBuf {
-        w: vec![0.0; n + 2],
-        c: vec![0.0; n + 2],
-        ct: vec![0.0; n + 2],
-        rhs: Vec::with_capacity(n),
-    };
+    let mut buf = EvalBuf::new(n);
     let (mut x, mut f) = (vec![0.0; dim], vec![0.0; nf]);
     for j in 0..dim {
         x[j] = 1.0;
@@ -788,12 +800,7 @@ impl ModeSys {
         for i in 0..n {
             all.contact[i] = Contact::Drive;
         }
-        let mut buf = EvalBuf {
-            w: vec![0.0; n + 2],
-            c: vec![0.0; n + 2],
-            ct: vec![0.0; n + 2],
-            rhs: Vec::with_capacity(n),
-        };
+        let mut buf = EvalBuf::new(n);
         let (mut x, f) = (vec![0.0; l.dim()], vec![0.0; l.nf()]);
         let gt = dl.mesh_rate_matrix();
         let (mut u, mut v, mut kg) = (Vec::new(), Vec::new(), Vec::new());
@@ -862,14 +869,18 @@ fn build(
     let l = Layout { n: dl.gearbox.n };
     let n = l.n;
     let (dim, nf) = (l.dim(), l.nf());
-    let red = reduced(dl, cfg.stuck)?;
-    if modes.len() >= CACHE_LIMIT {
-        modes.clear();
-    }
-    let mode = modes
-        .entry(cfg.key(false) & !0xffff_ffff)
-        .or_insert_with(|| Arc::new(ModeSys::new(dl, cfg, &red)))
-        .clone();
+    let key = cfg.mode_key();
+    let mode = if let Some(m) = modes.get(&key) {
+        m.clone()
+    } else {
+        let red = reduced(dl, cfg.stuck)?;
+        if modes.len() >= CACHE_LIMIT {
+            modes.clear();
+        }
+        let m = Arc::new(ModeSys::new(dl, cfg, &red));
+        modes.insert(key, m.clone());
+        m
+    };
     let (a, ex, b, ef) = mode.system(l, cfg);
     if !(all_finite(a.as_slice()) && all_finite(b.as_slice())) {
         return None;

@@ -68,6 +68,37 @@ struct MeshParams {
     damping: f64,
 }
 
+impl MeshParams {
+    /// Mesh torque `f(theta)`: spring with backlash, N m (no damping).
+    #[inline]
+    fn spring(&self, theta: f64) -> f64 {
+        if theta > self.backlash {
+            self.stiffness * (theta - self.backlash)
+        } else if theta < -self.backlash {
+            self.stiffness * (theta + self.backlash)
+        } else {
+            0.0
+        }
+    }
+
+    /// The flank the deflection `theta` is on: drive 1, coast -1, gap 0
+    /// (without branches: the fine step tests every mesh twice a step).
+    #[inline]
+    fn side(&self, theta: f64) -> i8 {
+        i8::from(theta > self.backlash) - i8::from(theta < -self.backlash)
+    }
+
+    /// [`MeshParams::side`] as a [`Contact`].
+    #[inline]
+    fn contact(&self, theta: f64) -> Contact {
+        match self.side(theta) {
+            1 => Contact::Drive,
+            -1 => Contact::Coast,
+            _ => Contact::Gap,
+        }
+    }
+}
+
 /// Index of the primary shaft in `w`.
 pub const P: usize = 0;
 
@@ -221,14 +252,7 @@ impl Gearbox {
     #[must_use]
     #[inline]
     pub fn spring(&self, i: usize, theta: f64) -> f64 {
-        let m = &self.mesh_params[i];
-        if theta > m.backlash {
-            m.stiffness * (theta - m.backlash)
-        } else if theta < -m.backlash {
-            m.stiffness * (theta + m.backlash)
-        } else {
-            0.0
-        }
+        self.mesh_params[i].spring(theta)
     }
 
     /// Backlash semi-amplitude of mesh `i`, rad.
@@ -431,14 +455,7 @@ impl GearboxState {
 
 #[inline]
 pub(crate) fn contact_of(gb: &Gearbox, i: usize, theta: f64) -> Contact {
-    let g = gb.mesh_params[i].backlash;
-    if theta > g {
-        Contact::Drive
-    } else if theta < -g {
-        Contact::Coast
-    } else {
-        Contact::Gap
-    }
+    gb.mesh_params[i].contact(theta)
 }
 
 /// Generalized torque `C` (without synchronizer friction) into `work.c`, the
@@ -460,14 +477,7 @@ fn torques(gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) {
         .zip(theta)
         .zip(fd_out.iter_mut())
     {
-        // As `Gearbox::spring`, inlined.
-        let spring = if th > m.backlash {
-            m.stiffness * (th - m.backlash)
-        } else if th < -m.backlash {
-            m.stiffness * (th + m.backlash)
-        } else {
-            0.0
-        };
+        let spring = m.spring(th);
         let fd = if spring == 0.0 {
             0.0
         } else {
@@ -575,18 +585,22 @@ fn contact_change(gb: &Gearbox, st: &mut GearboxState, h: f64, events: &mut Vec<
         .zip(theta.iter_mut())
         .enumerate()
     {
-        let g = m.backlash;
-        let side = |t: f64| i8::from(t > g) - i8::from(t < -g);
-        let before = side(*th);
+        let before = m.side(*th);
         *th += h * (w_new[a] - tau * w_new[b]);
-        let after = side(*th);
-        if after != before {
+        if m.side(*th) != before {
             events.push(Event::ContactChanged {
                 gear: i,
-                contact: contact_of(gb, i, *th),
+                contact: m.contact(*th),
             });
         }
     }
+}
+
+/// A slipping synchronizer with capacity whose slip went from `old` (not
+/// 0) to `new` of the other sign or 0 in a step.
+#[inline]
+fn crosses_zero(stuck: bool, cap: f64, old: f64, new: f64) -> bool {
+    !stuck && cap > 0.0 && old != 0.0 && new * old <= 0.0
 }
 
 impl Gearbox {
@@ -646,9 +660,7 @@ impl Gearbox {
         // Slipping variables that reach or cross zero: an impulse consistent
         // with A brings them (and keeps the stuck ones) exactly to 0; they are
         // then tested for sticking on the next step.
-        let crossed = (0..n)
-            .any(|i| !stuck[i] && cap[i] > 0.0 && zr_old[i] != 0.0 && zr[i] * zr_old[i] <= 0.0);
-        if crossed {
+        if (0..n).any(|i| crosses_zero(stuck[i], cap[i], zr_old[i], zr[i])) {
             self.lock_crossed(st, u, events);
         }
         let wk = &mut st.work;
@@ -687,12 +699,7 @@ impl Gearbox {
         let n = self.n;
         let wk = &st.work;
         let crossed: Vec<usize> = (0..n)
-            .filter(|&i| {
-                !st.stuck[i]
-                    && u.capacity_nm[i] > 0.0
-                    && wk.zr_old[i] != 0.0
-                    && st.z[2 + i] * wk.zr_old[i] <= 0.0
-            })
+            .filter(|&i| crosses_zero(st.stuck[i], u.capacity_nm[i], wk.zr_old[i], st.z[2 + i]))
             .collect();
         let k_set: Vec<usize> = (0..n)
             .filter(|&i| st.stuck[i] || crossed.contains(&i))

@@ -1,6 +1,8 @@
-//! Small dense products of the model's hot loops: a matrix-vector product
-//! over column-major matrices whose rows are padded to a multiple of 8, with
-//! an AVX2/FMA path chosen at run time (safe fallback elsewhere).
+//! Small dense products of the model's hot loops, over column-major
+//! matrices whose rows are padded to a multiple of 8: matrix-vector
+//! products ([`gemv_padded`], [`Dense`]) and the matrix product of
+//! [`Padded`], each with an AVX2/FMA path chosen at run time (a portable
+//! fallback elsewhere).
 
 use nalgebra::DMatrix;
 
@@ -67,14 +69,20 @@ impl Dense {
     }
 }
 
+/// Whether the CPU has AVX2 and FMA (detected once, then cached by std).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn avx2_fma() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
 /// `y = M x` for a matrix of at most 16 rows (`stride` 8 or 16): one pass
 /// over the columns with the sums in registers (the fine step's 9 x 9).
 #[allow(unsafe_code)]
 fn gemv_small(m: &[f64], stride: usize, x: &[f64], y: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if avx2_fma() {
             // SAFETY: the CPU supports AVX2 and FMA, checked just above.
             unsafe { gemv_small_avx2(m, stride, x, y) };
             return;
@@ -131,8 +139,7 @@ fn gemv_small_blocks(
 pub(crate) fn gemv_padded(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if avx2_fma() {
             // SAFETY: the CPU supports AVX2 and FMA, checked just above.
             unsafe { gemv_padded_avx2(m, stride, x, c, y) };
             return;
@@ -159,7 +166,7 @@ fn gemv_blocks(
     fma: impl Fn(f64, f64, f64) -> f64 + Copy,
 ) {
     // One pass over the columns per block: 32 rows while they fill it, then
-    // 16, then 8 (the small matrices of the fine step are 9 or 16 rows).
+    // 16, then 8.
     let mut rb = 0;
     while rb + 32 <= stride && rb + 32 <= y.len() {
         block::<32>(m, stride, rb, x, c, y, fma);
@@ -283,9 +290,7 @@ impl Padded {
         assert!(o.rows == self.cols && out.rows == self.rows && out.cols == o.cols);
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            if avx2_fma() {
                 // SAFETY: the CPU supports AVX2 and FMA, checked just above.
                 unsafe { gemm_avx2(self, o, out) };
                 return;
