@@ -300,52 +300,90 @@ impl Padded {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn gemm_avx2(a: &Padded, b: &Padded, c: &mut Padded) {
-    gemm_blocks(a, b, c, f64::mul_add);
-}
-
-/// Two columns of the product at a time, in blocks of 8 rows whose sums stay
-/// in registers along the inner dimension.
-#[allow(clippy::inline_always)] // as gemv_blocks
-#[inline(always)]
+/// The portable product: a column at a time, in blocks of 8 rows whose
+/// sums stay in registers along the inner dimension.
 fn gemm_blocks(
     lhs: &Padded,
     rhs: &Padded,
     out: &mut Padded,
     fma: impl Fn(f64, f64, f64) -> f64 + Copy,
 ) {
+    for col in 0..rhs.cols {
+        gemm_col(lhs, rhs, out, col, fma);
+    }
+}
+
+/// Column `col` of `out = lhs * rhs`.
+#[allow(clippy::inline_always)] // as gemv_blocks
+#[inline(always)]
+fn gemm_col(
+    lhs: &Padded,
+    rhs: &Padded,
+    out: &mut Padded,
+    col: usize,
+    fma: impl Fn(f64, f64, f64) -> f64 + Copy,
+) {
     let (inner, stride) = (lhs.cols, lhs.stride);
+    let x = &rhs.v[col * rhs.stride..col * rhs.stride + inner];
+    for rb in (0..stride).step_by(8) {
+        let mut acc = [0.0f64; 8];
+        for (lc, &xk) in lhs.v.chunks_exact(stride).zip(x) {
+            let lc = &lc[rb..rb + 8];
+            for i in 0..8 {
+                acc[i] = fma(lc[i], xk, acc[i]);
+            }
+        }
+        let o = col * out.stride + rb;
+        out.v[o..o + 8].copy_from_slice(&acc);
+    }
+}
+
+/// [`gemm_blocks`] with AVX2/FMA intrinsics: per 8 rows and 4 columns,
+/// eight independent sums in registers, two loads and four broadcasts per
+/// step of the inner dimension.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code, clippy::cast_ptr_alignment)]
+fn gemm_avx2(lhs: &Padded, rhs: &Padded, out: &mut Padded) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_broadcast_sd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_setzero_pd,
+        _mm256_storeu_pd,
+    };
+    let (inner, stride) = (lhs.cols, lhs.stride);
+    // The bounds every pointer below stays within.
+    assert!(stride % 8 == 0 && out.stride == stride && rhs.rows == inner);
+    assert!(lhs.v.len() >= inner * stride && out.v.len() >= rhs.cols * stride);
+    assert!(rhs.v.len() >= rhs.cols.saturating_sub(1) * rhs.stride + inner);
+    let (l, r, o) = (lhs.v.as_ptr(), rhs.v.as_ptr(), out.v.as_mut_ptr());
     let mut col = 0;
-    while col < rhs.cols {
-        let two = col + 1 < rhs.cols;
-        let r0 = &rhs.v[col * rhs.stride..col * rhs.stride + inner];
-        let r1 = if two {
-            &rhs.v[(col + 1) * rhs.stride..(col + 1) * rhs.stride + inner]
-        } else {
-            r0
-        };
-        let mut rb = 0;
-        while rb < stride {
-            let mut acc0 = [0.0f64; 8];
-            let mut acc1 = [0.0f64; 8];
-            for ((lc, &x0), &x1) in lhs.v.chunks_exact(stride).zip(r0).zip(r1) {
-                let lc = &lc[rb..rb + 8];
-                for r in 0..8 {
-                    acc0[r] = fma(lc[r], x0, acc0[r]);
-                    acc1[r] = fma(lc[r], x1, acc1[r]);
+    while col + 4 <= rhs.cols {
+        let rc = [0, 1, 2, 3].map(|c| (col + c) * rhs.stride);
+        for rb in (0..stride).step_by(8) {
+            // SAFETY: k < inner, rb + 8 <= stride and col + 3 < rhs.cols:
+            // every offset is inside the slices checked above.
+            unsafe {
+                let mut acc: [__m256d; 8] = [_mm256_setzero_pd(); 8];
+                for k in 0..inner {
+                    let lc = l.add(k * stride + rb);
+                    let (l0, l1) = (_mm256_loadu_pd(lc), _mm256_loadu_pd(lc.add(4)));
+                    for c in 0..4 {
+                        let x = _mm256_broadcast_sd(&*r.add(rc[c] + k));
+                        acc[2 * c] = _mm256_fmadd_pd(l0, x, acc[2 * c]);
+                        acc[2 * c + 1] = _mm256_fmadd_pd(l1, x, acc[2 * c + 1]);
+                    }
+                }
+                for c in 0..4 {
+                    let oc = o.add((col + c) * stride + rb);
+                    _mm256_storeu_pd(oc, acc[2 * c]);
+                    _mm256_storeu_pd(oc.add(4), acc[2 * c + 1]);
                 }
             }
-            let o = col * out.stride + rb;
-            out.v[o..o + 8].copy_from_slice(&acc0);
-            if two {
-                let o = o + out.stride;
-                out.v[o..o + 8].copy_from_slice(&acc1);
-            }
-            rb += 8;
         }
-        col += 2;
+        col += 4;
+    }
+    while col < rhs.cols {
+        gemm_col(lhs, rhs, out, col, f64::mul_add);
+        col += 1;
     }
 }
 
@@ -433,6 +471,9 @@ mod tests {
             (16, 21, 20),
             (3, 5, 1),
             (9, 9, 9),
+            (8, 7, 6),
+            (17, 3, 7),
+            (40, 2, 3),
         ] {
             let a = DMatrix::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
             let b = DMatrix::from_fn(k, n, |i, j| ((i * 5 + j * 2) % 13) as f64 * 0.25 - 1.0);
@@ -443,6 +484,10 @@ mod tests {
             assert_eq!(pc.to_dmatrix(), &a * &b, "{m}x{k}x{n}");
             // The padding rows stay zero.
             assert!((0..n).all(|j| (m..pc.stride).all(|i| pc.at(i, j) == 0.0)));
+            // The portable path (where the CPU lacks AVX2/FMA) too.
+            let mut plain = Padded::zeros(m, n);
+            gemm_blocks(&pa, &pb, &mut plain, |x, y, acc| x * y + acc);
+            assert_eq!(plain, pc, "{m}x{k}x{n}, portable");
         }
     }
 
