@@ -58,7 +58,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
-use super::kernel::{Padded, all_finite, gemv_padded, padded, padded_stack};
+use super::kernel::{Padded, all_finite, gemv_padded, padded};
 
 mod quiet;
 use quiet::QUIET_PIECES;
@@ -641,6 +641,20 @@ pub(crate) fn expm_chain(
     t: f64,
     m: usize,
 ) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
+    expm_chain_padded(a, b, t, m)
+        .into_iter()
+        .map(|(phi, psib)| (phi.to_dmatrix(), psib.to_dmatrix()))
+        .collect()
+}
+
+/// [`expm_chain`] in the padded form of the product kernel (what a build
+/// keeps: no conversion on the way).
+fn expm_chain_padded(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    t: f64,
+    m: usize,
+) -> Vec<(Padded, Padded)> {
     let n = a.nrows();
     let d = balance(a);
     let ab = Padded::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
@@ -686,10 +700,10 @@ pub(crate) fn expm_chain(
     let mut psib = s.mul(&bb);
     psib.scale(h0);
     let unbalance = |phi: &Padded, psib: &Padded| {
-        (
-            DMatrix::from_fn(n, n, |i, j| phi.at(i, j) * d[i] / d[j]),
-            DMatrix::from_fn(n, psib.cols, |i, j| psib.at(i, j) * d[i]),
-        )
+        let (mut phi, mut psib) = (phi.clone(), psib.clone());
+        phi.scale_entries(|i, j| d[i] / d[j]);
+        psib.scale_entries(|i, _| d[i]);
+        (phi, psib)
     };
     let mut out = Vec::with_capacity(m);
     let mut next_phi = tmp;
@@ -708,28 +722,41 @@ pub(crate) fn expm_chain(
 }
 
 /// Rows that the configuration pins: stuck relative velocities and held
-/// wheels stay exactly 0, a stuck clutch's disc turns with the engine.
+/// wheels stay exactly 0 (the first list), a stuck clutch's disc turns with
+/// the engine (a row copied `(from, to)`).
+fn pinned(l: Layout, cfg: &Config) -> (impl Iterator<Item = usize>, Option<(usize, usize)>) {
+    let stuck = cfg.stuck;
+    let zero = (0..l.n)
+        .filter(move |&i| stuck >> i & 1 == 1)
+        .map(|i| i + 2)
+        .chain(cfg.wheel_stuck.then_some(l.wv()))
+        .chain((cfg.engine == 0).then_some(l.we()));
+    (zero, cfg.clutch_stuck.then_some((l.we(), l.wc())))
+}
+
+/// [`pinned`] on `e^{A h}` and `Psi(h) B`.
 fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>) {
-    let mut zero = |r: usize| {
+    let (zero, copy) = pinned(l, cfg);
+    for r in zero {
         phi.row_mut(r).fill(0.0);
         psib.row_mut(r).fill(0.0);
-    };
-    for i in 0..l.n {
-        if cfg.stuck >> i & 1 == 1 {
-            zero(i + 2);
-        }
     }
-    if cfg.wheel_stuck {
-        zero(l.wv());
+    if let Some((from, to)) = copy {
+        phi.set_row(to, &phi.row(from).clone_owned());
+        psib.set_row(to, &psib.row(from).clone_owned());
     }
-    if cfg.engine == 0 {
-        zero(l.we());
+}
+
+/// [`pinned`] in the padded form.
+fn pin_padded(l: Layout, cfg: &Config, phi: &mut Padded, psib: &mut Padded) {
+    let (zero, copy) = pinned(l, cfg);
+    for r in zero {
+        phi.fill_row(r, 0.0);
+        psib.fill_row(r, 0.0);
     }
-    if cfg.clutch_stuck {
-        let r = phi.row(l.we()).clone_owned();
-        phi.row_mut(l.wc()).copy_from(&r);
-        let r = psib.row(l.we()).clone_owned();
-        psib.row_mut(l.wc()).copy_from(&r);
+    if let Some((from, to)) = copy {
+        phi.copy_row(from, to);
+        psib.copy_row(from, to);
     }
 }
 
@@ -739,8 +766,8 @@ fn pin(l: Layout, cfg: &Config, phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>)
 struct System {
     a: DMatrix<f64>,
     b: DMatrix<f64>,
-    out: DMatrix<f64>,
-    out_f: DMatrix<f64>,
+    out: Padded,
+    out_f: Padded,
 }
 
 /// `A`, `EX`, `B`, `EF` of a configuration read off [`eval`] by probing.
@@ -914,12 +941,18 @@ fn build(
     out_f.rows_mut(n, n).copy_from(&r2f);
     out.rows_mut(2 * n, nc).copy_from(&exc);
     out_f.rows_mut(2 * n, nc).copy_from(&efc);
-    let sys = System { a, b, out, out_f };
+    let sys = System {
+        a,
+        b,
+        out: Padded::from_dmatrix(&out),
+        out_f: Padded::from_dmatrix(&out_f),
+    };
     let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
-    let chain = expm_chain(&sys.a, &sys.b, h, LEVELS);
+    let chain = expm_chain_padded(&sys.a, &sys.b, h, LEVELS);
     let (mut phi0, mut psib0) = chain.last().cloned()?;
-    pin(l, cfg, &mut phi0, &mut psib0);
+    pin_padded(l, cfg, &mut phi0, &mut psib0);
+    let (phi0, psib0) = (phi0.to_dmatrix(), psib0.to_dmatrix());
     let levels = chain
         .into_iter()
         .rev()
@@ -964,21 +997,22 @@ impl System {
         cfg: &Config,
         ledger: bool,
         h: f64,
-        mut phi: DMatrix<f64>,
-        mut psib: DMatrix<f64>,
+        mut phi: Padded,
+        mut psib: Padded,
     ) -> Option<Level> {
         let l = Layout { n: dl.gearbox.n };
-        pin(l, cfg, &mut phi, &mut psib);
-        if !(all_finite(phi.as_slice()) && all_finite(psib.as_slice())) {
+        pin_padded(l, cfg, &mut phi, &mut psib);
+        if !(all_finite(&phi.v) && all_finite(&psib.v)) {
             return None;
         }
         // The state's rows are Phi and Psi B themselves.
-        let pm = &self.out * &phi;
-        let qm = &self.out * &psib + &self.out_f;
-        let stride = (phi.nrows() + pm.nrows()).div_ceil(8) * 8;
+        let pm = self.out.mul(&phi);
+        let mut qm = self.out.mul(&psib);
+        qm.axpy(1.0, &self.out_f);
+        let stride = (phi.rows + pm.rows).div_ceil(8) * 8;
         Some(Level {
-            p: padded_stack(&phi, &pm, stride),
-            q: padded_stack(&psib, &qm, stride),
+            p: phi.stack(&pm, stride),
+            q: psib.stack(&qm, stride),
             stride,
             nodes: Nodes::new(&self.a, &self.b, l, cfg, h, ledger),
         })

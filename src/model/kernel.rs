@@ -19,25 +19,6 @@ pub(crate) fn padded(m: &DMatrix<f64>, stride: usize) -> Vec<f64> {
     v
 }
 
-/// `[top; bottom]` (same columns), column-major with the rows padded to
-/// `stride`, for [`gemv_padded`].
-pub(crate) fn padded_stack(top: &DMatrix<f64>, bottom: &DMatrix<f64>, stride: usize) -> Vec<f64> {
-    let (rt, rb) = (top.nrows(), bottom.nrows());
-    assert!(top.ncols() == bottom.ncols() && rt + rb <= stride);
-    let mut v = Vec::with_capacity(stride * top.ncols());
-    for (t, b) in top
-        .as_slice()
-        .chunks_exact(rt.max(1))
-        .zip(bottom.as_slice().chunks_exact(rb.max(1)))
-    {
-        v.extend_from_slice(&t[..rt]);
-        v.extend_from_slice(&b[..rb]);
-        v.extend(std::iter::repeat_n(0.0, stride - rt - rb));
-    }
-    v.resize(stride * top.ncols(), 0.0);
-    v
-}
-
 /// A small matrix kept padded for [`gemv_padded`].
 #[derive(Clone, Debug)]
 pub(crate) struct Dense {
@@ -252,9 +233,55 @@ impl Padded {
         self.v[j * self.stride + i]
     }
 
-    #[cfg(test)]
     pub(crate) fn to_dmatrix(&self) -> DMatrix<f64> {
         DMatrix::from_fn(self.rows, self.cols, |i, j| self.at(i, j))
+    }
+
+    pub(crate) fn from_dmatrix(m: &DMatrix<f64>) -> Self {
+        let stride = m.nrows().div_ceil(8) * 8;
+        Self {
+            rows: m.nrows(),
+            cols: m.ncols(),
+            stride,
+            v: padded(m, stride),
+        }
+    }
+
+    /// Entry `(i, j)` times `f(i, j)`, in place.
+    pub(crate) fn scale_entries(&mut self, f: impl Fn(usize, usize) -> f64) {
+        for j in 0..self.cols {
+            for i in 0..self.rows {
+                self.v[j * self.stride + i] *= f(i, j);
+            }
+        }
+    }
+
+    pub(crate) fn fill_row(&mut self, r: usize, c: f64) {
+        for j in 0..self.cols {
+            self.v[j * self.stride + r] = c;
+        }
+    }
+
+    /// Row `to` becomes a copy of row `from`.
+    pub(crate) fn copy_row(&mut self, from: usize, to: usize) {
+        for j in 0..self.cols {
+            self.v[j * self.stride + to] = self.v[j * self.stride + from];
+        }
+    }
+
+    /// `[self; bottom]` (same columns), column-major with the rows padded
+    /// to `stride`, for [`gemv_padded`].
+    pub(crate) fn stack(&self, bottom: &Padded, stride: usize) -> Vec<f64> {
+        let (rt, rb) = (self.rows, bottom.rows);
+        assert!(self.cols == bottom.cols && rt + rb <= stride);
+        let mut v = vec![0.0; stride * self.cols];
+        for j in 0..self.cols {
+            let o = j * stride;
+            v[o..o + rt].copy_from_slice(&self.v[j * self.stride..j * self.stride + rt]);
+            v[o + rt..o + rt + rb]
+                .copy_from_slice(&bottom.v[j * bottom.stride..j * bottom.stride + rb]);
+        }
+        v
     }
 
     /// `self += c I` (square).
@@ -493,24 +520,54 @@ mod tests {
 
     #[test]
     fn a_padded_stack_is_the_stacked_matrix_padded() {
-        let top = DMatrix::from_fn(3, 4, |i, j| (10 * i + j) as f64);
-        let bottom = DMatrix::from_fn(2, 4, |i, j| -((10 * i + j) as f64) - 1.0);
-        let mut both = DMatrix::zeros(5, 4);
-        both.rows_mut(0, 3).copy_from(&top);
-        both.rows_mut(3, 2).copy_from(&bottom);
-        assert_eq!(padded_stack(&top, &bottom, 8), padded(&both, 8));
-        // And as a product: y = [top; bottom] x.
-        let x = [1.0, -2.0, 0.5, 3.0];
-        let mut y = [0.0; 8];
-        gemv_padded(
-            &padded_stack(&top, &bottom, 8),
-            8,
-            &x,
-            &[0.0; 8],
-            &mut y[..5],
-        );
-        let want = &both * nalgebra::DVector::from_column_slice(&x);
-        assert_eq!(&y[..5], want.as_slice());
+        // Strides 8 and 16 on the parts, 8 and 16 on the stack.
+        for (rt, rb, stride) in [(3, 2, 8), (9, 5, 16), (12, 4, 16)] {
+            let top = DMatrix::from_fn(rt, 4, |i, j| (10 * i + j) as f64);
+            let bottom = DMatrix::from_fn(rb, 4, |i, j| -((10 * i + j) as f64) - 1.0);
+            let mut both = DMatrix::zeros(rt + rb, 4);
+            both.rows_mut(0, rt).copy_from(&top);
+            both.rows_mut(rt, rb).copy_from(&bottom);
+            let stacked = Padded::from_dmatrix(&top).stack(&Padded::from_dmatrix(&bottom), stride);
+            assert_eq!(stacked, padded(&both, stride));
+            // And as a product: y = [top; bottom] x.
+            let x = [1.0, -2.0, 0.5, 3.0];
+            let mut y = vec![0.0; rt + rb];
+            gemv_padded(&stacked, stride, &x, &vec![0.0; stride], &mut y);
+            let want = &both * nalgebra::DVector::from_column_slice(&x);
+            assert_eq!(y.as_slice(), want.as_slice());
+        }
+    }
+
+    #[test]
+    #[allow(clippy::float_cmp)] // exact on small integers
+    fn padded_rows_fill_copy_and_scale() {
+        let m = DMatrix::from_fn(11, 3, |i, j| (i * 3 + j) as f64);
+        let mut p = Padded::from_dmatrix(&m);
+        assert_eq!(p.to_dmatrix(), m);
+        p.fill_row(2, 0.0);
+        p.copy_row(4, 9);
+        p.scale_entries(|i, j| {
+            if j == 1 {
+                2.0
+            } else {
+                f64::from(u8::try_from(i).unwrap_or(0))
+            }
+        });
+        for i in 0..11 {
+            for j in 0..3 {
+                let src = if i == 2 {
+                    0.0
+                } else if i == 9 {
+                    m[(4, j)]
+                } else {
+                    m[(i, j)]
+                };
+                let k = if j == 1 { 2.0 } else { i as f64 };
+                assert_eq!(p.at(i, j), src * k, "({i}, {j})");
+            }
+        }
+        // The padding rows stay zero.
+        assert!((0..3).all(|j| (11..p.stride).all(|i| p.at(i, j) == 0.0)));
     }
 
     #[test]
