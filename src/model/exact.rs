@@ -255,12 +255,12 @@ impl Nodes {
         st: &mut DrivelineState,
         h: f64,
         x: &[f64],
-        f: &[f64],
+        (f, fr): (&[f64], &[f64]),
         (zeros, c, xn, w): (&[f64], &mut [f64], &mut [f64], &mut [f64]),
     ) {
         let mut q = Flows::default();
         for (k, (phi, psib)) in self.at.iter().enumerate() {
-            gemv_padded(psib, self.stride, f, zeros, c);
+            gemv_padded(psib, self.stride, fr, zeros, c);
             gemv_padded(phi, self.stride, x, c, xn);
             q.add(&flows(dl, cfg, xn, f, w), GL_WEIGHTS[k]);
         }
@@ -276,6 +276,9 @@ struct Mats {
     shape: Config,
     checks: Vec<Check>,
     ledger: bool,
+    /// The forcing columns the system keeps: every `f` below is the
+    /// reduced one, [`ForcingMap::reduce`].
+    fmap: ForcingMap,
     /// Mesh deflection accelerations `theta'' = R x + R_f f` (n x dim, n x nf),
     /// rows padded to `r2_stride`.
     r2p: Vec<f64>,
@@ -356,6 +359,8 @@ struct Scratch {
     zeros: Vec<f64>,
     c: Vec<f64>,
     f: Vec<f64>,
+    /// `f` reduced to the current configuration's columns.
+    fr: Vec<f64>,
     w: Vec<f64>,
     rate0: Vec<f64>,
     acc0: Vec<f64>,
@@ -391,6 +396,7 @@ impl Scratch {
                 zeros: vec![0.0; buf],
                 c: vec![0.0; buf],
                 f: vec![0.0; Layout { n }.nf()],
+                fr: vec![0.0; Layout { n }.nf()],
                 w: vec![0.0; n + 2],
                 rate0: vec![0.0; n],
                 acc0: vec![0.0; n],
@@ -887,6 +893,76 @@ impl ModeSys {
     }
 }
 
+/// The columns of `f` that a configuration's system needs. Many of `B`'s
+/// columns are zero in a configuration (the synchronizer torque of a stuck
+/// gear, the flank offset of a mesh in the gap, the clutch torque while it
+/// is stuck), and some are exact multiples of another (the wheel loads all
+/// act on the vehicle alone): with them dropped and folded in, `B f =
+/// B_r f_r` on fewer columns, and every product over `f` (the chain's
+/// `Psi B`, a level's `Q`, the quiet piece) is that much smaller.
+#[derive(Clone, Debug, PartialEq)]
+struct ForcingMap {
+    /// Columns of `f` kept, in order: `f_r[k] = f[kept[k]] + ...`
+    kept: Vec<usize>,
+    /// `(j, k, c)`: column `j` is `c` times kept column `k`, so `f_r[k] +=
+    /// c f[j]`.
+    folded: Vec<(usize, usize, f64)>,
+}
+
+impl ForcingMap {
+    /// The map of `[B; EF]` (the state's and the event outputs' forcing:
+    /// both must agree for a column to be dropped or folded). Exact: a
+    /// column is folded only where every entry is the multiple exactly.
+    fn new(b: &DMatrix<f64>, ef: &DMatrix<f64>) -> Self {
+        let col = |j: usize| {
+            b.column(j)
+                .iter()
+                .chain(ef.column(j).iter())
+                .copied()
+                .collect::<Vec<f64>>()
+        };
+        let mut kept: Vec<(usize, Vec<f64>)> = Vec::new();
+        let mut folded = Vec::new();
+        for j in 0..b.ncols() {
+            let v = col(j);
+            if v.iter().all(|&e| e == 0.0) {
+                continue;
+            }
+            let multiple = kept.iter().enumerate().find_map(|(k, (_, u))| {
+                let i0 = u.iter().position(|&e| e != 0.0)?;
+                let c = v[i0] / u[i0];
+                u.iter()
+                    .zip(&v)
+                    .all(|(&a, &b)| c * a == b)
+                    .then_some((k, c))
+            });
+            match multiple {
+                Some((k, c)) => folded.push((j, k, c)),
+                None => kept.push((j, v)),
+            }
+        }
+        Self {
+            kept: kept.into_iter().map(|(j, _)| j).collect(),
+            folded,
+        }
+    }
+
+    /// `m`'s kept columns.
+    fn columns(&self, m: &DMatrix<f64>) -> DMatrix<f64> {
+        m.select_columns(&self.kept)
+    }
+
+    /// `f_r` of `f` (its first `kept.len()` entries are written).
+    fn reduce(&self, f: &[f64], fr: &mut [f64]) {
+        for (k, &j) in self.kept.iter().enumerate() {
+            fr[k] = f[j];
+        }
+        for &(j, k, c) in &self.folded {
+            fr[k] += c * f[j];
+        }
+    }
+}
+
 fn build(
     dl: &Driveline,
     cfg: &Config,
@@ -895,7 +971,7 @@ fn build(
 ) -> Option<Mats> {
     let l = Layout { n: dl.gearbox.n };
     let n = l.n;
-    let (dim, nf) = (l.dim(), l.nf());
+    let dim = l.dim();
     let key = cfg.mode_key();
     let mode = if let Some(m) = modes.get(&key) {
         m.clone()
@@ -912,6 +988,9 @@ fn build(
     if !(all_finite(a.as_slice()) && all_finite(b.as_slice())) {
         return None;
     }
+    let fmap = ForcingMap::new(&b, &ef);
+    let (b, ef) = (fmap.columns(&b), fmap.columns(&ef));
+    let nf = b.ncols();
     let mut checks: Vec<Check> = (0..n)
         .filter(|&i| cfg.stuck >> i & 1 == 1)
         .map(Check::Sync)
@@ -963,6 +1042,7 @@ fn build(
         shape: *cfg,
         checks,
         ledger,
+        fmap,
         r2p: padded(&r2, r2_stride),
         r2fp: padded(&r2f, r2_stride),
         r2_stride,
@@ -1577,6 +1657,7 @@ fn exact_pieces(
         zeros,
         c,
         f,
+        fr,
         w: wbuf,
         rate0,
         acc0,
@@ -1613,8 +1694,9 @@ fn exact_pieces(
                 current = configuration(dl, st, &per.cap, per.clutch_cap)
                     .and_then(|cfg| lookup(dl, tables, stats, &cfg, ledger).map(|m| (cfg, m)));
             }
-            if let Some((cfg, _)) = &current {
+            if let Some((cfg, m)) = &current {
                 forcing(dl, cfg, &per, u.combustion_torque_nm, x, f);
+                m.fmap.reduce(f, fr);
             }
             // The mesh accelerations depend on the forcing: computed for
             // the first short piece (a quiet piece needs none).
@@ -1652,7 +1734,7 @@ fn exact_pieces(
                 .get_or_init(|| mats.src.build(dl, &mats.shape, &mats.checks, ledger))
         {
             if !quiet_q {
-                gemv_padded(&qt.q, qt.stride, f, zeros, quiet_qf);
+                gemv_padded(&qt.q, qt.stride, fr, zeros, quiet_qf);
                 quiet_q = true;
             }
             qt.product(x, quiet_qf, y);
@@ -1660,7 +1742,7 @@ fn exact_pieces(
                 let hq = QUIET_PIECES as f64 * h;
                 if ledger {
                     let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
-                    qt.nodes.integrate(dl, cfg, st, hq, x, f, bufs);
+                    qt.nodes.integrate(dl, cfg, st, hq, x, (f, fr), bufs);
                 }
                 x.copy_from_slice(&y[..dim]);
                 // A following short piece needs the mesh rates there.
@@ -1686,13 +1768,13 @@ fn exact_pieces(
             *rates_stale = false;
         }
         if acc_stale {
-            gemv_padded(&mats.r2fp, mats.r2_stride, f, zeros, c);
+            gemv_padded(&mats.r2fp, mats.r2_stride, fr, zeros, c);
             gemv_padded(&mats.r2p, mats.r2_stride, x, c, xn);
             acc0.copy_from_slice(&xn[..n]);
             acc_stale = false;
         }
         if q_level != lv {
-            gemv_padded(&level.q, level.stride, f, zeros, qf);
+            gemv_padded(&level.q, level.stride, fr, zeros, qf);
             q_level = lv;
         }
         gemv_padded(&level.p, level.stride, x, qf, y);
@@ -1716,7 +1798,7 @@ fn exact_pieces(
         }
         if ledger {
             let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
-            level.nodes.integrate(dl, cfg, st, hl, x, f, bufs);
+            level.nodes.integrate(dl, cfg, st, hl, x, (f, fr), bufs);
         }
         x.copy_from_slice(&y[..dim]);
         rate0.copy_from_slice(&y[dim..dim + n]);
@@ -1822,6 +1904,52 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_forcing_map_drops_zero_columns_and_folds_exact_multiples() {
+        // Columns: 0 plain, 1 zero in B and EF, 2 = -2.5 x column 0 (in EF
+        // too), 3 = 3 x column 0 in B but not in EF, 4 plain, 5 = 0.5 x
+        // column 4 but for one entry a rounding off.
+        let b = DMatrix::from_row_slice(
+            3,
+            6,
+            &[
+                1.0,
+                0.0,
+                -2.5,
+                3.0,
+                0.0,
+                0.0, //
+                2.0,
+                0.0,
+                -5.0,
+                6.0,
+                4.0,
+                2.0, //
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.5 + 1e-16,
+            ],
+        );
+        let ef = DMatrix::from_row_slice(1, 6, &[4.0, 0.0, -10.0, 0.0, 0.0, 0.0]);
+        let map = ForcingMap::new(&b, &ef);
+        assert_eq!(map.kept, vec![0, 3, 4, 5]);
+        assert_eq!(map.folded, vec![(2, 0, -2.5)]);
+        // B f = B_r f_r and EF f = EF_r f_r.
+        let f = [0.3, 7.0, -1.1, 0.25, 2.0, -4.0];
+        let mut fr = [f64::NAN; 6];
+        map.reduce(&f, &mut fr);
+        let fr = nalgebra::DVector::from_column_slice(&fr[..map.kept.len()]);
+        let fv = nalgebra::DVector::from_column_slice(&f);
+        for (m, name) in [(&b, "B"), (&ef, "EF")] {
+            let full = m * &fv;
+            let reduced = map.columns(m) * &fr;
+            assert!((full - reduced).amax() < 1e-14, "{name}");
         }
     }
 

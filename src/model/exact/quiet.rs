@@ -148,7 +148,7 @@ impl Source {
         ledger: bool,
     ) -> Option<Quiet> {
         let l = Layout { n: dl.gearbox.n };
-        let (n, dim, nf) = (l.n, l.dim(), l.nf());
+        let (n, dim, nf) = (l.n, l.dim(), self.b.ncols());
         let (free, pm) = energy_form(dl, cfg)?;
         if !self.passive(l, cfg, &free, &pm, dl.exact_step_s()) {
             return None;
@@ -590,13 +590,17 @@ mod tests {
             tried += 1;
             let mut f = vec![0.0; l.nf()];
             forcing(dl, &cfg, &per, u.combustion_torque_nm, &x, &mut f);
+            // The forcing on the configuration's own columns.
+            let mut fr = vec![0.0; l.nf()];
+            mats.fmap.reduce(&f, &mut fr);
+            let f = &fr[..mats.fmap.kept.len()];
             let mut qf = vec![0.0; qt.stride];
-            gemv_padded(&qt.q, qt.stride, &f, &vec![0.0; qt.stride], &mut qf);
+            gemv_padded(&qt.q, qt.stride, f, &vec![0.0; qt.stride], &mut qf);
             let mut y = vec![0.0; qt.stride];
             qt.product(&x, &qf, &mut y);
             let claim = qt.holds(dl, &cfg, &mats.checks, &per, &x, &y);
             // The truth, sample by sample.
-            let (xs, truth) = sampled(dl, &cfg, mats, &per, (&phi, &psib), samples, &x, &f);
+            let (xs, truth) = sampled(dl, &cfg, mats, &per, (&phi, &psib), samples, &x, f);
             // The quiet product lands where the fine samples do.
             let end_err = (0..dim)
                 .map(|k| (xs[k] - y[k]).abs() / scale(k))
