@@ -101,7 +101,10 @@ fn gemv_small_blocks(
                 acc[k] = fma(col[k], xj, acc[k]);
             }
         }
-        y.copy_from_slice(&acc[..y.len()]);
+        // Element by element: `copy_from_slice` calls memcpy for a few values.
+        for (o, a) in y.iter_mut().zip(acc) {
+            *o = a;
+        }
     }
     if stride == 8 {
         one::<8>(m, x, y, fma);
