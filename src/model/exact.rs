@@ -1819,7 +1819,8 @@ fn exact_pieces(
         if let (true, Some((cfg, mats))) = (last_ok, current.as_ref()) {
             let checks_at = if last_quiet { dim } else { dim + 2 * n };
             outputs(dl, st, (cfg, mats), &per, f, y, checks_at);
-            *resume = Some((*cfg, mats.clone()));
+            // Moved, not cloned: no reference count to touch.
+            *resume = current;
         }
     }
 }
