@@ -705,12 +705,10 @@ fn expm_chain_padded(
     phi.add_diagonal(1.0);
     let mut psib = s.mul(&bb);
     psib.scale(h0);
-    let unbalance = |phi: &Padded, psib: &Padded| {
-        let (mut phi, mut psib) = (phi.clone(), psib.clone());
-        phi.scale_entries(|i, j| d[i] / d[j]);
-        psib.scale_entries(|i, _| d[i]);
-        (phi, psib)
-    };
+    // (The balancing factors are powers of 2: unbalancing is exact.)
+    let inv_d: Vec<f64> = d.iter().map(|x| 1.0 / x).collect();
+    let ones = vec![1.0; psib.cols];
+    let unbalance = |phi: &Padded, psib: &Padded| (phi.scaled(&d, &inv_d), psib.scaled(&d, &ones));
     let mut out = Vec::with_capacity(m);
     let mut next_phi = tmp;
     let mut prod = Padded::zeros(n, psib.cols);
@@ -914,37 +912,35 @@ impl ForcingMap {
     /// both must agree for a column to be dropped or folded). Exact: a
     /// column is folded only where every entry is the multiple exactly.
     fn new(b: &DMatrix<f64>, ef: &DMatrix<f64>) -> Self {
+        // Column j of [B; EF], as its two contiguous parts (column-major).
         let col = |j: usize| {
-            b.column(j)
-                .iter()
-                .chain(ef.column(j).iter())
-                .copied()
-                .collect::<Vec<f64>>()
+            let (rb, re) = (b.nrows(), ef.nrows());
+            let (vb, ve) = (
+                &b.as_slice()[j * rb..(j + 1) * rb],
+                &ef.as_slice()[j * re..(j + 1) * re],
+            );
+            vb.iter().chain(ve).copied()
         };
-        let mut kept: Vec<(usize, Vec<f64>)> = Vec::new();
+        let mut kept: Vec<usize> = Vec::new();
         let mut folded = Vec::new();
         for j in 0..b.ncols() {
-            let v = col(j);
-            if v.iter().all(|&e| e == 0.0) {
+            if col(j).all(|e| e == 0.0) {
                 continue;
             }
-            let multiple = kept.iter().enumerate().find_map(|(k, (_, u))| {
-                let i0 = u.iter().position(|&e| e != 0.0)?;
-                let c = v[i0] / u[i0];
-                u.iter()
-                    .zip(&v)
-                    .all(|(&a, &b)| c * a == b)
+            let multiple = kept.iter().enumerate().find_map(|(k, &jk)| {
+                let (u0, v0) = col(jk).zip(col(j)).find(|&(u, _)| u != 0.0)?;
+                let c = v0 / u0;
+                col(jk)
+                    .zip(col(j))
+                    .all(|(u, v)| c * u == v)
                     .then_some((k, c))
             });
             match multiple {
                 Some((k, c)) => folded.push((j, k, c)),
-                None => kept.push((j, v)),
+                None => kept.push(j),
             }
         }
-        Self {
-            kept: kept.into_iter().map(|(j, _)| j).collect(),
-            folded,
-        }
+        Self { kept, folded }
     }
 
     /// `m`'s kept columns.

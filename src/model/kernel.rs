@@ -250,13 +250,21 @@ impl Padded {
         }
     }
 
-    /// Entry `(i, j)` times `f(i, j)`, in place.
-    pub(crate) fn scale_entries(&mut self, f: impl Fn(usize, usize) -> f64) {
-        for j in 0..self.cols {
-            for i in 0..self.rows {
-                self.v[j * self.stride + i] *= f(i, j);
+    /// A copy with entry `(i, j)` times `row[i] col[j]` (the padding stays
+    /// zero), in one pass.
+    pub(crate) fn scaled(&self, row: &[f64], col: &[f64]) -> Padded {
+        let mut v = vec![0.0; self.v.len()];
+        let rows = &row[..self.rows];
+        for ((out, src), &cj) in v
+            .chunks_exact_mut(self.stride)
+            .zip(self.v.chunks_exact(self.stride))
+            .zip(&col[..self.cols])
+        {
+            for ((o, &x), &ri) in out.iter_mut().zip(src).zip(rows) {
+                *o = x * ri * cj;
             }
         }
+        Padded { v, ..*self }
     }
 
     pub(crate) fn fill_row(&mut self, r: usize, c: f64) {
@@ -549,13 +557,8 @@ mod tests {
         assert_eq!(p.to_dmatrix(), m);
         p.fill_row(2, 0.0);
         p.copy_row(4, 9);
-        p.scale_entries(|i, j| {
-            if j == 1 {
-                2.0
-            } else {
-                f64::from(u8::try_from(i).unwrap_or(0))
-            }
-        });
+        let row: Vec<f64> = (0..11).map(f64::from).collect();
+        let p = p.scaled(&row, &[1.0, 2.0, 1.0]);
         for i in 0..11 {
             for j in 0..3 {
                 let src = if i == 2 {
@@ -565,7 +568,7 @@ mod tests {
                 } else {
                     m[(i, j)]
                 };
-                let k = if j == 1 { 2.0 } else { i as f64 };
+                let k = if j == 1 { 2.0 * i as f64 } else { i as f64 };
                 assert_eq!(p.at(i, j), src * k, "({i}, {j})");
             }
         }
