@@ -58,7 +58,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::driveline::{ClutchState, Driveline, DrivelineInputs, DrivelineState, Event};
 use super::gearbox::{Contact, contact_of};
-use super::kernel::{Padded, all_finite, gemv_padded, padded};
+use super::kernel::{Padded, Pool, all_finite, gemv_padded, padded};
 
 mod quiet;
 use quiet::QUIET_PIECES;
@@ -343,6 +343,8 @@ struct Tables {
     /// Per mode (a configuration key without the contacts).
     modes: HashMap<u64, Arc<ModeSys>>,
     met: HashMap<u64, u32>,
+    /// The buffers of a build's temporaries.
+    pool: Pool,
     last: Option<(u64, Arc<Mats>)>,
     /// Builds left in this step (see [`BUILDS_PER_STEP`]).
     budget: u32,
@@ -647,7 +649,7 @@ pub(crate) fn expm_chain(
     t: f64,
     m: usize,
 ) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
-    expm_chain_padded(a, b, t, m)
+    expm_chain_padded(a, b, t, m, &mut Pool::default())
         .into_iter()
         .map(|(phi, psib)| (phi.to_dmatrix(), psib.to_dmatrix()))
         .collect()
@@ -660,14 +662,15 @@ fn expm_chain_padded(
     b: &DMatrix<f64>,
     t: f64,
     m: usize,
+    pool: &mut Pool,
 ) -> Vec<(Padded, Padded)> {
     let n = a.nrows();
     let d = balance(a);
-    let ab = Padded::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
-    let bb = Padded::from_fn(n, b.ncols(), |i, j| b[(i, j)] / d[i]);
+    let mut x = pool.filled(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let bb = pool.filled(n, b.ncols(), |i, j| b[(i, j)] / d[i]);
     let t_short = t / f64::from(1u32 << (m - 1));
     let norm = (0..n)
-        .map(|j| (0..n).map(|i| ab.at(i, j).abs()).sum::<f64>())
+        .map(|j| (0..n).map(|i| x.at(i, j).abs()).sum::<f64>())
         .fold(0.0, f64::max)
         * t_short;
     let k = if norm > 0.5 {
@@ -676,21 +679,17 @@ fn expm_chain_padded(
         0
     };
     let h0 = t_short / 2f64.powi(k);
-    let mut x = ab;
     x.scale(h0);
     // S = sum_{j<=12} X^j / (j+1)!, truncation below 0.5^13 / 14!, by
     // Paterson-Stockmeyer: S = B0 + X^4 (B1 + X^4 (B2 + X^4 B3)) with
     // B_k = sum_i c_{4k+i} X^i: six products instead of twelve.
     let coef = |j: i32| 1.0 / (1..=j + 1).map(f64::from).product::<f64>();
-    let mut x2 = Padded::zeros(n, n);
-    let mut x3 = Padded::zeros(n, n);
-    let mut x4 = Padded::zeros(n, n);
-    x.mul_into(&x, &mut x2);
-    x2.mul_into(&x, &mut x3);
-    x2.mul_into(&x2, &mut x4);
+    let x2 = pool.mul(&x, &x);
+    let x3 = pool.mul(&x2, &x);
+    let x4 = pool.mul(&x2, &x2);
     // s <- B_k + X^4 s, from s = B_3 = c_12 I.
-    let mut s = Padded::zeros(n, n);
-    let mut tmp = Padded::zeros(n, n);
+    let mut s = pool.zeros(n, n);
+    let mut tmp = pool.zeros(n, n);
     s.add_diagonal(coef(12));
     for k in (0..3).rev() {
         x4.mul_into(&s, &mut tmp);
@@ -700,28 +699,32 @@ fn expm_chain_padded(
         s.axpy(coef(4 * k + 2), &x2);
         s.axpy(coef(4 * k + 3), &x3);
     }
-    let mut phi = Padded::zeros(n, n);
-    x.mul_into(&s, &mut phi);
+    let mut phi = pool.mul(&x, &s);
     phi.add_diagonal(1.0);
-    let mut psib = s.mul(&bb);
+    let mut psib = pool.mul(&s, &bb);
     psib.scale(h0);
+    for used in [x, x2, x3, x4, s, bb] {
+        pool.give(used);
+    }
     // (The balancing factors are powers of 2: unbalancing is exact.)
     let inv_d: Vec<f64> = d.iter().map(|x| 1.0 / x).collect();
     let ones = vec![1.0; psib.cols];
-    let unbalance = |phi: &Padded, psib: &Padded| (phi.scaled(&d, &inv_d), psib.scaled(&d, &ones));
     let mut out = Vec::with_capacity(m);
     let mut next_phi = tmp;
-    let mut prod = Padded::zeros(n, psib.cols);
+    let mut prod = pool.zeros(n, psib.cols);
     for step in 0..k + m as i32 - 1 {
         if step >= k {
-            out.push(unbalance(&phi, &psib));
+            out.push((pool.scaled(&phi, &d, &inv_d), pool.scaled(&psib, &d, &ones)));
         }
         phi.mul_into(&psib, &mut prod);
         psib.axpy(1.0, &prod);
         phi.mul_into(&phi, &mut next_phi);
         std::mem::swap(&mut phi, &mut next_phi);
     }
-    out.push(unbalance(&phi, &psib));
+    out.push((pool.scaled(&phi, &d, &inv_d), pool.scaled(&psib, &d, &ones)));
+    for used in [phi, psib, next_phi, prod] {
+        pool.give(used);
+    }
     out
 }
 
@@ -963,7 +966,7 @@ fn build(
     dl: &Driveline,
     cfg: &Config,
     ledger: bool,
-    modes: &mut HashMap<u64, Arc<ModeSys>>,
+    (modes, pool): (&mut HashMap<u64, Arc<ModeSys>>, &mut Pool),
 ) -> Option<Mats> {
     let l = Layout { n: dl.gearbox.n };
     let n = l.n;
@@ -1024,15 +1027,24 @@ fn build(
     };
     let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
-    let chain = expm_chain_padded(&sys.a, &sys.b, h, LEVELS);
-    let (mut phi0, mut psib0) = chain.last().cloned()?;
-    pin_padded(l, cfg, &mut phi0, &mut psib0);
-    let (phi0, psib0) = (phi0.to_dmatrix(), psib0.to_dmatrix());
+    let chain = expm_chain_padded(&sys.a, &sys.b, h, LEVELS, pool);
+    let (phi0, psib0) = chain.last()?;
+    let (mut phi0, mut psib0) = (phi0.to_dmatrix(), psib0.to_dmatrix());
+    pin(l, cfg, &mut phi0, &mut psib0);
     let levels = chain
         .into_iter()
         .rev()
         .enumerate()
-        .map(|(lv, (phi, psib))| sys.level(dl, cfg, ledger, h / f64::from(1u32 << lv), phi, psib))
+        .map(|(lv, (phi, psib))| {
+            sys.level(
+                dl,
+                cfg,
+                ledger,
+                h / f64::from(1u32 << lv),
+                (phi, psib),
+                pool,
+            )
+        })
         .collect::<Option<Vec<Level>>>()?;
     Some(Mats {
         shape: *cfg,
@@ -1073,8 +1085,8 @@ impl System {
         cfg: &Config,
         ledger: bool,
         h: f64,
-        mut phi: Padded,
-        mut psib: Padded,
+        (mut phi, mut psib): (Padded, Padded),
+        pool: &mut Pool,
     ) -> Option<Level> {
         let l = Layout { n: dl.gearbox.n };
         pin_padded(l, cfg, &mut phi, &mut psib);
@@ -1082,16 +1094,20 @@ impl System {
             return None;
         }
         // The state's rows are Phi and Psi B themselves.
-        let pm = self.out.mul(&phi);
-        let mut qm = self.out.mul(&psib);
+        let pm = pool.mul(&self.out, &phi);
+        let mut qm = pool.mul(&self.out, &psib);
         qm.axpy(1.0, &self.out_f);
         let stride = (phi.rows + pm.rows).div_ceil(8) * 8;
-        Some(Level {
+        let level = Level {
             p: phi.stack(&pm, stride),
             q: psib.stack(&qm, stride),
             stride,
             nodes: Nodes::new(&self.a, &self.b, l, cfg, h, ledger),
-        })
+        };
+        for used in [phi, psib, pm, qm] {
+            pool.give(used);
+        }
+        Some(level)
     }
 }
 
@@ -1361,7 +1377,7 @@ fn lookup(
             return None;
         }
         cache.budget -= 1;
-        let m = Arc::new(build(dl, cfg, ledger, &mut cache.modes)?);
+        let m = Arc::new(build(dl, cfg, ledger, (&mut cache.modes, &mut cache.pool))?);
         stats.configs_built += 1;
         if cache.mats.len() >= CACHE_LIMIT {
             cache.mats.clear();

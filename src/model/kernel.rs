@@ -211,27 +211,6 @@ pub(crate) struct Padded {
 }
 
 impl Padded {
-    pub(crate) fn zeros(rows: usize, cols: usize) -> Self {
-        let stride = rows.div_ceil(8) * 8;
-        Self {
-            rows,
-            cols,
-            stride,
-            v: vec![0.0; stride * cols],
-        }
-    }
-
-    /// `f(i, j)` at every entry.
-    pub(crate) fn from_fn(rows: usize, cols: usize, f: impl Fn(usize, usize) -> f64) -> Self {
-        let mut m = Self::zeros(rows, cols);
-        for j in 0..cols {
-            for i in 0..rows {
-                m.v[j * m.stride + i] = f(i, j);
-            }
-        }
-        m
-    }
-
     pub(crate) fn at(&self, i: usize, j: usize) -> f64 {
         self.v[j * self.stride + i]
     }
@@ -248,23 +227,6 @@ impl Padded {
             stride,
             v: padded(m, stride),
         }
-    }
-
-    /// A copy with entry `(i, j)` times `row[i] col[j]` (the padding stays
-    /// zero), in one pass.
-    pub(crate) fn scaled(&self, row: &[f64], col: &[f64]) -> Padded {
-        let mut v = vec![0.0; self.v.len()];
-        let rows = &row[..self.rows];
-        for ((out, src), &cj) in v
-            .chunks_exact_mut(self.stride)
-            .zip(self.v.chunks_exact(self.stride))
-            .zip(&col[..self.cols])
-        {
-            for ((o, &x), &ri) in out.iter_mut().zip(src).zip(rows) {
-                *o = x * ri * cj;
-            }
-        }
-        Padded { v, ..*self }
     }
 
     pub(crate) fn fill_row(&mut self, r: usize, c: f64) {
@@ -285,12 +247,12 @@ impl Padded {
     pub(crate) fn stack(&self, bottom: &Padded, stride: usize) -> Vec<f64> {
         let (rt, rb) = (self.rows, bottom.rows);
         assert!(self.cols == bottom.cols && rt + rb <= stride);
-        let mut v = vec![0.0; stride * self.cols];
+        // Each value written once (this is kept memory, touched first here).
+        let mut v = Vec::with_capacity(stride * self.cols);
         for j in 0..self.cols {
-            let o = j * stride;
-            v[o..o + rt].copy_from_slice(&self.v[j * self.stride..j * self.stride + rt]);
-            v[o + rt..o + rt + rb]
-                .copy_from_slice(&bottom.v[j * bottom.stride..j * bottom.stride + rb]);
+            v.extend_from_slice(&self.v[j * self.stride..j * self.stride + rt]);
+            v.extend_from_slice(&bottom.v[j * bottom.stride..j * bottom.stride + rb]);
+            v.resize((j + 1) * stride, 0.0);
         }
         v
     }
@@ -313,13 +275,6 @@ impl Padded {
         for (x, y) in self.v.iter_mut().zip(&o.v) {
             *x += c * y;
         }
-    }
-
-    /// `self * o` (`o.rows == self.cols`).
-    pub(crate) fn mul(&self, o: &Padded) -> Padded {
-        let mut out = Padded::zeros(self.rows, o.cols);
-        self.mul_into(o, &mut out);
-        out
     }
 
     /// `out = self * o`.
@@ -379,6 +334,75 @@ fn gemm_col(
 /// [`gemm_blocks`] with AVX2/FMA intrinsics: per 8 rows and 4 columns,
 /// eight independent sums in registers, two loads and four broadcasts per
 /// step of the inner dimension.
+/// Buffers for [`Padded`] matrices, handed out and taken back: a build's
+/// chain of products of the same few sizes then allocates (and faults in
+/// fresh pages) only on its first use.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Pool {
+    free: Vec<Vec<f64>>,
+}
+
+impl Pool {
+    /// A zero matrix of `rows x cols`.
+    pub(crate) fn zeros(&mut self, rows: usize, cols: usize) -> Padded {
+        let stride = rows.div_ceil(8) * 8;
+        let mut v = self.free.pop().unwrap_or_default();
+        v.clear();
+        v.resize(stride * cols, 0.0);
+        Padded {
+            rows,
+            cols,
+            stride,
+            v,
+        }
+    }
+
+    /// A matrix with `f(i, j)` at every entry.
+    pub(crate) fn filled(
+        &mut self,
+        rows: usize,
+        cols: usize,
+        f: impl Fn(usize, usize) -> f64,
+    ) -> Padded {
+        let mut m = self.zeros(rows, cols);
+        for j in 0..cols {
+            for i in 0..rows {
+                m.v[j * m.stride + i] = f(i, j);
+            }
+        }
+        m
+    }
+
+    /// `a * b`.
+    pub(crate) fn mul(&mut self, a: &Padded, b: &Padded) -> Padded {
+        let mut out = self.zeros(a.rows, b.cols);
+        a.mul_into(b, &mut out);
+        out
+    }
+
+    /// A copy of `m` with entry `(i, j)` times `row[i] col[j]`.
+    pub(crate) fn scaled(&mut self, m: &Padded, row: &[f64], col: &[f64]) -> Padded {
+        let mut out = self.zeros(m.rows, m.cols);
+        let rows = &row[..m.rows];
+        for ((o, src), &cj) in out
+            .v
+            .chunks_exact_mut(m.stride)
+            .zip(m.v.chunks_exact(m.stride))
+            .zip(&col[..m.cols])
+        {
+            for ((o, &x), &ri) in o.iter_mut().zip(src).zip(rows) {
+                *o = x * ri * cj;
+            }
+        }
+        out
+    }
+
+    /// Takes `m`'s buffer back.
+    pub(crate) fn give(&mut self, m: Padded) {
+        self.free.push(m.v);
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code, clippy::cast_ptr_alignment)]
@@ -515,15 +539,16 @@ mod tests {
         ] {
             let a = DMatrix::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
             let b = DMatrix::from_fn(k, n, |i, j| ((i * 5 + j * 2) % 13) as f64 * 0.25 - 1.0);
-            let pa = Padded::from_fn(m, k, |i, j| a[(i, j)]);
-            let pb = Padded::from_fn(k, n, |i, j| b[(i, j)]);
-            let pc = pa.mul(&pb);
+            let mut pool = Pool::default();
+            let pa = Padded::from_dmatrix(&a);
+            let pb = Padded::from_dmatrix(&b);
+            let pc = pool.mul(&pa, &pb);
             // Small integers and quarters: exact in any summation order.
             assert_eq!(pc.to_dmatrix(), &a * &b, "{m}x{k}x{n}");
             // The padding rows stay zero.
             assert!((0..n).all(|j| (m..pc.stride).all(|i| pc.at(i, j) == 0.0)));
             // The portable path (where the CPU lacks AVX2/FMA) too.
-            let mut plain = Padded::zeros(m, n);
+            let mut plain = pool.zeros(m, n);
             gemm_blocks(&pa, &pb, &mut plain, |x, y, acc| x * y + acc);
             assert_eq!(plain, pc, "{m}x{k}x{n}, portable");
         }
@@ -558,7 +583,8 @@ mod tests {
         p.fill_row(2, 0.0);
         p.copy_row(4, 9);
         let row: Vec<f64> = (0..11).map(f64::from).collect();
-        let p = p.scaled(&row, &[1.0, 2.0, 1.0]);
+        let mut pool = Pool::default();
+        let p = pool.scaled(&p, &row, &[1.0, 2.0, 1.0]);
         for i in 0..11 {
             for j in 0..3 {
                 let src = if i == 2 {
