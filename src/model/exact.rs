@@ -1028,9 +1028,6 @@ fn build(
     let r2_stride = n.div_ceil(8) * 8;
     let h = dl.exact_step_s();
     let chain = expm_chain_padded(&sys.a, &sys.b, h, LEVELS, pool);
-    let (phi0, psib0) = chain.last()?;
-    let (mut phi0, mut psib0) = (phi0.to_dmatrix(), psib0.to_dmatrix());
-    pin(l, cfg, &mut phi0, &mut psib0);
     let levels = chain
         .into_iter()
         .rev()
@@ -1058,8 +1055,6 @@ fn build(
         src: quiet::Source {
             a: sys.a,
             b: sys.b,
-            phi: phi0,
-            psib: psib0,
             ex: exc,
             ef: efc,
         },
@@ -1741,9 +1736,10 @@ fn exact_pieces(
             && *clean >= QUIET_PIECES
             && todo.len() >= run
             && todo[todo.len() - run..].iter().all(|&v| v == 0)
-            && let Some(qt) = mats
-                .quiet
-                .get_or_init(|| mats.src.build(dl, &mats.shape, &mats.checks, ledger))
+            && let Some(qt) = mats.quiet.get_or_init(|| {
+                mats.src
+                    .build(dl, &mats.shape, &mats.checks, ledger, &mats.levels[0])
+            })
         {
             if !quiet_q {
                 gemv_padded(&qt.q, qt.stride, fr, zeros, quiet_qf);

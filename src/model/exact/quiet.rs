@@ -24,7 +24,7 @@
 
 use nalgebra::{DMatrix, SymmetricEigen};
 
-use super::{Check, Config, Contact, Layout, Nodes, Period, gemv_padded, padded};
+use super::{Check, Config, Contact, Layout, Level, Nodes, Period, gemv_padded, padded};
 use crate::model::driveline::Driveline;
 use crate::model::kernel::{all_finite, sum_squares};
 
@@ -33,14 +33,12 @@ use crate::model::kernel::{all_finite, sum_squares};
 pub(super) const QUIET_PIECES: usize = 6;
 
 /// What a configuration keeps of its linear system to build its quiet piece
-/// on first use.
+/// on first use (with its level-0 piece: `e^{A h}` and `Psi(h) B`, pinned,
+/// are that piece's state rows).
 #[derive(Debug)]
 pub(super) struct Source {
     pub a: DMatrix<f64>,
     pub b: DMatrix<f64>,
-    /// `e^{A h}` and `Psi(h) B` of the shortest level-0 piece, pinned.
-    pub phi: DMatrix<f64>,
-    pub psib: DMatrix<f64>,
     /// Check outputs `ex x + ef f` (rows of the checks only).
     pub ex: DMatrix<f64>,
     pub ef: DMatrix<f64>,
@@ -146,9 +144,13 @@ impl Source {
         cfg: &Config,
         checks: &[Check],
         ledger: bool,
+        level0: &Level,
     ) -> Option<Quiet> {
         let l = Layout { n: dl.gearbox.n };
         let (n, dim, nf) = (l.n, l.dim(), self.b.ncols());
+        let rows_of =
+            |m: &[f64], cols: usize| DMatrix::from_fn(dim, cols, |i, j| m[j * level0.stride + i]);
+        let (phi_h, psib_h) = (rows_of(&level0.p, dim), rows_of(&level0.q, nf));
         let (free, pm) = energy_form(dl, cfg)?;
         if !self.passive(l, cfg, &free, &pm, dl.exact_step_s()) {
             return None;
@@ -160,8 +162,8 @@ impl Source {
         let mut phi = DMatrix::<f64>::identity(dim, dim);
         let mut psib = DMatrix::<f64>::zeros(dim, nf);
         for _ in 0..QUIET_PIECES {
-            psib = &self.phi * &psib + &self.psib;
-            phi = &self.phi * &phi;
+            psib = &phi_h * &psib + &psib_h;
+            phi = &phi_h * &phi;
         }
         if !(all_finite(phi.as_slice()) && all_finite(psib.as_slice())) {
             return None;
@@ -537,7 +539,7 @@ mod tests {
         let (n, dim) = (l.n, l.dim());
         let qt = mats
             .src
-            .build(dl, &mats.shape, &mats.checks, false)
+            .build(dl, &mats.shape, &mats.checks, false, &mats.levels[0])
             .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
         let h = dl.exact_step_s();
         let big_h = QUIET_PIECES as f64 * h;
@@ -637,14 +639,13 @@ mod tests {
         let source = |a: DMatrix<f64>| Source {
             a,
             b: src.b.clone(),
-            phi: src.phi.clone(),
-            psib: src.psib.clone(),
             ex: src.ex.clone(),
             ef: src.ef.clone(),
         };
+        let level0 = &mats.levels[0];
         assert!(
             source(src.a.clone())
-                .build(&dl, &mats.shape, &mats.checks, false)
+                .build(&dl, &mats.shape, &mats.checks, false, level0)
                 .is_some()
         );
         // Negative damping on the crank: E grows, the bound would be unsound.
@@ -653,7 +654,7 @@ mod tests {
         a[(we, we)] += 1.0;
         assert!(
             source(a)
-                .build(&dl, &mats.shape, &mats.checks, false)
+                .build(&dl, &mats.shape, &mats.checks, false, level0)
                 .is_none()
         );
         // A configuration with a free wheel in the gap has no energy bound.
