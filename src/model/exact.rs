@@ -599,8 +599,12 @@ fn balance(a: &DMatrix<f64>) -> Vec<f64> {
     for _ in 0..100 {
         let mut converged = true;
         for i in 0..n {
-            let c: f64 = (0..n).filter(|&j| j != i).map(|j| m[(j, i)].abs()).sum();
-            let r: f64 = (0..n).filter(|&j| j != i).map(|j| m[(i, j)].abs()).sum();
+            // Off-diagonal sums of column and row i, in index order (no
+            // branch per entry): column i is contiguous, row i strided.
+            let v = m.as_slice();
+            let col = &v[i * n..(i + 1) * n];
+            let c: f64 = col[..i].iter().chain(&col[i + 1..]).map(|x| x.abs()).sum();
+            let r: f64 = (0..i).chain(i + 1..n).map(|j| v[i + j * n].abs()).sum();
             if c == 0.0 || r == 0.0 {
                 continue;
             }
@@ -916,31 +920,46 @@ impl ForcingMap {
     /// column is folded only where every entry is the multiple exactly.
     fn new(b: &DMatrix<f64>, ef: &DMatrix<f64>) -> Self {
         // Column j of [B; EF], as its two contiguous parts (column-major).
+        let (rb, re) = (b.nrows(), ef.nrows());
         let col = |j: usize| {
-            let (rb, re) = (b.nrows(), ef.nrows());
-            let (vb, ve) = (
+            (
                 &b.as_slice()[j * rb..(j + 1) * rb],
                 &ef.as_slice()[j * re..(j + 1) * re],
-            );
-            vb.iter().chain(ve).copied()
+            )
+        };
+        // Where a column is first nonzero: a multiple shares it.
+        let first = |(vb, ve): (&[f64], &[f64])| {
+            vb.iter()
+                .chain(ve)
+                .position(|&e| e != 0.0)
+                .map(|i| (i, if i < rb { vb[i] } else { ve[i - rb] }))
         };
         let mut kept: Vec<usize> = Vec::new();
+        let mut heads: Vec<(usize, f64)> = Vec::new();
         let mut folded = Vec::new();
         for j in 0..b.ncols() {
-            if col(j).all(|e| e == 0.0) {
-                continue;
-            }
-            let multiple = kept.iter().enumerate().find_map(|(k, &jk)| {
-                let (u0, v0) = col(jk).zip(col(j)).find(|&(u, _)| u != 0.0)?;
-                let c = v0 / u0;
-                col(jk)
-                    .zip(col(j))
-                    .all(|(u, v)| c * u == v)
-                    .then_some((k, c))
-            });
-            match multiple {
-                Some((k, c)) => folded.push((j, k, c)),
-                None => kept.push(j),
+            let (vb, ve) = col(j);
+            let Some((i0, v0)) = first((vb, ve)) else {
+                continue; // a zero column
+            };
+            let multiple = kept
+                .iter()
+                .zip(&heads)
+                .enumerate()
+                .find_map(|(k, (&jk, &(ik, u0)))| {
+                    if ik != i0 {
+                        return None;
+                    }
+                    let c = v0 / u0;
+                    let (ub, ue) = col(jk);
+                    let same = |u: &[f64], v: &[f64]| u.iter().zip(v).all(|(&u, &v)| c * u == v);
+                    (same(ub, vb) && same(ue, ve)).then_some((k, c))
+                });
+            if let Some((k, c)) = multiple {
+                folded.push((j, k, c));
+            } else {
+                kept.push(j);
+                heads.push((i0, v0));
             }
         }
         Self { kept, folded }

@@ -373,16 +373,31 @@ impl Pool {
         m
     }
 
-    /// `a * b`.
+    /// A matrix of `rows x cols` that the caller overwrites entirely,
+    /// padding included (its entries are left as they were).
+    fn overwritten(&mut self, rows: usize, cols: usize) -> Padded {
+        let stride = rows.div_ceil(8) * 8;
+        let mut v = self.free.pop().unwrap_or_default();
+        v.truncate(stride * cols);
+        v.resize(stride * cols, 0.0);
+        Padded {
+            rows,
+            cols,
+            stride,
+            v,
+        }
+    }
+
+    /// `a * b` (the product writes every entry, the padding rows as zeros).
     pub(crate) fn mul(&mut self, a: &Padded, b: &Padded) -> Padded {
-        let mut out = self.zeros(a.rows, b.cols);
+        let mut out = self.overwritten(a.rows, b.cols);
         a.mul_into(b, &mut out);
         out
     }
 
     /// A copy of `m` with entry `(i, j)` times `row[i] col[j]`.
     pub(crate) fn scaled(&mut self, m: &Padded, row: &[f64], col: &[f64]) -> Padded {
-        let mut out = self.zeros(m.rows, m.cols);
+        let mut out = self.overwritten(m.rows, m.cols);
         let rows = &row[..m.rows];
         for ((o, src), &cj) in out
             .v
@@ -390,9 +405,11 @@ impl Pool {
             .zip(m.v.chunks_exact(m.stride))
             .zip(&col[..m.cols])
         {
+            let (o, pad) = o.split_at_mut(m.rows);
             for ((o, &x), &ri) in o.iter_mut().zip(src).zip(rows) {
                 *o = x * ri * cj;
             }
+            pad.fill(0.0);
         }
         out
     }
@@ -542,6 +559,10 @@ mod tests {
             let mut pool = Pool::default();
             let pa = Padded::from_dmatrix(&a);
             let pb = Padded::from_dmatrix(&b);
+            // A reused buffer holds anything: the product overwrites it all.
+            let mut junk = Padded::from_dmatrix(&DMatrix::zeros(64, 64));
+            junk.v.fill(f64::NAN);
+            pool.give(junk);
             let pc = pool.mul(&pa, &pb);
             // Small integers and quarters: exact in any summation order.
             assert_eq!(pc.to_dmatrix(), &a * &b, "{m}x{k}x{n}");
@@ -584,6 +605,10 @@ mod tests {
         p.copy_row(4, 9);
         let row: Vec<f64> = (0..11).map(f64::from).collect();
         let mut pool = Pool::default();
+        pool.give(Padded {
+            v: vec![f64::NAN; 100],
+            ..p.clone()
+        });
         let p = pool.scaled(&p, &row, &[1.0, 2.0, 1.0]);
         for i in 0..11 {
             for j in 0..3 {
