@@ -331,9 +331,6 @@ fn gemm_col(
     }
 }
 
-/// [`gemm_blocks`] with AVX2/FMA intrinsics: per 8 rows and 4 columns,
-/// eight independent sums in registers, two loads and four broadcasts per
-/// step of the inner dimension.
 /// Buffers for [`Padded`] matrices, handed out and taken back: a build's
 /// chain of products of the same few sizes then allocates (and faults in
 /// fresh pages) only on its first use.
@@ -345,16 +342,9 @@ pub(crate) struct Pool {
 impl Pool {
     /// A zero matrix of `rows x cols`.
     pub(crate) fn zeros(&mut self, rows: usize, cols: usize) -> Padded {
-        let stride = rows.div_ceil(8) * 8;
-        let mut v = self.free.pop().unwrap_or_default();
-        v.clear();
-        v.resize(stride * cols, 0.0);
-        Padded {
-            rows,
-            cols,
-            stride,
-            v,
-        }
+        let mut m = self.overwritten(rows, cols);
+        m.v.fill(0.0);
+        m
     }
 
     /// A matrix with `f(i, j)` at every entry.
@@ -420,6 +410,9 @@ impl Pool {
     }
 }
 
+/// [`gemm_blocks`] with AVX2/FMA intrinsics: per 8 rows and 4 columns,
+/// eight independent sums in registers, two loads and four broadcasts per
+/// step of the inner dimension.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(unsafe_code, clippy::cast_ptr_alignment)]
