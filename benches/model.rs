@@ -184,6 +184,9 @@ fn driveline_speed(only_exact: bool) {
             1
         };
         let (mut wall, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
+        // The process's first drive also faults in the pages the cache
+        // fills (later runs reuse the memory freed by the one before).
+        let first = wall;
         for _ in 1..runs {
             wall = wall.min(drive(integrator, ledger, previous.as_ref().filter(|_| warm)).0);
         }
@@ -196,8 +199,13 @@ fn driveline_speed(only_exact: bool) {
         } else {
             String::new()
         };
+        let first_run = if previous.is_none() {
+            format!("; the process's first run {:.0}x", 60.0 / first)
+        } else {
+            String::new()
+        };
         println!(
-            "  {name}: {wall:.3} s wall = {:>4.0}x real time ({:.2} us per 1 ms period){residual}",
+            "  {name}: {wall:.3} s wall = {:>4.0}x real time ({:.2} us per 1 ms period){residual}{first_run}",
             60.0 / wall,
             wall / 60_000.0 * 1e6,
         );
