@@ -1940,30 +1940,12 @@ mod tests {
         // Columns: 0 plain, 1 zero in B and EF, 2 = -2.5 x column 0 (in EF
         // too), 3 = 3 x column 0 in B but not in EF, 4 plain, 5 = 0.5 x
         // column 4 but for one entry a rounding off.
-        let b = DMatrix::from_row_slice(
-            3,
-            6,
-            &[
-                1.0,
-                0.0,
-                -2.5,
-                3.0,
-                0.0,
-                0.0, //
-                2.0,
-                0.0,
-                -5.0,
-                6.0,
-                4.0,
-                2.0, //
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                1.0,
-                0.5 + 1e-16,
-            ],
-        );
+        let rows: [[f64; 6]; 3] = [
+            [1.0, 0.0, -2.5, 3.0, 0.0, 0.0],
+            [2.0, 0.0, -5.0, 6.0, 4.0, 2.0],
+            [0.0, 0.0, 0.0, 0.0, 1.0, 0.5 + 1e-16],
+        ];
+        let b = DMatrix::from_row_slice(3, 6, rows.as_flattened());
         let ef = DMatrix::from_row_slice(1, 6, &[4.0, 0.0, -10.0, 0.0, 0.0, 0.0]);
         let map = ForcingMap::new(&b, &ef);
         assert_eq!(map.kept, vec![0, 3, 4, 5]);

@@ -199,7 +199,7 @@ fn gemv_padded_avx2(m: &[f64], stride: usize, x: &[f64], c: &[f64], y: &mut [f64
 }
 
 /// A small dense matrix, column-major, its rows padded with zeros to a
-/// multiple of 8: the operand of [`Padded::mul`], a product kernel for the
+/// multiple of 8: the operand of [`Padded::mul_into`], a product kernel for the
 /// sizes of the exact method (about 20 x 20), where a general GEMM spends
 /// more on packing than on arithmetic.
 #[derive(Clone, Debug, PartialEq)]
