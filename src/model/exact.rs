@@ -52,6 +52,7 @@
 )]
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use nalgebra::{DMatrix, DVector};
@@ -287,9 +288,39 @@ struct Mats {
     /// Piece `h / 2^level` at index `level`.
     levels: Vec<Level>,
     /// The whole-period piece of quiet stretches, built on first use (most
-    /// configurations are passing ones and never need it).
+    /// configurations are passing ones and never need it), or for one with
+    /// a mesh in the gap on the [`QUIET_GAP_AFTER`]th (`quiet_tries`
+    /// counts them).
     src: quiet::Source,
     quiet: OnceLock<Option<quiet::Quiet>>,
+    quiet_tries: AtomicU32,
+}
+
+/// Quiet periods a configuration with a mesh in the gap would have tried
+/// before its quiet piece is built. Most such configurations are a wheel's
+/// flight across its backlash, quiet for no whole period, and a quiet piece
+/// costs about as much to build as 60 short periods save; those that last
+/// (an idle wheel resting in its backlash, often at standstill) try
+/// hundreds of times.
+const QUIET_GAP_AFTER: u32 = 16;
+
+impl Mats {
+    /// The quiet piece, if it is built or due now and its bound applies.
+    fn quiet_piece(&self, dl: &Driveline, ledger: bool) -> Option<&quiet::Quiet> {
+        if let Some(q) = self.quiet.get() {
+            return q.as_ref();
+        }
+        let gap = self.shape.contact[..dl.gearbox.n].contains(&Contact::Gap);
+        if gap && self.quiet_tries.fetch_add(1, Ordering::Relaxed) + 1 < QUIET_GAP_AFTER {
+            return None;
+        }
+        self.quiet
+            .get_or_init(|| {
+                self.src
+                    .build(dl, &self.shape, &self.checks, ledger, &self.levels[0])
+            })
+            .as_ref()
+    }
 }
 
 /// Counters of the exact integrator (for benchmarks and tests).
@@ -1078,6 +1109,7 @@ fn build(
             ef: efc,
         },
         quiet: OnceLock::new(),
+        quiet_tries: AtomicU32::new(0),
     })
 }
 
@@ -1755,10 +1787,7 @@ fn exact_pieces(
             && *clean >= QUIET_PIECES
             && todo.len() >= run
             && todo[todo.len() - run..].iter().all(|&v| v == 0)
-            && let Some(qt) = mats.quiet.get_or_init(|| {
-                mats.src
-                    .build(dl, &mats.shape, &mats.checks, ledger, &mats.levels[0])
-            })
+            && let Some(qt) = mats.quiet_piece(dl, ledger)
         {
             if !quiet_q {
                 gemv_padded(&qt.q, qt.stride, fr, zeros, quiet_qf);

@@ -18,15 +18,24 @@
 //! `nu^2 = e^T P^-1 e`, and `r` stays within `nu sqrt(v0^T P v0) H^2 / 8` of
 //! its chord (the line between `r(0)` and `r(H)`). A piece whose every
 //! margin, at both ends, exceeds that bound is exact and event-free;
-//! otherwise the short pieces are taken as before. Configurations with a
-//! mesh in the gap (a free wheel, no spring energy bounding it) get no quiet
-//! piece.
+//! otherwise the short pieces are taken as before.
+//!
+//! A mesh in the gap exerts no force, so its deflection `theta_i` drives
+//! nothing (its column of `A` is zero) and stores no energy: it is left out
+//! of `E`, whose bound then holds on the other coordinates alone. Its rate
+//! `theta_i' = g_i^T x` (`g_i`: the mesh's row of `G T`, on the velocities)
+//! is such an output, so `|theta_i'''(t)| <= nu_i sqrt(v0^T P v0)` and
+//! `|theta_i''(t)| <= |theta_i''(0)| + t nu_i sqrt(v0^T P v0)`, with
+//! `theta_i''(0) = g_i^T (A x0 + B f)` one more row of the product. With
+//! that bound on `|theta_i''|` over the piece, `theta_i` stays within
+//! `H^2 / 8` of it of its chord, and the piece holds if both ends clear the
+//! backlash on both sides by that much.
 
-use nalgebra::{DMatrix, SymmetricEigen};
+use nalgebra::DMatrix;
 
 use super::{Check, Config, Contact, Layout, Level, Nodes, Period, gemv_padded, padded};
 use crate::model::driveline::Driveline;
-use crate::model::kernel::{all_finite, sum_squares};
+use crate::model::kernel::{Padded, Pool, all_finite, sum_squares};
 
 /// Short pieces per quiet piece (one 1 ms control period at the default
 /// `event_step_rad`).
@@ -48,8 +57,9 @@ pub(super) struct Source {
 ///
 /// Rows of the product: state at the end (`dim`), checks at the end
 /// (`nc`), `L^T x''(0)` on the free coordinates (`m`), checks at the start
-/// (`nc`). (The mesh rates and accelerations at the end that a following
-/// short piece needs are computed only then.)
+/// (`nc`), `theta_i''(0)` of the meshes in the gap. (The mesh rates and
+/// accelerations at the end that a following short piece needs are computed
+/// only then.)
 #[derive(Debug)]
 pub(super) struct Quiet {
     pub p: Vec<f64>,
@@ -62,27 +72,40 @@ pub(super) struct Quiet {
     /// start.
     energy_rows: std::ops::Range<usize>,
     start_checks: usize,
-    /// Per mesh: the backlash and `nu` (the flank is the state's).
-    mesh: Vec<(f64, f64)>,
+    /// Per mesh: the backlash, `nu` of `theta_i` (in contact; the flank is
+    /// the state's) or of `theta_i'` (in the gap), and the row of
+    /// `theta_i''(0)` (in the gap).
+    mesh: Vec<MeshBound>,
     nu: Nu,
-    /// `H^2 / 8`, s^2.
+    /// `H`, s, and `H^2 / 8`, s^2.
+    span: f64,
     chord: f64,
 }
 
-/// Free coordinates of a configuration (the ones not pinned to others) and
-/// the energy form on them; `None` where a mesh is in the gap.
-fn energy_form(dl: &Driveline, cfg: &Config) -> Option<(Vec<usize>, DMatrix<f64>)> {
+#[derive(Debug)]
+struct MeshBound {
+    backlash_rad: f64,
+    nu: f64,
+    /// Row of `theta_i''(0)` in the product (in the gap; 0 in contact).
+    acc_row: usize,
+}
+
+/// Free coordinates of a configuration (the ones not pinned to others),
+/// less the deflections of meshes in the gap (they store no energy), and
+/// the energy form on them.
+fn energy_form(dl: &Driveline, cfg: &Config) -> (Vec<usize>, DMatrix<f64>) {
     let gb = &dl.gearbox;
     let p = &dl.params;
     let n = gb.n;
     let l = Layout { n };
-    if cfg.contact[..n].contains(&Contact::Gap) {
-        return None;
-    }
     let mut free: Vec<usize> = vec![0, 1];
     free.extend((0..n).filter(|&i| cfg.stuck >> i & 1 == 0).map(|i| 2 + i));
     let nz = free.len();
-    free.extend((0..n).map(|i| l.th(i)));
+    free.extend(
+        (0..n)
+            .filter(|&i| cfg.contact[i] != Contact::Gap)
+            .map(|i| l.th(i)),
+    );
     free.extend([l.thd(), l.tha()]);
     if cfg.engine != 0 {
         free.push(l.we());
@@ -118,7 +141,42 @@ fn energy_form(dl: &Driveline, cfg: &Config) -> Option<(Vec<usize>, DMatrix<f64>
             gb.params.gears[ix - l.th(0)].stiffness_nm_rad
         };
     }
-    Some((free, pm))
+    (free, pm)
+}
+
+/// `e^{A H}` and `Psi(H) B` for `H = QUIET_PIECES h` from the pinned
+/// level-0 piece (`e^{A h}`, `Psi(h) B`: its product's state rows), by
+/// squaring: `Phi(2h) = Phi(h)^2`, `Psi(2h) B = Phi(h) Psi(h) B + Psi(h) B`,
+/// and so on to `6 h = 4 h + 2 h`. (Pinned rows stay pinned in a product.)
+fn compose(level0: &Level, dim: usize, nf: usize) -> (DMatrix<f64>, DMatrix<f64>) {
+    const _: () = assert!(QUIET_PIECES == 6, "compose() squares its way to 6 h");
+    let rows = |m: &[f64], cols: usize| {
+        Padded::from_dmatrix(&DMatrix::from_fn(dim, cols, |i, j| {
+            m[j * level0.stride + i]
+        }))
+    };
+    let (p1, s1) = (rows(&level0.p, dim), rows(&level0.q, nf));
+    let mut pool = Pool::default();
+    // The piece of `t + u` from that of `t` (first) and of `u` (then):
+    // `Phi(u) Phi(t)`, `Phi(u) Psi(t) B + Psi(u) B`.
+    let mut then = |(pa, sa): (&Padded, &Padded), (pb, sb): (&Padded, &Padded)| {
+        let mut s = pool.mul(pb, sa);
+        s.axpy(1.0, sb);
+        (pool.mul(pb, pa), s)
+    };
+    let (p2, s2) = then((&p1, &s1), (&p1, &s1));
+    let (p4, s4) = then((&p2, &s2), (&p2, &s2));
+    let (p6, s6) = then((&p2, &s2), (&p4, &s4));
+    (p6.to_dmatrix(), s6.to_dmatrix())
+}
+
+/// Whether the coordinates left out of `E` (the deflections of meshes in
+/// the gap) drive nothing: their columns of `A` are exactly zero, so the
+/// bound on the other coordinates does not depend on them.
+fn gaps_drive_nothing(l: Layout, cfg: &Config, a: &DMatrix<f64>) -> bool {
+    (0..l.n)
+        .filter(|&i| cfg.contact[i] == Contact::Gap)
+        .all(|i| a.column(l.th(i)).iter().all(|&v| v == 0.0))
 }
 
 /// `e` (a row over `x`) on the free coordinates: pinned coordinates move
@@ -148,23 +206,14 @@ impl Source {
     ) -> Option<Quiet> {
         let l = Layout { n: dl.gearbox.n };
         let (n, dim, nf) = (l.n, l.dim(), self.b.ncols());
-        let rows_of =
-            |m: &[f64], cols: usize| DMatrix::from_fn(dim, cols, |i, j| m[j * level0.stride + i]);
-        let (phi_h, psib_h) = (rows_of(&level0.p, dim), rows_of(&level0.q, nf));
-        let (free, pm) = energy_form(dl, cfg)?;
-        if !self.passive(l, cfg, &free, &pm, dl.exact_step_s()) {
+        let h = QUIET_PIECES as f64 * dl.exact_step_s();
+        let (free, pm) = energy_form(dl, cfg);
+        let chol = pm.clone().cholesky()?;
+        if !(gaps_drive_nothing(l, cfg, &self.a) && self.passive(l, cfg, &free, &pm, h)) {
             return None;
         }
-        let nu = self.nu(l, cfg, checks, &free, &pm)?;
-
-        // e^{A H} and Psi(H) B for H = QUIET_PIECES h, by composing the
-        // pinned short piece (x <- Phi x + Psi B f).
-        let mut phi = DMatrix::<f64>::identity(dim, dim);
-        let mut psib = DMatrix::<f64>::zeros(dim, nf);
-        for _ in 0..QUIET_PIECES {
-            psib = &phi_h * &psib + &psib_h;
-            phi = &phi_h * &phi;
-        }
+        let nu = self.nu(dl, cfg, checks, &free, &chol)?;
+        let (phi, psib) = compose(level0, dim, nf);
         if !(all_finite(phi.as_slice()) && all_finite(psib.as_slice())) {
             return None;
         }
@@ -172,12 +221,11 @@ impl Source {
         // `v^T P v = |L^T v_F|^2` (P = L L^T): the product gives `L^T x''(0)`
         // on the free coordinates directly.
         let m = free.len();
-        let lt = pm.clone().cholesky()?.l().transpose();
-        let sel = |mat: &DMatrix<f64>| {
-            let cols = mat.ncols();
-            &lt * DMatrix::from_fn(m, cols, |r, c| mat[(free[r], c)])
-        };
-        let rows = dim + nc + m + nc;
+        let lt = chol.l().transpose();
+        let a_free = self.a.select_rows(&free);
+        let sel = |mat: &DMatrix<f64>| &lt * (&a_free * mat);
+        let gaps: Vec<usize> = (0..n).filter(|&i| cfg.contact[i] == Contact::Gap).collect();
+        let rows = dim + nc + m + nc + gaps.len();
         let mut pmat = DMatrix::zeros(rows, dim);
         let mut qmat = DMatrix::zeros(rows, nf);
         pmat.rows_mut(0, dim).copy_from(&phi);
@@ -186,14 +234,25 @@ impl Source {
         qmat.rows_mut(dim, nc)
             .copy_from(&(&self.ex * &psib + &self.ef));
         let w0 = dim + nc;
-        pmat.rows_mut(w0, m).copy_from(&sel(&(&self.a * &self.a)));
-        qmat.rows_mut(w0, m).copy_from(&sel(&(&self.a * &self.b)));
+        pmat.rows_mut(w0, m).copy_from(&sel(&self.a));
+        qmat.rows_mut(w0, m).copy_from(&sel(&self.b));
         pmat.rows_mut(w0 + m, nc).copy_from(&self.ex);
         qmat.rows_mut(w0 + m, nc).copy_from(&self.ef);
-        let h = QUIET_PIECES as f64 * dl.exact_step_s();
+        // theta_i''(0) = g_i^T x'(0), g_i on the velocities z.
+        let a0 = w0 + m + nc;
+        let gt = dl.mesh_rate_matrix();
+        for (k, &i) in gaps.iter().enumerate() {
+            let g = gt.row(i);
+            pmat.row_mut(a0 + k).copy_from(&(g * self.a.rows(0, n + 2)));
+            qmat.row_mut(a0 + k).copy_from(&(g * self.b.rows(0, n + 2)));
+        }
         let stride = rows.div_ceil(8) * 8;
         let mesh = (0..n)
-            .map(|i| (dl.gearbox.backlash_rad(i), nu.theta[i]))
+            .map(|i| MeshBound {
+                backlash_rad: dl.gearbox.backlash_rad(i),
+                nu: nu.theta[i],
+                acc_row: gaps.iter().position(|&j| j == i).map_or(0, |k| a0 + k),
+            })
             .collect();
         Some(Quiet {
             p: padded(&pmat, stride),
@@ -205,6 +264,7 @@ impl Source {
             start_checks: w0 + m,
             mesh,
             nu,
+            span: h,
             // (1 + 1e-6: the energy growth that `passive` lets through.)
             chord: h * h / 8.0 * (1.0 + 1e-6),
         })
@@ -213,14 +273,16 @@ impl Source {
 
 impl Source {
     /// Whether `E` never grows under `x' = A x` on the free coordinates
-    /// (pinned ones follow): `P A_F + A_F^T P <= 0`.
+    /// (pinned ones follow) by more than a factor `1 + 1e-6` over a piece of
+    /// `h_s`: `P A_F + A_F^T P <= c P` with `c = 1e-6 / h_s`, tested as the
+    /// Cholesky factorization of `c P - (P A_F + A_F^T P)` existing.
     fn passive(
         &self,
         l: Layout,
         cfg: &Config,
         free: &[usize],
         pm: &DMatrix<f64>,
-        dl_h: f64,
+        h_s: f64,
     ) -> bool {
         let m = free.len();
         let af = DMatrix::from_fn(m, m, |r, c| {
@@ -230,40 +292,41 @@ impl Source {
             }
             v
         });
-        let s = pm * &af + af.transpose() * pm;
         // In u = L^T v (P = L L^T): d|u|^2/dt = u^T L^-1 S L^-T u, so the
         // energy grows at most at the top eigenvalue of L^-1 S L^-T per
-        // second. Passive to rounding: below 1e-6 over the piece, which
-        // changes the bound by under 1e-6.
-        let Some(chol) = pm.clone().cholesky() else {
-            return false;
-        };
-        let l_inv = chol
-            .l()
-            .try_inverse()
-            .unwrap_or_else(|| DMatrix::zeros(m, m));
-        let sn = &l_inv * s * l_inv.transpose();
-        let rate = SymmetricEigen::new(0.5 * (&sn + sn.transpose()))
-            .eigenvalues
-            .max();
-        let h = QUIET_PIECES as f64 * dl_h;
-        rate.is_finite() && rate * h <= 1e-6 && l_inv.iter().all(|v| v.is_finite())
+        // second, and that is below c exactly where c P - S is positive
+        // definite. Passive to rounding: the bound changes by under 1e-6.
+        let pa = pm * &af;
+        let test = DMatrix::from_fn(m, m, |r, c| {
+            1e-6 / h_s * pm[(r, c)] - (pa[(r, c)] + pa[(c, r)])
+        });
+        test.iter().all(|v| v.is_finite()) && test.cholesky().is_some()
     }
 
-    /// `nu = sqrt(e^T P^-1 e)` of every output the bound watches.
+    /// `nu = sqrt(e^T P^-1 e)` of every output the bound watches; `None`
+    /// if a check reads a deflection left out of `E`.
     fn nu(
         &self,
-        l: Layout,
+        dl: &Driveline,
         cfg: &Config,
         checks: &[Check],
         free: &[usize],
-        pm: &DMatrix<f64>,
+        chol: &nalgebra::Cholesky<f64, nalgebra::Dyn>,
     ) -> Option<Nu> {
+        let l = Layout { n: dl.gearbox.n };
         let (n, dim) = (l.n, l.dim());
-        let pinv = pm.clone().cholesky()?.inverse();
+        let gap = |i: usize| cfg.contact[i] == Contact::Gap;
+        if (0..n).any(|i| gap(i) && self.ex.column(l.th(i)).iter().any(|&v| v != 0.0)) {
+            return None;
+        }
+        let gt = dl.mesh_rate_matrix();
+        // e^T P^-1 e = |L^-1 e|^2.
+        let lower = chol.l();
         let nu = |e: &[f64]| {
             let ef = nalgebra::DVector::from_vec(on_free(l, cfg, free, e));
-            ef.dot(&(&pinv * &ef)).max(0.0).sqrt()
+            lower
+                .solve_lower_triangular(&ef)
+                .map_or(f64::INFINITY, |u| u.norm())
         };
         let unit = |ix: usize| {
             let mut e = vec![0.0; dim];
@@ -272,8 +335,18 @@ impl Source {
         };
         let mut slip = unit(l.we());
         slip[l.wc()] = -1.0;
+        // In the gap: theta_i' = g_i^T z.
+        let rate = |i: usize| {
+            let mut e = vec![0.0; dim];
+            for (k, v) in e.iter_mut().take(n + 2).enumerate() {
+                *v = gt[(i, k)];
+            }
+            e
+        };
         Some(Nu {
-            theta: (0..n).map(|i| nu(&unit(l.th(i)))).collect(),
+            theta: (0..n)
+                .map(|i| nu(&if gap(i) { rate(i) } else { unit(l.th(i)) }))
+                .collect(),
             z: (0..n).map(|i| nu(&unit(2 + i))).collect(),
             slip: nu(&slip),
             wheel: nu(&unit(l.wv())),
@@ -285,9 +358,10 @@ impl Source {
     }
 }
 
-/// `nu` of the mesh deflections, the relative velocities (`z`), the clutch
-/// slip `w_e - w_c`, the wheel and crank speeds, and the checks: an output's
-/// second derivative is at most `nu sqrt(v^T P v)` (`v^T P v` in J/s^4).
+/// `nu` of the mesh deflections (of their rates in the gap), the relative
+/// velocities (`z`), the clutch slip `w_e - w_c`, the wheel and crank
+/// speeds, and the checks: an output's second derivative is at most
+/// `nu sqrt(v^T P v)` (`v^T P v` in J/s^4).
 #[derive(Debug)]
 struct Nu {
     theta: Vec<f64>,
@@ -299,6 +373,13 @@ struct Nu {
 }
 
 impl Quiet {
+    /// How far a mesh in the gap may stray from its chord on the piece, rad:
+    /// `|theta''| <= |theta''(0)| + H nu sqrt(E)` on it, times `H^2 / 8`
+    /// (`e2 = E`, the energy rows' sum of squares).
+    fn gap_deviation(&self, mb: &MeshBound, y: &[f64], e2: f64) -> f64 {
+        (y[mb.acc_row].abs() + self.span * mb.nu * e2.sqrt()) * self.chord
+    }
+
     /// The product of the quiet piece: `y = P x + qf` (`qf = Q f`).
     pub(super) fn product(&self, x: &[f64], qf: &[f64], y: &mut [f64]) {
         gemv_padded(&self.p, self.stride, x, qf, y);
@@ -325,13 +406,17 @@ impl Quiet {
         let bound = e2.sqrt() * self.chord;
         // A positive output stays positive: both ends clear the bound.
         let clear = |r0: f64, r1: f64, nu: f64| r0.min(r1) > nu * bound;
-        for (i, &(g, nu)) in self.mesh.iter().enumerate() {
-            let sign = match cfg.contact[i] {
-                Contact::Drive => 1.0,
-                Contact::Coast => -1.0,
-                Contact::Gap => return false, // (no quiet piece is built then)
+        for (i, mb) in self.mesh.iter().enumerate() {
+            let (g, t0, t1) = (mb.backlash_rad, x[l.th(i)], y[l.th(i)]);
+            let held = match cfg.contact[i] {
+                Contact::Drive => clear(t0 - g, t1 - g, mb.nu),
+                Contact::Coast => clear(-t0 - g, -t1 - g, mb.nu),
+                Contact::Gap => {
+                    let dev = self.gap_deviation(mb, y, e2);
+                    g - t0.max(t1) > dev && g + t0.min(t1) > dev
+                }
             };
-            if !clear(sign * x[l.th(i)] - g, sign * y[l.th(i)] - g, nu) {
+            if !held {
                 return false;
             }
             if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 {
@@ -382,7 +467,7 @@ impl Quiet {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{CacheInner, Mats, Scratch, configuration, expm_pair, forcing, load, pin};
+    use super::super::{CacheInner, Mats, configuration, expm_pair, forcing, load, pin};
     use super::*;
     use crate::model::driveline::{DrivelineInputs, DrivelineState};
     use crate::model::{DrivelineParams, SyncCommand};
@@ -413,6 +498,17 @@ mod tests {
         }
     }
 
+    /// Standing in neutral, engine off, brakes on.
+    fn parked_inputs(n: usize, _t: f64) -> DrivelineInputs {
+        DrivelineInputs {
+            combustion_torque_nm: 0.0,
+            clutch_command: 0.0,
+            sync: vec![SyncCommand::Released; n],
+            brake_torque_nm: 500.0,
+            grade_rad: 0.0,
+        }
+    }
+
     type Inputs = fn(usize, f64) -> DrivelineInputs;
 
     /// A driveline cruising in 4th for 3 s, and the configuration it is in.
@@ -423,9 +519,17 @@ mod tests {
     /// The driveline after `ms` periods under `inputs` from 200 rad/s, and
     /// the configuration it is in (that of its last exact piece).
     fn settled(inputs: Inputs, ms: u32) -> (Driveline, DrivelineState, Config, Arc<Mats>) {
+        settled_from(inputs, ms, 200.0)
+    }
+
+    fn settled_from(
+        inputs: Inputs,
+        ms: u32,
+        w_engine_rad_s: f64,
+    ) -> (Driveline, DrivelineState, Config, Arc<Mats>) {
         let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
         let mut st = dl.rest();
-        st.w_engine_rad_s = 200.0;
+        st.w_engine_rad_s = w_engine_rad_s;
         st.track_energy = false;
         let mut ev = Vec::new();
         for k in 0..ms {
@@ -454,7 +558,8 @@ mod tests {
     }
 
     /// The exact trajectory from `x` in `samples` steps of `(phi, psib)`:
-    /// its end, and whether the configuration holds at every sample.
+    /// its end, whether the configuration holds at every sample, and
+    /// whether a mesh in the gap reaches a flank at one.
     #[allow(clippy::too_many_arguments)]
     fn sampled(
         dl: &Driveline,
@@ -465,18 +570,20 @@ mod tests {
         samples: usize,
         x: &[f64],
         f: &[f64],
-    ) -> (nalgebra::DVector<f64>, bool) {
+    ) -> (nalgebra::DVector<f64>, bool, bool) {
         let l = Layout { n: dl.gearbox.n };
         let n = l.n;
         let fv = nalgebra::DVector::from_column_slice(f);
         let bf = psib * &fv;
         let mut xs = nalgebra::DVector::from_column_slice(x);
-        let mut truth = true;
+        let (mut truth, mut flank) = (true, false);
         for _ in 0..samples {
             xs = phi * &xs + &bf;
             for i in 0..n {
                 let g = dl.gearbox.backlash_rad(i);
                 let t = xs[l.th(i)];
+                let gap = cfg.contact[i] == Contact::Gap;
+                flank |= gap && t.abs() >= g;
                 truth &= match cfg.contact[i] {
                     Contact::Drive => t > g,
                     Contact::Coast => t < -g,
@@ -496,12 +603,17 @@ mod tests {
                 };
                 truth &= r[k].abs() <= cap;
             }
-            truth &= xs[l.wv()] * x[l.wv()] > 0.0 && xs[l.we()] > 0.0;
+            if !cfg.wheel_stuck {
+                truth &= xs[l.wv()] * x[l.wv()] > 0.0;
+            }
+            if cfg.engine != 0 {
+                truth &= xs[l.we()] * f64::from(cfg.engine) > 0.0;
+            }
             if !cfg.clutch_stuck && per.clutch_cap > 0.0 {
                 truth &= (xs[l.we()] - xs[l.wc()]) * (x[l.we()] - x[l.wc()]) > 0.0;
             }
         }
-        (xs, truth)
+        (xs, truth, flank)
     }
 
     #[test]
@@ -524,9 +636,36 @@ mod tests {
         );
     }
 
+    #[test]
+    fn the_quiet_bound_holds_in_a_launch_with_every_wheel_in_its_backlash() {
+        // 60 ms into a launch in 4th: the crank turns, the clutch is still
+        // nearly open, the box stands with every mesh in its backlash.
+        let (dl, st, cfg, mats) = settled(cruise_inputs, 60);
+        let n = dl.gearbox.n;
+        assert!(cfg.engine == 1 && cfg.wheel_stuck, "launch: {cfg:?}");
+        assert!(
+            cfg.contact[..n].iter().all(|&c| c == Contact::Gap),
+            "{cfg:?}"
+        );
+        bound_against_samples("launch", cruise_inputs, &dl, &st, cfg, &mats);
+    }
+
+    #[test]
+    fn the_quiet_bound_holds_at_standstill_with_every_wheel_in_its_backlash() {
+        let (dl, st, cfg, mats) = settled_from(parked_inputs, 500, 0.0);
+        assert!(cfg.wheel_stuck && cfg.engine == 0, "parked: {cfg:?}");
+        let n = dl.gearbox.n;
+        assert!(
+            cfg.contact[..n].iter().all(|&c| c == Contact::Gap),
+            "{cfg:?}"
+        );
+        bound_against_samples("parked", parked_inputs, &dl, &st, cfg, &mats);
+    }
+
     /// Perturbed states of `mats`' configuration around `st`: the bound
     /// never passes a period in which the sampled exact trajectory changes
-    /// configuration, passes some, and refuses some that do change.
+    /// configuration, passes some, and refuses some that do change; with
+    /// meshes in the gap, also pieces made to touch a flank and come back.
     fn bound_against_samples(
         name: &str,
         inputs: Inputs,
@@ -535,101 +674,317 @@ mod tests {
         cfg: Config,
         mats: &Mats,
     ) {
-        let l = Layout { n: dl.gearbox.n };
-        let (n, dim) = (l.n, l.dim());
-        let qt = mats
-            .src
-            .build(dl, &mats.shape, &mats.checks, false, &mats.levels[0])
-            .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
-        let h = dl.exact_step_s();
-        let big_h = QUIET_PIECES as f64 * h;
-        let u = inputs(n, 10.0);
-        let per = Period::new(
-            dl,
-            st.clutch_engagement,
-            &u,
-            &super::super::Decays::new(dl, h, QUIET_PIECES),
-        );
-        // The exact trajectory sampled every H/600.
-        let samples: usize = 600;
-        let (mut phi, psi) = expm_pair(&mats.src.a, big_h / samples as f64);
-        let mut psib = psi * &mats.src.b;
-        pin(l, &cfg, &mut phi, &mut psib);
-        let mut scratch = Scratch::default();
-        scratch.size(n);
-        let mut x0 = vec![0.0; dim];
-        load(dl, st, &mut x0);
-        let scale = |ix: usize| {
-            if (l.th(0)..l.th(0) + n).contains(&ix) {
-                2e-5 // rad: the flanks' preload is of this order
+        let t = Trials::new(name, inputs, dl, st, cfg, mats);
+        t.perturbed();
+        if cfg.contact[..dl.gearbox.n].contains(&Contact::Gap) {
+            t.near_a_flank();
+        }
+    }
+
+    /// What the sampled trials of one configuration share.
+    struct Trials<'a> {
+        name: &'a str,
+        dl: &'a Driveline,
+        st: &'a DrivelineState,
+        cfg: Config,
+        mats: &'a Mats,
+        qt: Quiet,
+        u: DrivelineInputs,
+        per: Period,
+        /// The exact map over `H / samples`, pinned.
+        phi: DMatrix<f64>,
+        psib: DMatrix<f64>,
+        samples: usize,
+        x0: Vec<f64>,
+        seed: std::cell::Cell<u64>,
+    }
+
+    impl<'a> Trials<'a> {
+        fn new(
+            name: &'a str,
+            inputs: Inputs,
+            dl: &'a Driveline,
+            st: &'a DrivelineState,
+            cfg: Config,
+            mats: &'a Mats,
+        ) -> Self {
+            let l = Layout { n: dl.gearbox.n };
+            let qt = mats
+                .src
+                .build(dl, &mats.shape, &mats.checks, false, &mats.levels[0])
+                .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
+            let h = dl.exact_step_s();
+            let u = inputs(l.n, 10.0);
+            let per = Period::new(
+                dl,
+                st.clutch_engagement,
+                &u,
+                &super::super::Decays::new(dl, h, QUIET_PIECES),
+            );
+            // The exact trajectory sampled every H/600.
+            let samples: usize = 600;
+            let big_h = QUIET_PIECES as f64 * h;
+            let (mut phi, psi) = expm_pair(&mats.src.a, big_h / samples as f64);
+            let mut psib = psi * &mats.src.b;
+            pin(l, &cfg, &mut phi, &mut psib);
+            let mut x0 = vec![0.0; l.dim()];
+            load(dl, st, &mut x0);
+            Self {
+                name,
+                dl,
+                st,
+                cfg,
+                mats,
+                qt,
+                u,
+                per,
+                phi,
+                psib,
+                samples,
+                x0,
+                seed: std::cell::Cell::new(0x2545_f491_4f6c_dd1d_u64),
+            }
+        }
+
+        fn l(&self) -> Layout {
+            Layout {
+                n: self.dl.gearbox.n,
+            }
+        }
+
+        fn noise(&self) -> f64 {
+            let mut seed = self.seed.get();
+            let v = noise(&mut seed);
+            self.seed.set(seed);
+            v
+        }
+
+        /// Uniform in [0, 1).
+        fn u01(&self) -> f64 {
+            0.5 * (self.noise() + 1.0)
+        }
+
+        /// Perturbation scale of a coordinate.
+        fn scale(&self, ix: usize) -> f64 {
+            let l = self.l();
+            if (l.th(0)..l.th(0) + l.n).contains(&ix) {
+                if self.cfg.contact[ix - l.th(0)] == Contact::Gap {
+                    2e-4 // rad: a fifth of the backlash
+                } else {
+                    2e-5 // rad: the flanks' preload is of this order
+                }
             } else if ix == l.thd() || ix == l.tha() {
                 1e-3
             } else {
                 1.0 // rad/s
             }
-        };
-        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
-        let (mut claimed, mut refused_true, mut refused_false, mut tried) = (0, 0, 0, 0);
-        for trial in 0..600 {
-            // Perturbations from 1e-6 to 10 times the scales above.
-            let s = 10f64.powf(-6.0 + 7.0 * f64::from(trial) / 600.0);
-            let mut x = x0.clone();
-            for ix in 0..dim {
-                if ix >= 2 && ix < n + 2 && cfg.stuck >> (ix - 2) & 1 == 1 {
-                    continue; // stuck: exactly 0
-                }
-                x[ix] += s * scale(ix) * noise(&mut seed);
-            }
-            if cfg.clutch_stuck {
-                x[l.wc()] = x[l.we()];
-            }
-            // Only states in the configuration (a perturbed contact is another).
-            let mut probe = st.clone();
-            super::super::store(dl, &mut probe, &x);
-            if configuration(dl, &probe, &per.cap, per.clutch_cap) != Some(cfg) {
-                continue;
-            }
-            tried += 1;
+        }
+
+        /// Coordinates held at exactly 0.
+        fn held(&self, ix: usize) -> bool {
+            let (l, cfg) = (self.l(), &self.cfg);
+            (ix >= 2 && ix < l.n + 2 && cfg.stuck >> (ix - 2) & 1 == 1)
+                || (ix == l.wv() && cfg.wheel_stuck)
+                || (ix == l.we() && cfg.engine == 0)
+        }
+
+        fn in_cfg(&self, x: &[f64]) -> bool {
+            let mut probe = self.st.clone();
+            super::super::store(self.dl, &mut probe, x);
+            configuration(self.dl, &probe, &self.per.cap, self.per.clutch_cap) == Some(self.cfg)
+        }
+
+        /// The forcing at `x` on the configuration's own columns.
+        fn forced(&self, x: &[f64]) -> nalgebra::DVector<f64> {
+            let l = self.l();
             let mut f = vec![0.0; l.nf()];
-            forcing(dl, &cfg, &per, u.combustion_torque_nm, &x, &mut f);
-            // The forcing on the configuration's own columns.
+            forcing(
+                self.dl,
+                &self.cfg,
+                &self.per,
+                self.u.combustion_torque_nm,
+                x,
+                &mut f,
+            );
             let mut fr = vec![0.0; l.nf()];
-            mats.fmap.reduce(&f, &mut fr);
-            let f = &fr[..mats.fmap.kept.len()];
-            let mut qf = vec![0.0; qt.stride];
-            gemv_padded(&qt.q, qt.stride, f, &vec![0.0; qt.stride], &mut qf);
-            let mut y = vec![0.0; qt.stride];
-            qt.product(&x, &qf, &mut y);
-            let claim = qt.holds(dl, &cfg, &mats.checks, &per, &x, &y);
+            self.mats.fmap.reduce(&f, &mut fr);
+            nalgebra::DVector::from_column_slice(&fr[..self.mats.fmap.kept.len()])
+        }
+
+        /// The quiet product from `x`.
+        fn product(&self, x: &[f64]) -> Vec<f64> {
+            let qt = &self.qt;
+            let (mut qf, mut y) = (vec![0.0; qt.stride], vec![0.0; qt.stride]);
+            let zeros = vec![0.0; qt.stride];
+            gemv_padded(&qt.q, qt.stride, self.forced(x).as_slice(), &zeros, &mut qf);
+            qt.product(x, &qf, &mut y);
+            y
+        }
+
+        /// One piece from `x`: `None` if `x` is not in the configuration,
+        /// else whether the bound passed it, whether it truly stays, and
+        /// whether a mesh in the gap touches a flank and comes back (the
+        /// piece ends in the configuration). Asserts that the product
+        /// lands where the samples do and that the bound passes no piece
+        /// that changes.
+        fn piece(&self, x: &[f64], label: &str) -> Option<(bool, bool, bool)> {
+            let (name, dim) = (self.name, self.l().dim());
+            if !self.in_cfg(x) {
+                return None;
+            }
+            let y = self.product(x);
+            let claim = self
+                .qt
+                .holds(self.dl, &self.cfg, &self.mats.checks, &self.per, x, &y);
             // The truth, sample by sample.
-            let (xs, truth) = sampled(dl, &cfg, mats, &per, (&phi, &psib), samples, &x, f);
-            // The quiet product lands where the fine samples do.
+            let f = self.forced(x);
+            let (xs, truth, flank) = sampled(
+                self.dl,
+                &self.cfg,
+                self.mats,
+                &self.per,
+                (&self.phi, &self.psib),
+                self.samples,
+                x,
+                f.as_slice(),
+            );
             let end_err = (0..dim)
-                .map(|k| (xs[k] - y[k]).abs() / scale(k))
+                .map(|k| (xs[k] - y[k]).abs() / self.scale(k))
                 .fold(0.0, f64::max);
             assert!(
                 end_err < 1e-6,
-                "{name}, trial {trial}: end state differs by {end_err}"
+                "{name}, {label}: end state differs by {end_err}"
             );
             assert!(
                 !claim || truth,
-                "{name}, trial {trial} (s = {s:.1e}): bound passed a changing piece"
+                "{name}, {label}: bound passed a changing piece"
             );
-            match (claim, truth) {
-                (true, _) => claimed += 1,
-                (false, true) => refused_true += 1,
-                (false, false) => refused_false += 1,
-            }
+            Some((claim, truth, flank && self.in_cfg(&y[..dim])))
         }
-        println!(
-            "{name}: {tried} pieces in the configuration: {claimed} passed by the bound, {refused_true} refused though quiet, {refused_false} refused with a change inside"
-        );
-        // Not vacuous: small perturbations pass, large ones are caught.
-        assert!(claimed >= tried / 5, "{name}: {claimed} of {tried}");
-        assert!(
-            refused_false >= tried / 10,
-            "{name}: {refused_false} of {tried}"
-        );
+
+        /// Random perturbations from 1e-6 to 10 times the scales: small
+        /// ones pass, large ones are caught.
+        fn perturbed(&self) {
+            let (name, l) = (self.name, self.l());
+            let (mut claimed, mut refused_true, mut refused_false, mut tried) = (0, 0, 0, 0);
+            for trial in 0..600 {
+                let s = 10f64.powf(-6.0 + 7.0 * f64::from(trial) / 600.0);
+                let mut x = self.x0.clone();
+                for ix in (0..l.dim()).filter(|&ix| !self.held(ix)) {
+                    x[ix] += s * self.scale(ix) * self.noise();
+                }
+                if self.cfg.clutch_stuck {
+                    x[l.wc()] = x[l.we()];
+                }
+                // Only states in the configuration (a perturbed contact is
+                // another).
+                let label = format!("trial {trial} (s = {s:.1e})");
+                let Some((claim, truth, _)) = self.piece(&x, &label) else {
+                    continue;
+                };
+                tried += 1;
+                match (claim, truth) {
+                    (true, _) => claimed += 1,
+                    (false, true) => refused_true += 1,
+                    (false, false) => refused_false += 1,
+                }
+            }
+            println!(
+                "{name}: {tried} pieces in the configuration: {claimed} passed by the bound, {refused_true} refused though quiet, {refused_false} refused with a change inside"
+            );
+            assert!(claimed >= tried / 5, "{name}: {claimed} of {tried}");
+            assert!(
+                refused_false >= tried / 10,
+                "{name}: {refused_false} of {tried}"
+            );
+        }
+
+        /// Meshes in the gap: one of them moving slowly towards a flank
+        /// while its acceleration pulls it back, and placed so that its
+        /// exact path just touches the flank and comes back within the
+        /// piece (a gap deflection drives nothing, so shifting it shifts
+        /// its path alone). Both ends are then in the gap and the state is
+        /// calm: only the bound on theta'' catches it, and how far the path
+        /// rises above its ends against that bound shows how sharp it is.
+        fn near_a_flank(&self) {
+            let (name, l, dl) = (self.name, self.l(), self.dl);
+            let n = l.n;
+            let gaps: Vec<usize> = (0..n)
+                .filter(|&i| self.cfg.contact[i] == Contact::Gap)
+                .collect();
+            let big_h = QUIET_PIECES as f64 * dl.exact_step_s();
+            let gt = dl.mesh_rate_matrix();
+            let rate = |x: &[f64], i: usize| (0..n + 2).map(|k| gt[(i, k)] * x[k]).sum::<f64>();
+            // theta_i''(0) = g_i^T (A x + B f).
+            let accel = |x: &[f64], i: usize| {
+                let src = &self.mats.src;
+                let dx = &src.a * nalgebra::DVector::from_column_slice(x) + &src.b * self.forced(x);
+                rate(dx.as_slice(), i)
+            };
+            let (mut excursions, mut sharpest) = (0, 0.0f64);
+            for trial in 0..1000 {
+                let mut x = self.x0.clone();
+                for &i in &gaps {
+                    x[l.th(i)] = 0.5 * dl.gearbox.backlash_rad(i) * self.noise();
+                }
+                let s = 10f64.powf(-3.0 + 3.0 * self.u01());
+                for ix in (0..n + 2).filter(|&ix| !self.held(ix)) {
+                    x[ix] += s * self.noise();
+                }
+                let i = gaps[trial % gaps.len()];
+                let g = dl.gearbox.backlash_rad(i);
+                // The velocity that sets its rate: its own synchronizer's
+                // slip, or the primary shaft's where that is stuck.
+                let Some(k) = [2 + i, 0, 1]
+                    .into_iter()
+                    .find(|&k| !self.held(k) && gt[(i, k)] != 0.0)
+                else {
+                    continue;
+                };
+                // At rest against its shaft, then outwards at up to
+                // |a| H / 2 (back by the end of the piece).
+                x[k] -= rate(&x, i) / gt[(i, k)];
+                let a = accel(&x, i);
+                let v = -a.signum() * a.abs() * big_h / 2.0 * (0.3 + 0.7 * self.u01());
+                x[k] += v / gt[(i, k)];
+                // Its exact path from 0, outwards positive.
+                x[l.th(i)] = 0.0;
+                let bf = &self.psib * self.forced(&x);
+                let mut xs = nalgebra::DVector::from_column_slice(&x);
+                let mut peak = 0.0f64;
+                for _ in 0..self.samples {
+                    xs = &self.phi * &xs + &bf;
+                    peak = peak.max(v.signum() * xs[l.th(i)]);
+                }
+                let rise = peak - (v.signum() * xs[l.th(i)]).max(0.0);
+                if rise <= 0.0 {
+                    continue;
+                }
+                x[l.th(i)] = (g + 1e-12 - peak).copysign(v);
+                // (`piece` asserts that the bound refuses every one.)
+                let label = format!("near a flank, {trial}");
+                let Some((_, _, excursion)) = self.piece(&x, &label) else {
+                    continue;
+                };
+                excursions += usize::from(excursion);
+                let y = self.product(&x);
+                let e2 = sum_squares(&y[self.qt.energy_rows.clone()]);
+                let dev = self.qt.gap_deviation(&self.qt.mesh[i], &y, e2);
+                assert!(
+                    rise <= dev,
+                    "{name}, {label}: rises {rise:.3e} > bound {dev:.3e}"
+                );
+                sharpest = sharpest.max(rise / dev);
+            }
+            println!(
+                "{name}: {excursions} pieces in which a wheel touches a flank and comes back, all refused; the sharpest rises to {sharpest:.2} of the bound"
+            );
+            assert!(excursions >= 100, "{name}: {excursions} excursions");
+            // Not vacuous: on the sharpest of them the bound is within a
+            // factor 10 (the energy term bounds theta''' by every
+            // coordinate's acceleration, not this wheel's alone).
+            assert!(sharpest > 0.1, "{name}: {sharpest:.2}");
+        }
     }
 
     #[test]
@@ -657,9 +1012,19 @@ mod tests {
                 .build(&dl, &mats.shape, &mats.checks, false, level0)
                 .is_none()
         );
-        // A configuration with a free wheel in the gap has no energy bound.
+        // A mesh in the gap stores no energy: its deflection is left out of
+        // the form, and the bound needs it to drive nothing.
+        let l = Layout { n: dl.gearbox.n };
         let mut gap = mats.shape;
         gap.contact[0] = Contact::Gap;
-        assert!(energy_form(&dl, &gap).is_none());
+        let (free, pm) = energy_form(&dl, &gap);
+        let (free_all, _) = energy_form(&dl, &mats.shape);
+        assert!(!free.contains(&l.th(0)) && free_all.contains(&l.th(0)));
+        assert_eq!(pm.nrows(), free_all.len() - 1);
+        let mut a = src.a.clone();
+        a.column_mut(l.th(0)).fill(0.0);
+        assert!(gaps_drive_nothing(l, &gap, &a));
+        a[(2, l.th(0))] = 1e-9;
+        assert!(!gaps_drive_nothing(l, &gap, &a));
     }
 }
