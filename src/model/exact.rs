@@ -21,8 +21,9 @@
 //! Such a piece is integrated exactly, whatever the mesh stiffness, with
 //! `x(t + h) = Phi(h) x(t) + Psi(h) B f`, `Phi = e^{A h}`, `Psi = int_0^h
 //! e^{A s} ds` (scaling and squaring of a Taylor series after balancing),
-//! computed per configuration (on its `BUILD_AFTER`th meeting, at most
-//! `BUILDS_PER_STEP` per call) and cached in the state. The piece length
+//! computed per configuration (once it has cost `BUILD_AFTER` smallest
+//! fine pieces, at most `BUILDS_PER_STEP` per call) and cached in the
+//! state. The piece length
 //! `h` only serves event detection: it advances the stiffest mesh by
 //! `event_step_rad` of its oscillation, and a quintic Hermite interpolation
 //! of every mesh deflection (value, rate and acceleration at both ends) tells
@@ -32,7 +33,8 @@
 //! `h / 2^(LEVELS-1)`, and such a smallest piece is done with the fine
 //! semi-implicit method ([`Driveline::step_substep`]), which handles the
 //! event; then the exact pieces resume in the new configuration. A
-//! configuration not built yet runs smallest fine pieces meanwhile.
+//! configuration not built yet runs its pieces whole with the fine method
+//! meanwhile.
 //!
 //! In quiet stretches the rest of a control period (six pieces) is taken in
 //! one product where an energy bound proves that nothing changes inside it
@@ -444,9 +446,13 @@ impl Scratch {
     }
 }
 
-/// Smallest fine pieces a configuration runs before its matrices are built
-/// (a build costs about as much as this many such pieces).
-const BUILD_AFTER: u32 = 20;
+/// Fine work a configuration is rented before its matrices are built, in
+/// smallest pieces (a piece of level `lv` counts `2^(LEVELS-1-lv)`): a
+/// build (about 330k instructions) costs about as much as 35 of them (9k
+/// instructions each, in pieces of a whole `h`). Measured flat from 28 to
+/// 40 in instructions, and 40 builds a quarter fewer configurations than
+/// 20 (less memory touched: 5-8 % faster).
+const BUILD_AFTER: u32 = 40;
 
 /// Builds allowed in one call of [`step`]: bounds the cost of a control
 /// period (about 100 us per build here) for a real-time caller; a further
@@ -1393,12 +1399,14 @@ fn configuration(
     })
 }
 
+/// The matrices of `cfg`, or `None` while it is rented: `weight` is the
+/// fine work asked of it meanwhile, in smallest pieces.
 fn lookup(
     dl: &Driveline,
     cache: &mut Tables,
     stats: &mut ExactStats,
     cfg: &Config,
-    ledger: bool,
+    (ledger, weight): (bool, u32),
 ) -> Option<Arc<Mats>> {
     let cfg = &cfg.shape();
     let key = cfg.key(ledger);
@@ -1418,7 +1426,7 @@ fn lookup(
             cache.met.clear();
         }
         let met = cache.met.entry(key).or_insert(0);
-        *met += 1;
+        *met += weight;
         if *met < BUILD_AFTER || cache.budget == 0 {
             return None;
         }
@@ -1729,6 +1737,7 @@ fn exact_pieces(
     let gt = dl.mesh_rate_matrix();
     let smallest = LEVELS - 1;
     let mut current: Option<(Config, Arc<Mats>)> = None;
+    let mut determined: Option<Config> = None;
     let mut q_level = usize::MAX;
     let mut quiet_q = false;
     let mut fresh = true;
@@ -1745,12 +1754,16 @@ fn exact_pieces(
         if fresh {
             if let Some(m) = resumed.take() {
                 // The state is where the last period's exact piece left it.
+                determined = Some(m.0);
                 current = Some(m);
             } else {
                 load(dl, st, x);
                 *rates_stale = true;
-                current = configuration(dl, st, &per.cap, per.clutch_cap)
-                    .and_then(|cfg| lookup(dl, tables, stats, &cfg, ledger).map(|m| (cfg, m)));
+                determined = configuration(dl, st, &per.cap, per.clutch_cap);
+                let weight = 1 << (smallest - lv);
+                current = determined.and_then(|cfg| {
+                    lookup(dl, tables, stats, &cfg, (ledger, weight)).map(|m| (cfg, m))
+                });
             }
             if let Some((cfg, m)) = &current {
                 forcing(dl, cfg, &per, u.combustion_torque_nm, x, f);
@@ -1768,14 +1781,19 @@ fn exact_pieces(
             .as_ref()
             .map(|(cfg, m)| (cfg, m.as_ref(), &m.levels[lv]));
         let Some((cfg, mats, level)) = level else {
-            // Undetermined, met for the first time, or unbuildable: a
-            // smallest piece with the fine method, the rest back in pieces.
+            // Undetermined (a slipping element at exactly zero slip): a
+            // smallest piece with the fine method, which decides, and the
+            // rest back in pieces. Not built yet (rented) or unbuildable:
+            // the whole piece with the fine method.
+            let fine_lv = if determined.is_some() { lv } else { smallest };
             stats.by_undetermined += 1;
             store(dl, st, x);
-            dl.step_substep(st, u, length(smallest), events);
+            dl.step_substep(st, u, length(fine_lv), events);
             stats.fine_steps += 1;
-            stats.fine_s += length(smallest);
-            todo.extend(lv + 1..=smallest);
+            stats.fine_s += length(fine_lv);
+            if fine_lv > lv {
+                todo.extend(lv + 1..=smallest);
+            }
             fresh = true;
             *clean = 0;
             continue;
