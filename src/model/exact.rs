@@ -399,8 +399,8 @@ struct Scratch {
     w: Vec<f64>,
     rate0: Vec<f64>,
     acc0: Vec<f64>,
-    /// `Q f` of the quiet piece, and whether it is the current forcing's.
-    quiet_qf: Vec<f64>,
+    /// `[x; f_r]`, the operand of the quiet product.
+    xf: Vec<f64>,
     /// Short exact pieces in a row without an event: a quiet piece is tried
     /// after `QUIET_PIECES` of them.
     clean: usize,
@@ -420,7 +420,8 @@ impl Scratch {
         let dim = Layout { n }.dim();
         // The longest product: a short piece (state, mesh rates and
         // accelerations, checks: dim + 2n + nc) or a quiet one (state, checks
-        // at both ends, L^T x'' on up to dim free coordinates); nc <= n + 3.
+        // at both ends, L^T x'' on the free coordinates and theta'' of the
+        // meshes in the gap, together at most dim); nc <= n + 3.
         let buf = (2 * dim + 4 * n + 6).div_ceil(8) * 8;
         if self.x.len() != dim {
             *self = Self {
@@ -435,7 +436,7 @@ impl Scratch {
                 w: vec![0.0; n + 2],
                 rate0: vec![0.0; n],
                 acc0: vec![0.0; n],
-                quiet_qf: vec![0.0; buf],
+                xf: vec![0.0; dim + Layout { n }.nf()],
                 clean: 0,
                 rates_stale: false,
                 decays: None,
@@ -1727,7 +1728,7 @@ fn exact_pieces(
         w: wbuf,
         rate0,
         acc0,
-        quiet_qf,
+        xf,
         clean,
         rates_stale,
         todo,
@@ -1739,7 +1740,6 @@ fn exact_pieces(
     let mut current: Option<(Config, Arc<Mats>)> = None;
     let mut determined: Option<Config> = None;
     let mut q_level = usize::MAX;
-    let mut quiet_q = false;
     let mut fresh = true;
     let mut last_ok = false;
     let mut last_quiet = false;
@@ -1773,7 +1773,6 @@ fn exact_pieces(
             // the first short piece (a quiet piece needs none).
             acc_stale = true;
             q_level = usize::MAX;
-            quiet_q = false;
             fresh = false;
             last_ok = false;
         }
@@ -1807,12 +1806,8 @@ fn exact_pieces(
             && todo[todo.len() - run..].iter().all(|&v| v == 0)
             && let Some(qt) = mats.quiet_piece(dl, ledger)
         {
-            if !quiet_q {
-                gemv_padded(&qt.q, qt.stride, fr, zeros, quiet_qf);
-                quiet_q = true;
-            }
-            qt.product(x, quiet_qf, y);
-            if qt.holds(dl, cfg, &mats.checks, &per, x, y) {
+            qt.product(x, fr, (xf, zeros), y);
+            if qt.holds(dl, &mats.checks, &per, x, y) {
                 let hq = QUIET_PIECES as f64 * h;
                 if ledger {
                     let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);

@@ -62,8 +62,9 @@ pub(super) struct Source {
 /// only then.)
 #[derive(Debug)]
 pub(super) struct Quiet {
-    pub p: Vec<f64>,
-    pub q: Vec<f64>,
+    /// `[P Q]`, column-major with the rows padded to `stride`: the
+    /// product is `y = P x + Q f_r` in one pass over `[x; f_r]`.
+    pub pq: Vec<f64>,
     pub stride: usize,
     pub rows: usize,
     /// Ledger nodes, as in a short level.
@@ -72,21 +73,38 @@ pub(super) struct Quiet {
     /// start.
     energy_rows: std::ops::Range<usize>,
     start_checks: usize,
-    /// Per mesh: the backlash, `nu` of `theta_i` (in contact; the flank is
-    /// the state's) or of `theta_i'` (in the gap), and the row of
-    /// `theta_i''(0)` (in the gap).
-    mesh: Vec<MeshBound>,
-    nu: Nu,
+    /// Outputs that must stay beyond an offset on the side they start on:
+    /// the deflections of the meshes in contact (beyond the backlash), the
+    /// slips of slipping synchronizers with capacity, the speeds of rolling
+    /// wheels and of a turning crank (beyond 0).
+    same_side: Vec<SameSide>,
+    /// The meshes in the gap.
+    gaps: Vec<MeshBound>,
+    /// `nu` of the checks, and of the clutch slip while it slips.
+    nu_checks: Vec<f64>,
+    nu_slip: Option<f64>,
     /// `H`, s, and `H^2 / 8`, s^2.
     span: f64,
     chord: f64,
 }
 
 #[derive(Debug)]
+struct SameSide {
+    /// Row of the output in the state (and in the product).
+    ix: usize,
+    offset: f64,
+    nu: f64,
+    /// Watched only while this synchronizer has capacity.
+    sync: Option<usize>,
+}
+
+/// A mesh in the gap: its deflection's row, the backlash, `nu` of its rate
+/// and the row of `theta_i''(0)` in the product.
+#[derive(Debug)]
 struct MeshBound {
+    ix: usize,
     backlash_rad: f64,
     nu: f64,
-    /// Row of `theta_i''(0)` in the product (in the gap; 0 in contact).
     acc_row: usize,
 }
 
@@ -142,6 +160,64 @@ fn energy_form(dl: &Driveline, cfg: &Config) -> (Vec<usize>, DMatrix<f64>) {
         };
     }
     (free, pm)
+}
+
+/// What the bound watches in `cfg`: the outputs that must stay on their
+/// side, and the meshes in the gap (`gaps`, their `theta''(0)` rows from
+/// `a0` on).
+fn watched(
+    dl: &Driveline,
+    cfg: &Config,
+    nu: &Nu,
+    (gaps, a0): (&[usize], usize),
+) -> (Vec<SameSide>, Vec<MeshBound>) {
+    let l = Layout { n: dl.gearbox.n };
+    let n = l.n;
+    let mut same_side: Vec<SameSide> = (0..n)
+        .filter(|&i| cfg.contact[i] != Contact::Gap)
+        .map(|i| SameSide {
+            ix: l.th(i),
+            offset: dl.gearbox.backlash_rad(i),
+            nu: nu.theta[i],
+            sync: None,
+        })
+        .collect();
+    same_side.extend(
+        (0..n)
+            .filter(|&i| cfg.stuck >> i & 1 == 0)
+            .map(|i| SameSide {
+                ix: 2 + i,
+                offset: 0.0,
+                nu: nu.z[i],
+                sync: Some(i),
+            }),
+    );
+    let rolling = [
+        (!cfg.wheel_stuck, l.wv(), nu.wheel),
+        (cfg.engine != 0, l.we(), nu.crank),
+    ];
+    same_side.extend(
+        rolling
+            .into_iter()
+            .filter(|r| r.0)
+            .map(|(_, ix, nu)| SameSide {
+                ix,
+                offset: 0.0,
+                nu,
+                sync: None,
+            }),
+    );
+    let gaps = gaps
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| MeshBound {
+            ix: l.th(i),
+            backlash_rad: dl.gearbox.backlash_rad(i),
+            nu: nu.theta[i],
+            acc_row: a0 + k,
+        })
+        .collect();
+    (same_side, gaps)
 }
 
 /// `e^{A H}` and `Psi(H) B` for `H = QUIET_PIECES h` from the pinned
@@ -247,23 +323,22 @@ impl Source {
             qmat.row_mut(a0 + k).copy_from(&(g * self.b.rows(0, n + 2)));
         }
         let stride = rows.div_ceil(8) * 8;
-        let mesh = (0..n)
-            .map(|i| MeshBound {
-                backlash_rad: dl.gearbox.backlash_rad(i),
-                nu: nu.theta[i],
-                acc_row: gaps.iter().position(|&j| j == i).map_or(0, |k| a0 + k),
-            })
-            .collect();
+        let (same_side, gaps) = watched(dl, cfg, &nu, (&gaps, a0));
         Some(Quiet {
-            p: padded(&pmat, stride),
-            q: padded(&qmat, stride),
+            pq: {
+                let mut pq = padded(&pmat, stride);
+                pq.extend(padded(&qmat, stride));
+                pq
+            },
             stride,
             rows,
             nodes: Nodes::new(&self.a, &self.b, l, cfg, h, ledger),
             energy_rows: w0..w0 + m,
             start_checks: w0 + m,
-            mesh,
-            nu,
+            same_side,
+            gaps,
+            nu_slip: (!cfg.clutch_stuck).then_some(nu.slip),
+            nu_checks: nu.check,
             span: h,
             // (1 + 1e-6: the energy growth that `passive` lets through.)
             chord: h * h / 8.0 * (1.0 + 1e-6),
@@ -380,9 +455,20 @@ impl Quiet {
         (y[mb.acc_row].abs() + self.span * mb.nu * e2.sqrt()) * self.chord
     }
 
-    /// The product of the quiet piece: `y = P x + qf` (`qf = Q f`).
-    pub(super) fn product(&self, x: &[f64], qf: &[f64], y: &mut [f64]) {
-        gemv_padded(&self.p, self.stride, x, qf, y);
+    /// The product of the quiet piece: `y = P x + Q f_r`, through `xf`
+    /// (`[x; f_r]`) and `zeros` (at least `stride` of them).
+    pub(super) fn product(
+        &self,
+        x: &[f64],
+        fr: &[f64],
+        (xf, zeros): (&mut [f64], &[f64]),
+        y: &mut [f64],
+    ) {
+        let (xs, fs) = xf.split_at_mut(x.len());
+        xs.copy_from_slice(x);
+        fs[..fr.len()].copy_from_slice(fr);
+        let cols = self.pq.len() / self.stride;
+        gemv_padded(&self.pq, self.stride, &xf[..cols], zeros, y);
     }
 
     /// Whether the quiet piece from `x` to `y` (its product) provably stays
@@ -390,7 +476,6 @@ impl Quiet {
     pub(super) fn holds(
         &self,
         dl: &Driveline,
-        cfg: &Config,
         checks: &[Check],
         per: &Period,
         x: &[f64],
@@ -404,28 +489,29 @@ impl Quiet {
         // sqrt(v0^T P v0), v0 = x''(0), times H^2/8: the chord bound per nu.
         let e2 = sum_squares(&y[self.energy_rows.clone()]);
         let bound = e2.sqrt() * self.chord;
-        // A positive output stays positive: both ends clear the bound.
-        let clear = |r0: f64, r1: f64, nu: f64| r0.min(r1) > nu * bound;
-        for (i, mb) in self.mesh.iter().enumerate() {
-            let (g, t0, t1) = (mb.backlash_rad, x[l.th(i)], y[l.th(i)]);
-            let held = match cfg.contact[i] {
-                Contact::Drive => clear(t0 - g, t1 - g, mb.nu),
-                Contact::Coast => clear(-t0 - g, -t1 - g, mb.nu),
-                Contact::Gap => {
-                    let dev = self.gap_deviation(mb, y, e2);
-                    g - t0.max(t1) > dev && g + t0.min(t1) > dev
-                }
-            };
-            if !held {
+        // An output beyond `offset` on one side stays there: both ends
+        // clear the bound.
+        for t in &self.same_side {
+            if t.sync.is_some_and(|i| per.cap[i] <= 0.0) {
+                continue;
+            }
+            // (Comparisons, not min/signum: those are calls with NaN
+            // handling, and this runs every quiet period.)
+            let (a, b) = (x[t.ix], y[t.ix]);
+            let lim = t.offset + t.nu * bound;
+            if !(a.abs() > lim && b.abs() > lim && a * b > 0.0) {
                 return false;
             }
-            if cfg.stuck >> i & 1 == 0 && per.cap[i] > 0.0 {
-                let s = x[2 + i].signum();
-                if !clear(s * x[2 + i], s * y[2 + i], self.nu.z[i]) {
-                    return false;
-                }
+        }
+        for mb in &self.gaps {
+            let (g, t0, t1) = (mb.backlash_rad, x[mb.ix], y[mb.ix]);
+            let dev = self.gap_deviation(mb, y, e2);
+            let lim = g - dev;
+            if !(t0 < lim && t1 < lim && -t0 < lim && -t1 < lim) {
+                return false;
             }
         }
+        let clear = |r0: f64, r1: f64, nu: f64| r0 > nu * bound && r1 > nu * bound;
         let c0 = self.start_checks;
         for (k, c) in checks.iter().enumerate() {
             let cap = match c {
@@ -435,29 +521,15 @@ impl Quiet {
                 Check::Crank => dl.params.engine_friction_nm,
             };
             let (r0, r1) = (y[c0 + k], y[dim + k]);
-            if !clear(cap - r0.abs(), cap - r1.abs(), self.nu.check[k]) {
+            if !clear(cap - r0.abs(), cap - r1.abs(), self.nu_checks[k]) {
                 return false;
             }
         }
-        if !cfg.clutch_stuck && per.clutch_cap > 0.0 {
+        if let Some(nu) = self.nu_slip
+            && per.clutch_cap > 0.0
+        {
             let s = (x[l.we()] - x[l.wc()]).signum();
-            if !clear(
-                s * (x[l.we()] - x[l.wc()]),
-                s * (y[l.we()] - y[l.wc()]),
-                self.nu.slip,
-            ) {
-                return false;
-            }
-        }
-        if !cfg.wheel_stuck {
-            let s = x[l.wv()].signum();
-            if !clear(s * x[l.wv()], s * y[l.wv()], self.nu.wheel) {
-                return false;
-            }
-        }
-        if cfg.engine != 0 {
-            let s = f64::from(cfg.engine);
-            if !clear(s * x[l.we()], s * y[l.we()], self.nu.crank) {
+            if !clear(s * (x[l.we()] - x[l.wc()]), s * (y[l.we()] - y[l.wc()]), nu) {
                 return false;
             }
         }
@@ -814,10 +886,9 @@ mod tests {
         /// The quiet product from `x`.
         fn product(&self, x: &[f64]) -> Vec<f64> {
             let qt = &self.qt;
-            let (mut qf, mut y) = (vec![0.0; qt.stride], vec![0.0; qt.stride]);
-            let zeros = vec![0.0; qt.stride];
-            gemv_padded(&qt.q, qt.stride, self.forced(x).as_slice(), &zeros, &mut qf);
-            qt.product(x, &qf, &mut y);
+            let mut y = vec![0.0; qt.stride];
+            let (zeros, mut xf) = (vec![0.0; qt.stride], vec![0.0; x.len() + self.l().nf()]);
+            qt.product(x, self.forced(x).as_slice(), (&mut xf, &zeros), &mut y);
             y
         }
 
@@ -833,9 +904,7 @@ mod tests {
                 return None;
             }
             let y = self.product(x);
-            let claim = self
-                .qt
-                .holds(self.dl, &self.cfg, &self.mats.checks, &self.per, x, &y);
+            let claim = self.qt.holds(self.dl, &self.mats.checks, &self.per, x, &y);
             // The truth, sample by sample.
             let f = self.forced(x);
             let (xs, truth, flank) = sampled(
@@ -969,7 +1038,13 @@ mod tests {
                 excursions += usize::from(excursion);
                 let y = self.product(&x);
                 let e2 = sum_squares(&y[self.qt.energy_rows.clone()]);
-                let dev = self.qt.gap_deviation(&self.qt.mesh[i], &y, e2);
+                let mb = self
+                    .qt
+                    .gaps
+                    .iter()
+                    .find(|mb| mb.ix == l.th(i))
+                    .expect("in the gap");
+                let dev = self.qt.gap_deviation(mb, &y, e2);
                 assert!(
                     rise <= dev,
                     "{name}, {label}: rises {rise:.3e} > bound {dev:.3e}"
