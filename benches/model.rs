@@ -139,7 +139,7 @@ fn cold_only() -> bool {
 
 fn driveline_speed(only_exact: bool) {
     println!(
-        "driveline, 60 s drive with 6 shifts, a stop and a stall, 1 ms control period, meshes and backlash resolved (exact: best of 3 runs):"
+        "driveline, 60 s drive with 6 shifts, a stop and a stall, 1 ms control period, meshes and backlash resolved (exact: best and median of 5 runs):"
     );
     let mut previous: Option<DrivelineState> = None;
     for (name, integrator, ledger, warm) in [
@@ -177,19 +177,28 @@ fn driveline_speed(only_exact: bool) {
         if warm_only() && ledger {
             continue;
         }
-        // Best of three runs (the wall time of a shared machine is noisy).
+        // Best and median of five runs (the wall time of a shared machine
+        // is noisy: the best is the model's cost, the median shows the
+        // noise).
         let runs = if integrator == Integrator::Exact && !once() {
-            3
+            5
         } else {
             1
         };
-        let (mut wall, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
+        let (first, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
         // The process's first drive also faults in the pages the cache
         // fills (later runs reuse the memory freed by the one before).
-        let first = wall;
+        let mut walls = vec![first];
         for _ in 1..runs {
-            wall = wall.min(drive(integrator, ledger, previous.as_ref().filter(|_| warm)).0);
+            walls.push(drive(integrator, ledger, previous.as_ref().filter(|_| warm)).0);
         }
+        walls.sort_by(f64::total_cmp);
+        let (wall, median) = (walls[0], walls[walls.len() / 2]);
+        let spread = if runs > 1 {
+            format!(", median {:.0}x", 60.0 / median)
+        } else {
+            String::new()
+        };
         let residual = if ledger {
             format!(
                 "; energy residual {:.1e} of {:.1e} J",
@@ -205,7 +214,7 @@ fn driveline_speed(only_exact: bool) {
             String::new()
         };
         println!(
-            "  {name}: {wall:.3} s wall = {:>4.0}x real time ({:.2} us per 1 ms period){residual}{first_run}",
+            "  {name}: {wall:.3} s wall = {:>4.0}x real time ({:.2} us per 1 ms period){spread}{residual}{first_run}",
             60.0 / wall,
             wall / 60_000.0 * 1e6,
         );
