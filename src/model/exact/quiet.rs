@@ -13,7 +13,8 @@
 //! along the homogeneous flow of a passive driveline (checked per
 //! configuration on its free coordinates: the growth rate of `E`, the top
 //! eigenvalue of `L^-1 (P A + A^T P) L^-T` with `P = L L^T`, must stay below
-//! 1e-6 per piece). So for every output `r = e^T x` of the checks,
+//! 1e-6 per piece, tested as `c P - (P A + A^T P)` having a Cholesky
+//! factorization). So for every output `r = e^T x` of the checks,
 //! `|r''(t)| <= nu sqrt(v0^T P v0)` on the whole piece, with `v0 = x''(0)` and
 //! `nu^2 = e^T P^-1 e`, and `r` stays within `nu sqrt(v0^T P v0) H^2 / 8` of
 //! its chord (the line between `r(0)` and `r(H)`). A piece whose every
