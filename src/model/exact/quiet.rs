@@ -227,13 +227,10 @@ fn watched(
 /// and so on to `6 h = 4 h + 2 h`. (Pinned rows stay pinned in a product.)
 fn compose(level0: &Level, dim: usize, nf: usize) -> (DMatrix<f64>, DMatrix<f64>) {
     const _: () = assert!(QUIET_PIECES == 6, "compose() squares its way to 6 h");
-    let rows = |m: &[f64], cols: usize| {
-        Padded::from_dmatrix(&DMatrix::from_fn(dim, cols, |i, j| {
-            m[j * level0.stride + i]
-        }))
-    };
-    let (p1, s1) = (rows(&level0.p, dim), rows(&level0.q, nf));
     let mut pool = Pool::default();
+    let stride = level0.stride;
+    let p1 = pool.filled(dim, dim, |i, j| level0.p[j * stride + i]);
+    let s1 = pool.filled(dim, nf, |i, j| level0.q[j * stride + i]);
     // The piece of `t + u` from that of `t` (first) and of `u` (then):
     // `Phi(u) Phi(t)`, `Phi(u) Psi(t) B + Psi(u) B`.
     let mut then = |(pa, sa): (&Padded, &Padded), (pb, sb): (&Padded, &Padded)| {
