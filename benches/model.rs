@@ -14,8 +14,9 @@ use nalgebra::DVector;
 use tcu_emu::model::driveline::DrivelineInputs;
 use tcu_emu::model::{
     Driveline, DrivelineParams, DrivelineState, Gearbox, GearboxInputs, GearboxParams,
-    GearboxState, Integrator, SyncCommand,
+    GearboxState, SyncCommand,
 };
+use tcu_emu::solver::{Integrator, Solver, SolverParams};
 
 /// A 60 s drive: launch in 1st, upshifts to 4th, cruise, downshifts.
 fn drive_inputs(dl: &Driveline, t: f64) -> DrivelineInputs {
@@ -86,25 +87,28 @@ fn drive_inputs(dl: &Driveline, t: f64) -> DrivelineInputs {
     }
 }
 
-/// Runs the 60 s drive; returns (wall s, end state, driveline).
+/// Runs the 60 s drive; returns (wall s, end state, driveline, solver, initial energy).
 fn drive(
     integrator: Integrator,
     track_energy: bool,
-    warm: Option<&DrivelineState>,
-) -> (f64, DrivelineState, Driveline, f64) {
-    let p = DrivelineParams {
+    warm: Option<&Solver>,
+) -> (f64, DrivelineState, Driveline, Solver, f64) {
+    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let p = SolverParams {
         integrator,
-        ..DrivelineParams::default()
+        ..SolverParams::default()
     };
-    let dl = Driveline::new(&p).expect("valid");
+    let mut sol = if let Some(w) = warm {
+        // The matrices of the configurations a previous drive met.
+        let mut s = w.clone();
+        s.reset_stats();
+        s
+    } else {
+        Solver::new(&dl, &p).expect("valid")
+    };
     let mut st = dl.rest();
     st.track_energy = track_energy;
     st.w_engine_rad_s = 110.0;
-    if let Some(w) = warm {
-        // The matrices of the configurations a previous drive met.
-        st.exact = w.exact.clone();
-        st.exact.stats = tcu_emu::model::ExactStats::default();
-    }
     let e0 = dl.energy(&st);
     let mut ev = Vec::new();
     // The inputs are the caller's: made before the clock starts (as in
@@ -115,9 +119,9 @@ fn drive(
     let start = Instant::now();
     for u in &inputs {
         ev.clear();
-        dl.step(&mut st, u, 1e-3, &mut ev);
+        sol.step(&dl, &mut st, u, 1e-3, &mut ev);
     }
-    (start.elapsed().as_secs_f64(), st, dl, e0)
+    (start.elapsed().as_secs_f64(), st, dl, sol, e0)
 }
 
 /// `-- once`: one run each (for instruction counts under callgrind).
@@ -141,7 +145,7 @@ fn driveline_speed(only_exact: bool) {
     println!(
         "driveline, 60 s drive with 6 shifts, a stop and a stall, 1 ms control period, meshes and backlash resolved (exact: best and median of 5 runs):"
     );
-    let mut previous: Option<DrivelineState> = None;
+    let mut previous: Option<Solver> = None;
     for (name, integrator, ledger, warm) in [
         (
             "exact, cold cache, no ledger",
@@ -185,7 +189,8 @@ fn driveline_speed(only_exact: bool) {
         } else {
             1
         };
-        let (first, st, dl, e0) = drive(integrator, ledger, previous.as_ref().filter(|_| warm));
+        let (first, st, dl, sol, e0) =
+            drive(integrator, ledger, previous.as_ref().filter(|_| warm));
         // The process's first drive also faults in the pages the cache
         // fills (later runs reuse the memory freed by the one before).
         let mut walls = vec![first];
@@ -219,12 +224,12 @@ fn driveline_speed(only_exact: bool) {
             wall / 60_000.0 * 1e6,
         );
         if integrator == Integrator::Exact {
-            let s = st.exact.stats;
+            let s = sol.stats();
             println!(
                 "      {:.2} s in {} exact pieces (<= {:.1} us; {} of them quiet whole periods, {} refused), {:.2} s in {} fine pieces, {} splits, {} configurations built",
                 s.exact_s,
                 s.exact_steps - 5 * s.quiet_steps,
-                dl.exact_step_s() * 1e6,
+                sol.exact_step_s() * 1e6,
                 s.quiet_steps,
                 s.quiet_rejected,
                 s.fine_s,
@@ -233,13 +238,14 @@ fn driveline_speed(only_exact: bool) {
                 s.configs_built
             );
         }
-        previous = Some(st);
+        previous = Some(sol);
     }
 }
 
 /// A steady cruise in 4th (no events): the cost of the exact pieces alone.
 fn steady_cruise() {
     let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let mut sol = Solver::new(&dl, &SolverParams::default()).expect("valid");
     let mut st = dl.rest();
     st.w_engine_rad_s = 200.0;
     st.track_energy = false;
@@ -254,30 +260,29 @@ fn steady_cruise() {
     };
     let mut ev = Vec::new();
     for k in 0..5000 {
-        dl.step(&mut st, &u(f64::from(k) * 1e-3), 1e-3, &mut ev);
+        sol.step(&dl, &mut st, &u(f64::from(k) * 1e-3), 1e-3, &mut ev);
         ev.clear();
     }
-    let before = st.exact.stats;
+    let before = sol.stats();
     let inputs: Vec<DrivelineInputs> = (0..20_000).map(|k| u(5.0 + f64::from(k) * 1e-3)).collect();
     let mut wall = f64::INFINITY;
     for _ in 0..3 {
-        let mut s = st.clone();
+        let (mut s, mut so) = (st.clone(), sol.clone());
         let start = Instant::now();
         for x in &inputs {
-            dl.step(&mut s, x, 1e-3, &mut ev);
+            so.step(&dl, &mut s, x, 1e-3, &mut ev);
             ev.clear();
         }
         wall = wall.min(start.elapsed().as_secs_f64());
     }
-    let st = {
+    {
         let mut s = st;
         for x in &inputs {
-            dl.step(&mut s, x, 1e-3, &mut ev);
+            sol.step(&dl, &mut s, x, 1e-3, &mut ev);
             ev.clear();
         }
-        s
-    };
-    let s = st.exact.stats;
+    }
+    let s = sol.stats();
     println!(
         "steady cruise in 4th, 20 s, no energy ledger (best of 3): {:.0}x real time ({:.2} us per 1 ms period), {} fine pieces",
         20.0 / wall,

@@ -15,31 +15,43 @@ pub struct Cli {
     pub command: Command,
 }
 
+/// Where a subcommand finds its settings: the config file, with the
+/// interface and the DBC overridable on the command line.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Common {
+    /// CAN interface (e.g. vcan0); overrides the config file's `can.interface`.
+    #[arg(long = "can", value_name = "IFACE")]
+    pub can: Option<String>,
+    /// DBC file of the CAN contract; overrides `can.dbc` (default dbc/tcu.dbc).
+    #[arg(long, value_name = "FILE")]
+    pub dbc: Option<PathBuf>,
+    /// TOML configuration file (README, "Configuration").
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the TCU daemon on a CAN interface.
     Run {
-        /// CAN interface (e.g. vcan0); overrides the config file.
-        #[arg(long = "can", value_name = "IFACE")]
-        can: Option<String>,
-        /// DBC file of the CAN contract; default dbc/tcu.dbc.
-        #[arg(long, value_name = "FILE")]
-        dbc: Option<PathBuf>,
-        /// TOML configuration file.
-        #[arg(long, value_name = "FILE")]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        common: Common,
     },
-    /// Run a scripted scenario through the gearbox or driveline model, faster than real time.
+    /// Run a scripted scenario through the gearbox or driveline model, or a
+    /// driving cycle through the closed loop, faster than real time.
     Simulate {
-        /// Scenario file (TOML), see tests/scenarios/README.md.
+        /// Scenario file (TOML), see tests/scenarios/README.md; it carries
+        /// its own model parameters.
         #[arg(
             long,
             value_name = "FILE",
-            conflicts_with = "drive",
+            conflicts_with_all = ["drive", "config"],
             required_unless_present = "drive"
         )]
         scenario: Option<PathBuf>,
-        /// Closed loop instead: a driving cycle through strategy, plant and engine, no CAN.
+        /// Closed loop instead: a driving cycle through strategy, plant and
+        /// engine, no CAN, with the config's [driveline], [solver],
+        /// [strategy] and [engine].
         #[arg(long, value_name = "FILE")]
         drive: Option<PathBuf>,
         /// CSV trace to write.
@@ -48,23 +60,22 @@ pub enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// TOML configuration file (with --drive).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
     },
     /// The simulated engine ECU: an independent CAN node of the contract.
     Ecm {
-        #[arg(long = "can", value_name = "IFACE")]
-        can: String,
-        #[arg(long, value_name = "FILE", default_value = "dbc/tcu.dbc")]
-        dbc: PathBuf,
+        #[command(flatten)]
+        common: Common,
     },
     /// Replay a driving cycle (pedal, brake, selector, paddles) on the bus.
     Drive {
-        #[arg(long = "can", value_name = "IFACE")]
-        can: String,
         /// Cycle file (TOML), see tests/cycles/.
         #[arg(long, value_name = "FILE")]
         cycle: PathBuf,
-        #[arg(long, value_name = "FILE", default_value = "dbc/tcu.dbc")]
-        dbc: PathBuf,
+        #[command(flatten)]
+        common: Common,
     },
     /// DBC tools: decode candump logs, encode frames, show a database.
     Dbc {

@@ -1,5 +1,8 @@
 //! The configuration file (TOML, raw) and its resolution into validated
 //! settings. Validation happens once, here; nothing inside sees raw input.
+//! Every subcommand that runs something (`run`, `ecm`, `drive`,
+//! `simulate --drive`) takes `--config` and reads its part of the same
+//! [`Settings`].
 //!
 //! ```toml
 //! [can]
@@ -17,6 +20,11 @@
 //! control_period_ms = 1        # core step and scheduler tick, ms
 //! timer = "thread"             # "thread" (clock_nanosleep) or "tokio"
 //!
+//! [driveline]                  # the plant's physics, DrivelineParams
+//! [solver]                     # how it is integrated, SolverParams
+//! [strategy]                   # StrategyParams
+//! [engine]                     # the simulated engine ECU, EngineParams
+//!
 //! [signals]                    # logical name = "MESSAGE.SIGNAL" ("" removes)
 //! gear_actual = "TCU_Status.GearActual"
 //! ```
@@ -26,7 +34,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::node::NodeSettings;
+use crate::can::node::NodeSettings;
+use crate::peers::engine::EngineParams;
+use crate::solver::SolverParams;
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -41,8 +51,12 @@ struct RawConfig {
     signals: BTreeMap<String, String>,
     /// The plant (gearbox and driveline), `DrivelineParams`.
     driveline: Option<crate::model::DrivelineParams>,
+    /// How the plant is integrated, `SolverParams`.
+    solver: Option<SolverParams>,
     /// The strategy, `StrategyParams`.
-    strategy: Option<crate::shift::StrategyParams>,
+    strategy: Option<crate::tcu::strategy::StrategyParams>,
+    /// The simulated engine ECU, `EngineParams`.
+    engine: Option<EngineParams>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -79,7 +93,7 @@ pub enum TimerKind {
     Tokio,
 }
 
-/// Validated settings of `tcu-emu run`.
+/// Validated settings of every subcommand.
 #[derive(Clone, Debug)]
 pub struct Settings {
     /// CAN interface, e.g. `vcan0`.
@@ -91,6 +105,8 @@ pub struct Settings {
     /// Core step and scheduler tick, s. Default 0.001.
     pub control_period_s: f64,
     pub timer: TimerKind,
+    /// The simulated engine ECU (`ecm`, `simulate --drive`).
+    pub engine: EngineParams,
 }
 
 /// A configuration problem, naming the file and, for syntax, the line.
@@ -193,9 +209,15 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         let forward = (1..=core.driveline.gearbox.gears.len())
             .filter(|k| core.driveline.gearbox.gear_index(&k.to_string()).is_some())
             .count();
-        st.validate(forward).map_err(invalid)?;
+        st.validate(forward).map_err(|e| invalid(e.to_string()))?;
         core.strategy = st;
     }
+    if let Some(sv) = raw.solver {
+        sv.validate().map_err(|e| invalid(format!("solver.{e}")))?;
+        core.solver = sv;
+    }
+    let engine = raw.engine.unwrap_or_default();
+    engine.validate().map_err(|e| invalid(e.to_string()))?;
     if let Some(t) = raw.node.oil_temp_degc {
         if !(-40.0..=200.0).contains(&t) {
             return Err(invalid(format!(
@@ -226,6 +248,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         signals: raw.signals,
         control_period_s: control_period_ms * 1e-3,
         timer,
+        engine,
     })
 }
 
@@ -270,24 +293,30 @@ mod tests {
     fn plant_integrator_is_configurable_and_checked() {
         let raw = parse(
             Path::new("c.toml"),
-            "[driveline]\nintegrator = \"substep\"\nevent_step_rad = 2.0\nquiet_periods = false\n",
+            "[solver]\nintegrator = \"substep\"\nevent_step_rad = 2.0\nquiet_periods = false\n",
         )
         .expect("parses");
         let s = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect("ok");
         assert_eq!(
-            s.node.core.driveline.integrator,
-            crate::model::Integrator::Substep
+            s.node.core.solver.integrator,
+            crate::solver::Integrator::Substep
         );
-        assert!((s.node.core.driveline.event_step_rad - 2.0).abs() < 1e-12);
-        assert!(!s.node.core.driveline.quiet_periods);
-        assert!(crate::model::DrivelineParams::default().quiet_periods);
-        let e = parse(Path::new("c.toml"), "[driveline]\nintegrator = \"rk4\"\n")
+        assert!((s.node.core.solver.event_step_rad - 2.0).abs() < 1e-12);
+        assert!(!s.node.core.solver.quiet_periods);
+        assert!(SolverParams::default().quiet_periods);
+        let e = parse(Path::new("c.toml"), "[solver]\nintegrator = \"rk4\"\n")
             .expect_err("unknown integrator");
         assert!(e.to_string().starts_with("c.toml:2: "), "{e}");
-        let raw =
-            parse(Path::new("c.toml"), "[driveline]\nevent_step_rad = 9.0\n").expect("parses");
+        let raw = parse(Path::new("c.toml"), "[solver]\nevent_step_rad = 9.0\n").expect("parses");
         let e = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect_err("too long");
-        assert!(e.to_string().contains("driveline.event_step_rad"), "{e}");
+        assert!(e.to_string().contains("solver.event_step_rad"), "{e}");
+        // The solver's settings are not the plant's physics.
+        let e = parse(Path::new("c.toml"), "[driveline]\nmesh_step_rad = 0.8\n")
+            .expect_err("moved to [solver]");
+        assert!(e.to_string().contains("mesh_step_rad"), "{e}");
+        let raw = parse(Path::new("c.toml"), "[engine]\nstall_rpm = 900.0\n").expect("parses");
+        let e = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect_err("above idle");
+        assert!(e.to_string().contains("engine.stall_rpm"), "{e}");
     }
 
     #[test]

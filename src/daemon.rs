@@ -1,46 +1,68 @@
 //! The daemon: the only owner of the clock and of I/O.
 //!
-//! - A tokio task receives frames (kernel-filtered to the node's RX IDs) and
-//!   hands them to the [`Node`] with their arrival time.
-//! - The scheduler ticks every `control_period_s` at absolute deadlines: it
-//!   steps the core and transmits every message that is due. By default it is
+//! - A tokio task receives frames (kernel-filtered to the peer's RX IDs) and
+//!   hands them to the [`Peer`] with their arrival time.
+//! - The scheduler ticks every control period at absolute deadlines: it
+//!   steps the peer and transmits every frame that is due. By default it is
 //!   a dedicated thread sleeping with `clock_nanosleep(TIMER_ABSTIME)` and a
 //!   timer slack of 1 ns; `timer = "tokio"` uses `tokio::time::sleep_until`
-//!   instead (`scripts/measure_jitter.sh` compares the two).
-//! - SIGINT/SIGTERM: the scheduler finishes its cycle, then a summary of
-//!   frames sent/received/dropped per message is logged.
+//!   instead.
+//! - Shutdown (SIGINT/SIGTERM, or the peer finished) goes out once on a
+//!   watch channel: every task and the scheduler end at their next wake-up;
+//!   the scheduler finishes its cycle first. Then a summary of frames
+//!   sent/received/dropped per message is returned.
 //! - The interface going down is logged and survived; sending resumes and
 //!   the receive socket is reopened when it comes back.
+//! - What the peers have to say ([`Note`]s) is logged here.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use nix::sys::time::{TimeSpec, TimeValLike as _};
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
-use tracing::{error, info, warn};
+use tokio::sync::watch;
+use tracing::{debug, error, info, warn};
 
 use crate::bus::socketcan::{SocketTx, convert, explain_open_error, open_rx};
-use crate::bus::{Frame, FrameSink, Peer};
+use crate::bus::{Frame, FrameSink};
+use crate::can::{Level, Mapping, MappingError, Node, NodeError, Note, Peer, mapping};
 use crate::config::{Settings, TimerKind};
-use crate::core::Event;
-use crate::dbc::Database;
-use crate::mapping;
-use crate::node::{Node, RxOutcome};
+use crate::dbc::{Database, FrameId, LoadError};
+use crate::peers::{ContractNames, DriverPeer, EcmPeer, PeerError};
 
 /// Why the daemon could not start (exit code 2) or stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
     #[error(transparent)]
-    Dbc(#[from] crate::dbc::LoadError),
+    Dbc(Box<LoadError>),
     #[error(transparent)]
-    Mapping(#[from] mapping::MappingError),
+    Mapping(#[from] MappingError),
     #[error(transparent)]
-    Node(#[from] crate::node::NodeError),
-    #[error("{0}")]
-    Interface(String),
-    #[error("{0}")]
-    Runtime(String),
+    Node(#[from] NodeError),
+    #[error(transparent)]
+    Peer(Box<PeerError>),
+    /// The CAN interface cannot be opened; `reason` says what to do.
+    #[error("{reason}")]
+    Interface { iface: String, reason: String },
+    /// The runtime itself failed (exit code 1).
+    #[error("{what}: {source}")]
+    Runtime {
+        what: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl From<LoadError> for DaemonError {
+    fn from(e: LoadError) -> Self {
+        Self::Dbc(Box::new(e))
+    }
+}
+
+impl From<PeerError> for DaemonError {
+    fn from(e: PeerError) -> Self {
+        Self::Peer(Box::new(e))
+    }
 }
 
 fn lock<P>(node: &Mutex<P>) -> MutexGuard<'_, P> {
@@ -48,75 +70,53 @@ fn lock<P>(node: &Mutex<P>) -> MutexGuard<'_, P> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-impl Peer for Node {
-    fn rx_ids(&self) -> Vec<crate::dbc::FrameId> {
-        Node::rx_ids(self)
-    }
-
-    fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<String> {
-        match Node::on_frame(self, now_s, frame.id, &frame.data) {
-            RxOutcome::Dropped {
-                message,
-                why,
-                log: true,
-            } => Some(format!("dropped {message} ({}): {why:?}", frame.id)),
-            _ => None,
-        }
-    }
-
-    fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>) {
-        for e in self.step(now_s) {
-            log_event(e);
-        }
-        self.due_frames(now_s, out);
-    }
-
-    fn send_failed(&mut self, id: crate::dbc::FrameId) {
-        self.count_send_failure(id);
-    }
-
-    fn summary(&self) -> String {
-        Node::summary(self)
+fn log(note: &Note) {
+    match note.level {
+        Level::Debug => debug!("{}", note.text),
+        Level::Info => info!("{}", note.text),
+        Level::Warn => warn!("{}", note.text),
+        Level::Error => error!("{}", note.text),
     }
 }
 
-fn log_event(e: Event) {
-    match e {
-        Event::LimpHomeEntered { reason } => warn!("limp-home: {reason}"),
-        Event::LimpHomeLeft => info!("limp-home left: peers present"),
-        Event::SelectorChanged { from, to } => info!("selector {from:?} -> {to:?}"),
-        Event::Strategy(ev) => match ev {
-            crate::shift::StrategyEvent::Refused { what, .. } => warn!("refused: {what}"),
-            crate::shift::StrategyEvent::ShiftDone {
-                from,
-                to,
-                duration_s,
-            } => {
-                info!(
-                    "shift {} -> {} done in {:.0} ms",
-                    from.code(),
-                    to.code(),
-                    duration_s * 1e3
-                );
-            }
-            crate::shift::StrategyEvent::PhaseTimeout { phase, .. } => {
-                warn!("shift phase {phase:?} hit its time limit");
-            }
-            other => tracing::debug!("{other:?}"),
-        },
-    }
-}
-
-/// Seconds on the monotonic clock since `origin`.
-fn since(origin: Instant) -> f64 {
-    origin.elapsed().as_secs_f64()
-}
-
-/// Builds the node from the settings (no I/O but reading the DBC).
-pub fn build_node(settings: &Settings) -> Result<Node, DaemonError> {
+/// The DBC and the signal table of the settings (no I/O but reading the DBC).
+fn contract(settings: &Settings) -> Result<(Arc<Database>, Mapping), DaemonError> {
     let db = Arc::new(Database::load_strict(&settings.dbc)?);
     let map = mapping::resolve(&db, &settings.signals)?;
+    Ok((db, map))
+}
+
+fn names(settings: &Settings) -> ContractNames {
+    ContractNames {
+        counter_signal: settings.node.counter_signal.clone(),
+        crc_signal: settings.node.crc_signal.clone(),
+    }
+}
+
+/// Builds the TCU's node from the settings.
+pub fn build_node(settings: &Settings) -> Result<Node, DaemonError> {
+    let (db, map) = contract(settings)?;
     Ok(Node::new(db, &map, &settings.node)?)
+}
+
+/// Builds the simulated engine ECU from the settings.
+pub fn build_ecm(settings: &Settings) -> Result<EcmPeer, DaemonError> {
+    let (db, map) = contract(settings)?;
+    Ok(EcmPeer::new(
+        db,
+        &map,
+        &names(settings),
+        settings.engine.clone(),
+    )?)
+}
+
+/// Builds the driver tool for `cycle` from the settings.
+pub fn build_driver(
+    settings: &Settings,
+    cycle: crate::peers::cycle::Cycle,
+) -> Result<DriverPeer, DaemonError> {
+    let (db, map) = contract(settings)?;
+    Ok(DriverPeer::new(db, &map, &names(settings), cycle)?)
 }
 
 /// Runs the TCU until SIGINT/SIGTERM. Returns the per-message summary.
@@ -136,34 +136,31 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         info!("transmitting {name} every {:.0} ms", period * 1e3);
     }
     node.start_schedule(0.0);
-    run_peer(
-        node,
-        &settings.interface,
-        settings.control_period_s,
-        settings.timer,
-    )
+    run_peer(node, settings)
 }
 
-/// Runs any peer on `iface` until SIGINT/SIGTERM or until it is finished.
-pub fn run_peer<P: Peer>(
-    peer: P,
-    iface: &str,
-    period_s: f64,
-    timer: TimerKind,
-) -> Result<String, DaemonError> {
-    let iface = iface.to_string();
-    let tx = SocketTx::open(&iface)
-        .map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?;
+/// Runs any peer on the settings' interface until SIGINT/SIGTERM or until
+/// it is finished.
+pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonError> {
+    let iface = settings.interface.clone();
+    let (period_s, timer) = (settings.control_period_s, settings.timer);
+    let interface = |e: &std::io::Error| DaemonError::Interface {
+        iface: iface.clone(),
+        reason: explain_open_error(&iface, e),
+    };
+    let tx = SocketTx::open(&iface).map_err(|e| interface(&e))?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
-        .map_err(|e| DaemonError::Runtime(format!("tokio runtime: {e}")))?;
+        .map_err(|source| DaemonError::Runtime {
+            what: "tokio runtime",
+            source,
+        })?;
     let rx_ids = peer.rx_ids();
     let rx_socket = {
         let _guard = rt.enter();
-        open_rx(&iface, &rx_ids)
-            .map_err(|e| DaemonError::Interface(explain_open_error(&iface, &e)))?
+        open_rx(&iface, &rx_ids).map_err(|e| interface(&e))?
     };
     info!(
         "receiving {} message IDs on {iface}; timer {timer:?}, control period {:.3} ms",
@@ -172,23 +169,27 @@ pub fn run_peer<P: Peer>(
     );
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
-    let stop = Arc::new(AtomicBool::new(false));
+    let (stop_tx, stop_rx) = watch::channel(false);
 
-    let summary = rt.block_on(async {
+    rt.block_on(async {
         let rx_task = tokio::spawn(receive_loop(
             rx_socket,
             iface.clone(),
             rx_ids,
             Arc::clone(&node),
             origin,
+            stop_rx.clone(),
         ));
         let scheduler: tokio::task::JoinHandle<()> = match timer {
             TimerKind::Thread => {
-                let (node, stop) = (Arc::clone(&node), Arc::clone(&stop));
+                let (node, stop) = (Arc::clone(&node), stop_rx.clone());
                 let handle = std::thread::Builder::new()
                     .name("tcu-scheduler".into())
                     .spawn(move || thread_scheduler(&node, tx, period_s, origin, &stop))
-                    .map_err(|e| DaemonError::Runtime(format!("scheduler thread: {e}")))?;
+                    .map_err(|source| DaemonError::Runtime {
+                        what: "scheduler thread",
+                        source,
+                    })?;
                 tokio::task::spawn_blocking(move || {
                     let _ = handle.join();
                 })
@@ -198,50 +199,50 @@ pub fn run_peer<P: Peer>(
                 tx,
                 period_s,
                 origin,
-                Arc::clone(&stop),
+                stop_rx.clone(),
             )),
-        };
-        let finished = {
-            let node = Arc::clone(&node);
-            async move {
-                let mut k = 0u32;
-                loop {
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    k += 1;
-                    let (done, status) = {
-                        let n = lock(&node);
-                        (
-                            n.finished(),
-                            if k.is_multiple_of(4) {
-                                n.status()
-                            } else {
-                                None
-                            },
-                        )
-                    };
-                    if let Some(line) = status {
-                        use std::io::Write as _;
-                        let mut out = std::io::stdout().lock();
-                        // One live line: carriage return, erase to the end of the line.
-                        let _ = write!(out, "\r{line}\x1b[K");
-                        let _ = out.flush();
-                    }
-                    if done {
-                        break;
-                    }
-                }
-            }
         };
         tokio::select! {
             () = wait_for_signal() => info!("stopping: finishing the current cycle"),
-            () = finished => info!("finished"),
+            () = watch_peer(Arc::clone(&node)) => info!("finished"),
         }
-        stop.store(true, Ordering::SeqCst);
+        // Every task and the scheduler see this at their next wake-up.
+        let _ = stop_tx.send(true);
         let _ = scheduler.await;
-        rx_task.abort();
+        let _ = rx_task.await;
         Ok::<_, DaemonError>(lock(&node).summary())
-    })?;
-    Ok(summary)
+    })
+}
+
+/// Shows the peer's live status line now and then; returns when the peer
+/// has finished its work.
+async fn watch_peer<P: Peer>(node: Arc<Mutex<P>>) {
+    let mut k = 0u32;
+    loop {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        k += 1;
+        let (done, status) = {
+            let n = lock(&node);
+            (
+                n.finished(),
+                if k.is_multiple_of(4) {
+                    n.status()
+                } else {
+                    None
+                },
+            )
+        };
+        if let Some(line) = status {
+            use std::io::Write as _;
+            let mut out = std::io::stdout().lock();
+            // One live line: carriage return, erase to the end of the line.
+            let _ = write!(out, "\r{line}\x1b[K");
+            let _ = out.flush();
+        }
+        if done {
+            return;
+        }
+    }
 }
 
 async fn wait_for_signal() {
@@ -274,22 +275,32 @@ impl Throttle {
     }
 }
 
+/// Seconds on the monotonic clock since `origin`.
+fn since(origin: Instant) -> f64 {
+    origin.elapsed().as_secs_f64()
+}
+
 async fn receive_loop<P: Peer>(
     mut socket: socketcan::tokio::CanFdSocket,
     iface: String,
-    ids: Vec<crate::dbc::FrameId>,
+    ids: Vec<FrameId>,
     node: Arc<Mutex<P>>,
     origin: Instant,
+    mut stop: watch::Receiver<bool>,
 ) {
     let mut throttle = Throttle(None);
     let mut failing_since: Option<Instant> = None;
     loop {
-        match socket.read_frame().await {
+        let read = tokio::select! {
+            r = socket.read_frame() => r,
+            _ = stop.changed() => return,
+        };
+        match read {
             Ok(any) => {
                 failing_since = None;
                 let Some(frame) = convert(&any) else { continue };
-                if let Some(line) = lock(&node).on_frame(since(origin), &frame) {
-                    warn!("{line}");
+                if let Some(note) = lock(&node).on_frame(since(origin), &frame) {
+                    log(&note);
                 }
             }
             Err(e) => {
@@ -297,7 +308,10 @@ async fn receive_loop<P: Peer>(
                     warn!("receive on {iface} failed: {e}; retrying");
                 }
                 let first = *failing_since.get_or_insert_with(Instant::now);
-                tokio::time::sleep(Duration::from_millis(100)).await;
+                tokio::select! {
+                    () = tokio::time::sleep(Duration::from_millis(100)) => {}
+                    _ = stop.changed() => return,
+                }
                 if first.elapsed() > Duration::from_millis(500) {
                     // The interface may have been removed and re-created: reopen.
                     if let Ok(s) = open_rx(&iface, &ids) {
@@ -311,23 +325,34 @@ async fn receive_loop<P: Peer>(
     }
 }
 
-/// One scheduler cycle: step the core, send what is due.
+/// Buffers of the scheduler, reused every cycle.
+#[derive(Default)]
+struct Cycle {
+    frames: Vec<Frame>,
+    notes: Vec<Note>,
+}
+
+/// One scheduler cycle: step the peer, send what is due, log its notes.
 fn cycle<P: Peer>(
     node: &Mutex<P>,
     sink: &mut dyn FrameSink,
     now_s: f64,
-    frames: &mut Vec<Frame>,
+    buf: &mut Cycle,
     down: &mut Throttle,
 ) {
-    frames.clear();
-    lock(node).tick(now_s, frames);
-    for f in frames.iter() {
+    buf.frames.clear();
+    buf.notes.clear();
+    lock(node).tick(now_s, &mut buf.frames, &mut buf.notes);
+    for f in &buf.frames {
         if let Err(e) = sink.send(f) {
             lock(node).send_failed(f.id);
             if down.ready() {
                 warn!("send {} failed: {e} (interface down?); continuing", f.id);
             }
         }
+    }
+    for n in &buf.notes {
+        log(n);
     }
 }
 
@@ -336,7 +361,7 @@ fn thread_scheduler<P: Peer>(
     mut sink: SocketTx,
     period_s: f64,
     origin: Instant,
-    stop: &AtomicBool,
+    stop: &watch::Receiver<bool>,
 ) {
     if let Err(e) = nix::sys::prctl::set_timerslack(1) {
         warn!("cannot set timer slack: {e}");
@@ -346,17 +371,18 @@ fn thread_scheduler<P: Peer>(
     // The node's time 0 is `origin`; the clock_gettime base is taken right after it.
     let offset_s = since(origin);
     let tick_ns = (period_s * 1e9).round() as i64;
-    let mut frames = Vec::new();
+    let mut buf = Cycle::default();
     let mut down = Throttle(None);
     let mut k: i64 = 0;
-    while !stop.load(Ordering::SeqCst) {
+    // A thread cannot await: it reads the shutdown channel once per tick.
+    while !*stop.borrow() {
         let deadline = t0 + TimeSpec::from_duration(Duration::from_nanos((k * tick_ns) as u64));
         // Interrupted sleeps resume to the same absolute deadline.
         while let Err(nix::errno::Errno::EINTR) =
             clock_nanosleep(clock, ClockNanosleepFlags::TIMER_ABSTIME, &deadline)
         {}
         let now_s = offset_s + (k * tick_ns) as f64 * 1e-9;
-        cycle(node, &mut sink, now_s, &mut frames, &mut down);
+        cycle(node, &mut sink, now_s, &mut buf, &mut down);
         k += 1;
         // Behind by more than a period (stopped in a debugger, overloaded VM): catch up.
         let now = clock_gettime(clock).unwrap_or(deadline);
@@ -372,18 +398,21 @@ async fn tokio_scheduler<P: Peer>(
     mut sink: SocketTx,
     period_s: f64,
     origin: Instant,
-    stop: Arc<AtomicBool>,
+    mut stop: watch::Receiver<bool>,
 ) {
     let start = tokio::time::Instant::now();
     let offset_s = since(origin);
     let period = Duration::from_secs_f64(period_s);
-    let mut frames = Vec::new();
+    let mut buf = Cycle::default();
     let mut down = Throttle(None);
     let mut k: u32 = 0;
-    while !stop.load(Ordering::SeqCst) {
-        tokio::time::sleep_until(start + period * k).await;
+    loop {
+        tokio::select! {
+            () = tokio::time::sleep_until(start + period * k) => {}
+            _ = stop.changed() => return,
+        }
         let now_s = offset_s + (period * k).as_secs_f64();
-        cycle(&node, &mut sink, now_s, &mut frames, &mut down);
+        cycle(&node, &mut sink, now_s, &mut buf, &mut down);
         k += 1;
     }
 }

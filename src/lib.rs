@@ -2,46 +2,46 @@
 //! transmission, emulated on a `SocketCAN` bus.
 //!
 //! # Layout
-//! - [`dbc`]: DBC loading, the signal codec, candump text. Pure, a leaf.
-//! - [`e2e`]: the Counter/CRC rule of our CAN contract. Pure, a leaf.
-//! - [`core`]: the TCU's logical inputs, outputs and state; the step that
-//!   turns inputs into outputs. Pure: handed the time. Physics (`model`) and
-//!   shift strategy (`shift`) will plug in here.
-//! - [`model`]: the gearbox of the paper and the driveline. Pure.
-//! - [`shift`]: the TCU strategy: selector, schedule, launch, the paper's
-//!   three-phase shift and clutch law. Pure: handed the time.
-//! - [`engine`]: the simulated engine ECU's control law. Pure.
-//! - [`transmission`]: strategy + plant, shared by `core` and `closed_loop`. Pure.
-//! - [`closed_loop`]: strategy + plant + engine on simulated time. Pure.
-//! - [`peers`]: the simulated engine ECU and the driver tool as CAN nodes. Pure.
-//! - [`mapping`]: the one table between logical inputs/outputs and
-//!   `MESSAGE.SIGNAL` names.
-//! - [`node`]: the TCU as a CAN node: frames in (length, Counter, CRC
-//!   checked), core stepped, frames out on their cycle. Pure: handed the time.
-//! - [`bus`]: frames on `SocketCAN` (tokio receive, blocking transmit) and an
-//!   in-memory bus for tests. A leaf.
-//! - [`config`]: the TOML file (raw) resolved into validated settings.
-//! - [`daemon`]: the only owner of the clock and of I/O; joins the above.
-//! - [`sim`]: offline scenarios through the model, CSV out. Simulated time.
-//! - [`cli`], [`tools`]: clap arguments; the `dbc` subcommands.
+//! Leaves first; each module uses only those above it
+//! (`scripts/deps.py` prints the graph and fails on a cycle or an edge
+//! against this order).
 //!
-//! Dependency direction: `core <- node <- daemon`; `dbc`, `e2e`, `bus` are
-//! leaves; `main` uses `cli`, `config`, `daemon`, `tools`.
+//! - [`units`]: unit conversions, once. A leaf.
+//! - [`dbc`]: DBC loading, bit positions, the signal codec, candump text.
+//!   Pure, a leaf.
+//! - [`e2e`]: the Counter/CRC rule of the contract. Pure, a leaf.
+//! - [`bus`]: frames on `SocketCAN` (tokio receive, blocking transmit) and an
+//!   in-memory bus for tests. Knows frames, not signals.
+//! - [`model`]: physics only: the gearbox of the paper (with its fine,
+//!   semi-implicit step and the stick/slip algorithm) and the driveline.
+//!   Pure.
+//! - [`solver`]: how the driveline is integrated: settings, the exact
+//!   integrator between events, quiet periods, the matrix cache. Pure.
+//! - [`tcu`]: the TCU's vocabulary (`Selector`, `Gear`, `Phase`,
+//!   `TorqueRequest`), the strategy, strategy + plant, and the core that
+//!   turns logical inputs into logical outputs. Pure: handed the time.
+//! - [`can`]: the TCU as a CAN node: the signal table, Counter/CRC layout,
+//!   frames in and out on their cycles; the `Peer` interface. Pure.
+//! - [`peers`]: the engine ECU's law, the simulated engine ECU and the
+//!   driver tool as CAN nodes, and driving cycles. Pure.
+//! - [`sim`]: offline runs on simulated time: the closed loop, its trace,
+//!   the model rigs.
+//! - [`config`]: the TOML file (raw) resolved into validated settings for
+//!   every subcommand.
+//! - [`daemon`]: the only owner of the clock and of I/O; drives any peer.
+//! - [`cli`], [`tools`]: clap arguments; the `dbc` subcommands.
 
 pub mod bus;
+pub mod can;
 pub mod cli;
-pub mod closed_loop;
 pub mod config;
-pub mod core;
 pub mod daemon;
 pub mod dbc;
 pub mod e2e;
-pub mod engine;
-pub mod mapping;
 pub mod model;
-pub mod node;
 pub mod peers;
-pub mod shift;
 pub mod sim;
+pub mod solver;
+pub mod tcu;
 pub mod tools;
-pub mod transmission;
+pub mod units;

@@ -11,6 +11,14 @@
 
 use tcu_emu::model::driveline::Event;
 use tcu_emu::model::{ClutchState, Driveline, DrivelineInputs, DrivelineParams, SyncCommand};
+use tcu_emu::solver::{Solver, SolverParams};
+
+/// The default driveline and solver.
+fn plant() -> (Driveline, Solver) {
+    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let sol = Solver::new(&dl, &SolverParams::default()).expect("valid");
+    (dl, sol)
+}
 
 fn inputs(
     dl: &Driveline,
@@ -37,7 +45,7 @@ fn inputs(
 
 #[test]
 fn launch_in_first_then_lock_the_clutch_energy_balances() {
-    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let (dl, mut sol) = plant();
     let mut st = dl.rest();
     st.w_engine_rad_s = 100.0; // ~950 rpm
     let e0 = dl.energy(&st);
@@ -49,7 +57,8 @@ fn launch_in_first_then_lock_the_clutch_energy_balances() {
         let t = f64::from(k) * 1e-3;
         let clutch = (t / 1.5).min(1.0) * 0.8 + 0.2 * f64::from(u8::from(t > 1.5));
         ev.clear();
-        dl.step(
+        sol.step(
+            &dl,
             &mut st,
             &inputs(&dl, 90.0, clutch, Some(0), None),
             1e-3,
@@ -90,7 +99,7 @@ fn launch_in_first_then_lock_the_clutch_energy_balances() {
 
 #[test]
 fn coast_down_follows_road_load() {
-    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let (dl, mut sol) = plant();
     let p = &dl.params;
     let mut st = dl.rest();
     let v0 = 25.0;
@@ -99,7 +108,8 @@ fn coast_down_follows_road_load() {
     let e0 = dl.energy(&st);
     // Neutral, clutch open: only the wheels and the final-drive side spin down.
     for _ in 0..1000 {
-        dl.step(
+        sol.step(
+            &dl,
             &mut st,
             &inputs(&dl, 0.0, 0.0, None, None),
             1e-3,
@@ -123,13 +133,13 @@ fn coast_down_follows_road_load() {
 
 #[test]
 fn brake_holds_the_car_without_chattering() {
-    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let (dl, mut sol) = plant();
     let mut st = dl.rest();
     // Clutch closed in 1st, 60 N m: about 840 N m at the wheels against 3000 N m of brake.
     let mut u = inputs(&dl, 60.0, 1.0, Some(0), None);
     u.brake_torque_nm = 3000.0;
     for _ in 0..500 {
-        dl.step(&mut st, &u, 1e-3, &mut Vec::new());
+        sol.step(&dl, &mut st, &u, 1e-3, &mut Vec::new());
         assert_eq!(st.w_wheel_rad_s, 0.0, "held exactly");
     }
     assert!(st.wheel_stuck);

@@ -1,4 +1,4 @@
-//! The exact piecewise-linear integrator of the driveline (src/model/exact.rs)
+//! The exact piecewise-linear integrator of the driveline (src/solver/exact.rs)
 //! against the paper's fine semi-implicit method, and its invariants.
 //! Tolerances are stated at each assertion.
 
@@ -6,16 +6,25 @@
 #![allow(clippy::float_cmp, clippy::cast_lossless)]
 
 use tcu_emu::model::driveline::{DrivelineInputs, Event};
-use tcu_emu::model::{
-    ClutchState, Driveline, DrivelineParams, DrivelineState, Integrator, SyncCommand,
-};
+use tcu_emu::model::{ClutchState, Driveline, DrivelineParams, DrivelineState, SyncCommand};
+use tcu_emu::solver::{Integrator, Solver, SolverParams};
 
-fn driveline(integrator: Integrator) -> Driveline {
-    Driveline::new(&DrivelineParams {
-        integrator,
-        ..DrivelineParams::default()
-    })
-    .expect("valid")
+/// The default driveline and a solver with `integrator`.
+fn plant(integrator: Integrator) -> (Driveline, Solver) {
+    plant_with(&DrivelineParams::default(), integrator)
+}
+
+fn plant_with(p: &DrivelineParams, integrator: Integrator) -> (Driveline, Solver) {
+    let dl = Driveline::new(p).expect("valid");
+    let sol = Solver::new(
+        &dl,
+        &SolverParams {
+            integrator,
+            ..SolverParams::default()
+        },
+    )
+    .expect("valid");
+    (dl, sol)
 }
 
 /// Launch in 1st (clutch closing over 1.2 s at 90 N m), then a 1->2 shift
@@ -61,20 +70,22 @@ struct Run {
     st: DrivelineState,
     e0: f64,
     dl: Driveline,
+    sol: Solver,
 }
 
 fn run(integrator: Integrator, seconds: f64) -> Run {
     run_with(
-        &DrivelineParams {
+        &SolverParams {
             integrator,
-            ..DrivelineParams::default()
+            ..SolverParams::default()
         },
         seconds,
     )
 }
 
-fn run_with(params: &DrivelineParams, seconds: f64) -> Run {
-    let dl = Driveline::new(params).expect("valid");
+fn run_with(params: &SolverParams, seconds: f64) -> Run {
+    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+    let mut sol = Solver::new(&dl, params).expect("valid");
     let mut st = dl.rest();
     st.w_engine_rad_s = 120.0;
     let e0 = dl.energy(&st);
@@ -93,11 +104,17 @@ fn run_with(params: &DrivelineParams, seconds: f64) -> Run {
             ));
         }
         ev.clear();
-        let built = st.exact.stats.configs_built;
-        dl.step(&mut st, &launch_and_shift(dl.gearbox.n, t), 1e-3, &mut ev);
+        let built = sol.stats().configs_built;
+        sol.step(
+            &dl,
+            &mut st,
+            &launch_and_shift(dl.gearbox.n, t),
+            1e-3,
+            &mut ev,
+        );
         // At most one configuration's matrices per control period (bounds
         // the cost of a period for the real-time daemon).
-        assert!(st.exact.stats.configs_built - built <= 1);
+        assert!(sol.stats().configs_built - built <= 1);
         for e in &ev {
             match e {
                 Event::ClutchLocked => clutch_locked_s.push(st.t_s),
@@ -115,6 +132,7 @@ fn run_with(params: &DrivelineParams, seconds: f64) -> Run {
         st,
         e0,
         dl,
+        sol,
     }
 }
 
@@ -161,9 +179,9 @@ fn exact_and_fine_methods_agree_through_a_launch_and_a_shift() {
 fn quiet_whole_periods_follow_the_short_pieces_trajectory() {
     let quiet = run(Integrator::Exact, 3.2);
     let short = run_with(
-        &DrivelineParams {
+        &SolverParams {
             quiet_periods: false,
-            ..DrivelineParams::default()
+            ..SolverParams::default()
         },
         3.2,
     );
@@ -172,7 +190,7 @@ fn quiet_whole_periods_follow_the_short_pieces_trajectory() {
         de = de.max((a.1 - b.1).abs()).max((a.2 - b.2).abs());
         dv = dv.max((a.3 - b.3).abs());
     }
-    let (q, s) = (quiet.st.exact.stats, short.st.exact.stats);
+    let (q, s) = (quiet.sol.stats(), short.sol.stats());
     println!(
         "quiet periods on / off over 3.2 s: max |dw| {de:.1e} rad/s, |dv| {dv:.1e} km/h; {} of 3200 periods in one quiet piece ({} refused); {} / {} fine pieces",
         q.quiet_steps, q.quiet_rejected, q.fine_steps, s.fine_steps
@@ -209,7 +227,7 @@ fn exact_method_balances_energy_through_a_launch_and_a_shift() {
         residual.abs() < 2e-5 * scale,
         "energy residual {residual} J of {scale} J"
     );
-    let s = r.st.exact.stats;
+    let s = r.sol.stats();
     println!("{s:?}");
     // The exact pieces carry the run: the fine method does under 10 % of
     // the simulated time (around events, and new configurations while they
@@ -219,7 +237,7 @@ fn exact_method_balances_energy_through_a_launch_and_a_shift() {
 
 #[test]
 fn quiet_cruise_runs_in_exact_pieces_with_locks_held_exactly() {
-    let dl = driveline(Integrator::Exact);
+    let (dl, mut sol) = plant(Integrator::Exact);
     let mut st = dl.rest();
     st.w_engine_rad_s = 150.0;
     let n = dl.gearbox.n;
@@ -234,18 +252,18 @@ fn quiet_cruise_runs_in_exact_pieces_with_locks_held_exactly() {
     };
     let mut ev = Vec::new();
     for k in 0..3000 {
-        dl.step(&mut st, &u(k as f64 * 1e-3), 1e-3, &mut ev);
+        sol.step(&dl, &mut st, &u(k as f64 * 1e-3), 1e-3, &mut ev);
     }
-    let before = st.exact.stats;
+    let before = sol.stats();
     for k in 3000..5000 {
         ev.clear();
-        dl.step(&mut st, &u(k as f64 * 1e-3), 1e-3, &mut ev);
+        sol.step(&dl, &mut st, &u(k as f64 * 1e-3), 1e-3, &mut ev);
         assert_eq!(st.clutch, ClutchState::Stuck);
         assert_eq!(st.w_engine_rad_s, st.w_disc_rad_s, "clutch held exactly");
         assert!(st.gearbox.stuck[2]);
         assert_eq!(st.gearbox.slips()[2], 0.0, "3rd's dog clutch held exactly");
     }
-    let s = st.exact.stats;
+    let s = sol.stats();
     let (exact, fine) = (
         s.exact_steps - before.exact_steps,
         s.fine_steps - before.fine_steps,
@@ -261,7 +279,7 @@ fn quiet_cruise_runs_in_exact_pieces_with_locks_held_exactly() {
 
 /// Control periods `from..to` (ms) of `inputs`, 1 ms each.
 fn periods(
-    dl: &Driveline,
+    (dl, sol): (&Driveline, &mut Solver),
     st: &mut DrivelineState,
     inputs: fn(usize, f64) -> DrivelineInputs,
     ms: std::ops::Range<u32>,
@@ -269,7 +287,8 @@ fn periods(
     let mut ev = Vec::new();
     for k in ms {
         ev.clear();
-        dl.step(
+        sol.step(
+            dl,
             st,
             &inputs(dl.gearbox.n, f64::from(k) * 1e-3),
             1e-3,
@@ -299,21 +318,20 @@ fn a_torque_reversal_runs_exactly_on_the_coast_flank() {
     // still follow the fine method, and the coast side run in exact pieces.
     let mut runs = Vec::new();
     for integrator in [Integrator::Exact, Integrator::Substep] {
-        let dl = driveline(integrator);
+        let (dl, mut sol) = plant(integrator);
         let mut st = dl.rest();
         st.w_engine_rad_s = 150.0;
         let g = dl.params.gearbox.gears[2].backlash_rad;
         let mut flanks = Vec::new();
         for ms in [0..2000, 2000..3500] {
-            periods(&dl, &mut st, overrun_in_third, ms);
+            periods((&dl, &mut sol), &mut st, overrun_in_third, ms);
             flanks.push(st.gearbox.theta[2] / g);
         }
-        runs.push((st, flanks));
+        runs.push((st, flanks, sol.stats()));
     }
-    let ((exact, flanks), (fine, fine_flanks)) = (&runs[0], &runs[1]);
+    let ((exact, flanks, s), (fine, fine_flanks, _)) = (&runs[0], &runs[1]);
     let de = (exact.w_engine_rad_s - fine.w_engine_rad_s).abs();
     let dv = (exact.w_wheel_rad_s - fine.w_wheel_rad_s).abs();
-    let s = exact.exact.stats;
     println!(
         "overrun in 3rd: theta_3 / backlash {:.2} -> {:.2} (fine {:.2} -> {:.2}); |dw_e| {de:.4} rad/s, |dw_wheel| {dv:.5} rad/s; {:.3} of 3.5 s exact",
         flanks[0], flanks[1], fine_flanks[0], fine_flanks[1], s.exact_s
@@ -341,7 +359,7 @@ fn a_stalled_engine_comes_to_rest_and_is_held_exactly_by_both_methods() {
     // (its torque exceeds the breakaway friction); then it is held at exactly
     // zero, without chattering.
     for integrator in [Integrator::Exact, Integrator::Substep] {
-        let dl = driveline(integrator);
+        let (dl, mut sol) = plant(integrator);
         let mut st = dl.rest();
         st.w_engine_rad_s = 90.0;
         let n = dl.gearbox.n;
@@ -359,7 +377,7 @@ fn a_stalled_engine_comes_to_rest_and_is_held_exactly_by_both_methods() {
                 grade_rad: 0.0,
             };
             ev.clear();
-            dl.step(&mut st, &u, 1e-3, &mut ev);
+            sol.step(&dl, &mut st, &u, 1e-3, &mut ev);
             stops += ev.iter().filter(|e| **e == Event::EngineStopped).count();
             if t >= 2.0 {
                 assert_eq!(
@@ -376,12 +394,13 @@ fn a_stalled_engine_comes_to_rest_and_is_held_exactly_by_both_methods() {
 
 #[test]
 fn params_reject_a_bad_event_step() {
-    let p = DrivelineParams {
+    let p = SolverParams {
         event_step_rad: 0.0,
-        ..DrivelineParams::default()
+        ..SolverParams::default()
     };
+    let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
     assert_eq!(
-        Driveline::new(&p).expect_err("zero").field,
+        Solver::new(&dl, &p).expect_err("zero").field,
         "event_step_rad"
     );
 }
@@ -426,11 +445,7 @@ fn random_layouts_agree_with_the_fine_method_without_nan_or_energy() {
         let torque = 90.0 + 60.0 * rnd();
         let mut end = Vec::new();
         for integrator in [Integrator::Exact, Integrator::Substep] {
-            let dl = Driveline::new(&DrivelineParams {
-                integrator,
-                ..p.clone()
-            })
-            .expect("valid random layout");
+            let (dl, mut sol) = plant_with(&p, integrator);
             let mut st = dl.rest();
             st.w_engine_rad_s = 150.0;
             let e0 = dl.energy(&st);
@@ -446,7 +461,7 @@ fn random_layouts_agree_with_the_fine_method_without_nan_or_energy() {
                     grade_rad: 0.0,
                 };
                 ev.clear();
-                dl.step(&mut st, &u, 1e-3, &mut ev);
+                sol.step(&dl, &mut st, &u, 1e-3, &mut ev);
                 assert!(
                     !ev.iter().any(|e| matches!(
                         e,
@@ -482,14 +497,14 @@ fn a_layout_beyond_the_exact_limit_runs_with_the_fine_method() {
     // the whole driveline instead (no exact pieces, no panic).
     let mut p = DrivelineParams::default();
     let base = p.gearbox.gears.clone();
-    p.gearbox.gears = (0..=tcu_emu::model::exact::MAX_EXACT_GEARS)
+    p.gearbox.gears = (0..=tcu_emu::solver::MAX_EXACT_GEARS)
         .map(|i| {
             let mut g = base[i % base.len()].clone();
             g.name = format!("g{i}");
             g
         })
         .collect();
-    let dl = Driveline::new(&p).expect("valid");
+    let (dl, mut sol) = plant_with(&p, Integrator::Exact);
     let mut st = dl.rest();
     st.w_engine_rad_s = 100.0;
     let mut sync = vec![SyncCommand::Released; dl.gearbox.n];
@@ -503,9 +518,9 @@ fn a_layout_beyond_the_exact_limit_runs_with_the_fine_method() {
     };
     let mut ev = Vec::new();
     for _ in 0..50 {
-        dl.step(&mut st, &u, 1e-3, &mut ev);
+        sol.step(&dl, &mut st, &u, 1e-3, &mut ev);
     }
-    assert_eq!(st.exact.stats.exact_steps, 0);
+    assert_eq!(sol.stats().exact_steps, 0);
     assert!((st.t_s - 0.05).abs() < 1e-9);
     assert!(st.w_engine_rad_s.is_finite() && st.w_wheel_rad_s > 0.0);
 }
@@ -516,13 +531,13 @@ fn the_energy_ledger_only_watches_the_trajectory() {
     // in both methods and changes nothing else: the same trajectory to the
     // bit, and ledgers left at zero.
     for integrator in [Integrator::Exact, Integrator::Substep] {
-        let dl = driveline(integrator);
         let mut runs = Vec::new();
         for track in [true, false] {
+            let (dl, mut sol) = plant(integrator);
             let mut st = dl.rest();
             st.w_engine_rad_s = 120.0;
             st.track_energy = track;
-            periods(&dl, &mut st, launch_and_shift, 0..2600);
+            periods((&dl, &mut sol), &mut st, launch_and_shift, 0..2600);
             runs.push(st);
         }
         let (on, off) = (&runs[0], &runs[1]);

@@ -11,7 +11,7 @@
 
 use std::path::Path;
 
-use tcu_emu::sim;
+use tcu_emu::sim::scenario as sim;
 
 fn run(name: &str) -> (String, sim::Summary) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))

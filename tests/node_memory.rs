@@ -6,11 +6,11 @@ use std::sync::Arc;
 
 use tcu_emu::bus::FrameSink;
 use tcu_emu::bus::memory::MemoryBus;
-use tcu_emu::core::Output;
+use tcu_emu::can::mapping;
+use tcu_emu::can::node::{Drop, Node, NodeSettings, RxOutcome};
 use tcu_emu::dbc::{Database, EncodeOptions, Value};
 use tcu_emu::e2e;
-use tcu_emu::mapping;
-use tcu_emu::node::{Drop, Node, NodeSettings, RxOutcome};
+use tcu_emu::tcu::core::Output;
 
 fn setup() -> (Arc<Database>, Node) {
     let db = Arc::new(

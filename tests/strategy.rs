@@ -6,11 +6,12 @@
 
 use std::fmt::Write as _;
 
-use tcu_emu::closed_loop::{ClosedLoop, Driver, Sample};
-use tcu_emu::core::Selector;
-use tcu_emu::engine::EngineParams;
 use tcu_emu::model::DrivelineParams;
-use tcu_emu::shift::{Gear, Phase, StrategyEvent, StrategyParams};
+use tcu_emu::peers::engine::EngineParams;
+use tcu_emu::sim::closed_loop::{ClosedLoop, Driver, Sample};
+use tcu_emu::solver::SolverParams;
+use tcu_emu::tcu::Selector;
+use tcu_emu::tcu::{Gear, Phase, StrategyEvent, StrategyParams};
 
 const DT: f64 = 1e-3;
 
@@ -28,7 +29,13 @@ fn run_with(
     duration_s: f64,
     driver: impl Fn(f64, &Sample) -> Driver,
 ) -> (Vec<Sample>, Vec<StrategyEvent>) {
-    let mut cl = ClosedLoop::new(plant, EngineParams::default(), params).expect("valid");
+    let mut cl = ClosedLoop::new(
+        plant,
+        &SolverParams::default(),
+        EngineParams::default(),
+        params,
+    )
+    .expect("valid");
     let mut events = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
     let idle = Driver {

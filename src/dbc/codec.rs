@@ -13,7 +13,8 @@
 use std::collections::HashMap;
 use std::fmt;
 
-use super::database::{ByteOrder, Message, Signal, SignalKind};
+use super::bits::ByteOrder;
+use super::database::{Message, Signal, SignalKind};
 use super::error::CodecError;
 
 /// A physical value. Integers stay exact (a 64-bit counter keeps every bit);
@@ -58,31 +59,6 @@ pub struct EncodeOptions {
     /// A selected signal without a value and without `GenSigStartValue`
     /// encodes as raw 0 instead of being an error.
     pub fill_missing: bool,
-}
-
-/// Bit positions of a signal, most significant first, in `8*byte + bit` numbering.
-#[must_use]
-pub fn bit_positions(order: ByteOrder, start_bit: u16, size: u16) -> Vec<u16> {
-    let mut out = Vec::with_capacity(usize::from(size));
-    match order {
-        ByteOrder::LittleEndian => {
-            for i in (0..size).rev() {
-                out.push(start_bit + i);
-            }
-        }
-        ByteOrder::BigEndian => {
-            let mut pos = start_bit;
-            for _ in 0..size {
-                out.push(pos);
-                pos = if pos.is_multiple_of(8) {
-                    pos + 15
-                } else {
-                    pos - 1
-                };
-            }
-        }
-    }
-    out
 }
 
 /// Reads a signal's raw bits (right-aligned).

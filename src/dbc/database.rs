@@ -11,6 +11,7 @@ use can_dbc::{
     MessageId, MultiplexIndicator, NumericValue, SignalExtendedValueType, ValueType,
 };
 
+use super::bits::{ByteOrder, bit_positions};
 use super::error::LoadError;
 
 /// A CAN arbitration ID with its format. `raw` never carries DBC's bit 31.
@@ -55,15 +56,6 @@ impl fmt::Display for FrameId {
             write!(f, "{:03X}", self.raw)
         }
     }
-}
-
-/// Bit numbering of a signal.
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
-pub enum ByteOrder {
-    /// Intel: start bit is the least significant bit.
-    LittleEndian,
-    /// Motorola: start bit is the most significant bit, in DBC "sawtooth" numbering.
-    BigEndian,
 }
 
 /// How the raw bits are interpreted.
@@ -542,7 +534,7 @@ fn resolve(path: &Path, dbc: &Dbc, lines: &LineIndex) -> Result<Database, LoadEr
         for (si, s) in m.signals.iter().enumerate() {
             let line = lines.signal(index, count, si);
             let sig = resolve_signal(dbc, m, s, line).map_err(|e| invalid(e.0, e.1))?;
-            let bits = super::codec::bit_positions(sig.byte_order, sig.start_bit, sig.size);
+            let bits = bit_positions(sig.byte_order, sig.start_bit, sig.size);
             if let Some(&bad) = bits.iter().find(|&&b| usize::from(b) >= size * 8) {
                 problems.push((
                     line,
@@ -812,7 +804,7 @@ fn resolve_multiplexing(
 fn overlaps(message: &str, signals: &[Signal]) -> Vec<(usize, String)> {
     let bits: Vec<Vec<u16>> = signals
         .iter()
-        .map(|s| super::codec::bit_positions(s.byte_order, s.start_bit, s.size))
+        .map(|s| bit_positions(s.byte_order, s.start_bit, s.size))
         .collect();
     let mut out = Vec::new();
     for j in 0..signals.len() {

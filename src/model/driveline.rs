@@ -19,7 +19,8 @@
 
 use serde::Deserialize;
 
-use super::exact::ExactCache;
+use crate::units::GRAVITY_M_S2;
+
 use super::gearbox::{Event as GearboxEvent, Gearbox, GearboxInputs, GearboxState};
 use super::params::{GearboxParams, ParamError};
 
@@ -63,24 +64,6 @@ pub struct DrivelineParams {
     pub drag_area_m2: f64,
     /// Air density, kg/m^3. Default 1.2.
     pub air_density_kg_m3: f64,
-    /// Fine method: largest step, s (the gearbox meshes need ~1e-5). Default 1e-5.
-    pub max_substep_s: f64,
-    /// Fine method: phase advance of the stiffest mesh oscillation per step,
-    /// rad (stable below 2). 0.1 resolves the rattle; up to ~1 trades that
-    /// accuracy for speed on slow machines. Default 0.1.
-    pub mesh_step_rad: f64,
-    /// How the driveline is integrated. Default `exact`.
-    pub integrator: Integrator,
-    /// Exact method: phase advance of the stiffest mesh oscillation per
-    /// event-detection piece, rad (the pieces are exact whatever their
-    /// length; this sets how finely contact changes are looked for: a quintic
-    /// Hermite interpolation of every mesh deflection over the piece). Default 3.
-    pub event_step_rad: f64,
-    /// Exact method: in quiet stretches take six such pieces (a 1 ms period)
-    /// in one, where an energy bound proves that nothing changes inside it
-    /// (same trajectory, to rounding). `false` keeps the short pieces
-    /// throughout (for comparison). Default true.
-    pub quiet_periods: bool,
     pub gearbox: GearboxParams,
 }
 
@@ -110,27 +93,9 @@ impl Default for DrivelineParams {
             rolling_coefficient: 0.012,
             drag_area_m2: 0.65,
             air_density_kg_m3: 1.2,
-            max_substep_s: 1e-5,
-            mesh_step_rad: 0.1,
-            integrator: Integrator::Exact,
-            event_step_rad: 3.0,
-            quiet_periods: true,
             gearbox: GearboxParams::default(),
         }
     }
-}
-
-pub(crate) const GRAVITY_M_S2: f64 = 9.81;
-
-/// Integration method of the driveline.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Integrator {
-    /// Exact matrix-exponential pieces between events, the fine method for
-    /// the pieces in which something changes (`super::exact`).
-    Exact,
-    /// The paper's semi-implicit method at `mesh_step_rad` steps throughout.
-    Substep,
 }
 
 fn check(field: &str, ok: bool, v: f64) -> Result<(), ParamError> {
@@ -222,21 +187,6 @@ impl DrivelineParams {
             "air_density_kg_m3",
             self.air_density_kg_m3 >= 0.0,
             self.air_density_kg_m3,
-        )?;
-        check(
-            "max_substep_s",
-            self.max_substep_s > 0.0 && self.max_substep_s <= 1e-3,
-            self.max_substep_s,
-        )?;
-        check(
-            "mesh_step_rad",
-            self.mesh_step_rad > 0.0 && self.mesh_step_rad <= 1.5,
-            self.mesh_step_rad,
-        )?;
-        check(
-            "event_step_rad",
-            self.event_step_rad > 0.0 && self.event_step_rad <= 4.0,
-            self.event_step_rad,
         )?;
         let t = &self.clutch_capacity_table;
         if t.len() < 2
@@ -361,8 +311,6 @@ pub struct DrivelineState {
     /// Integrate the energy flows into the ledgers (default true; the exact
     /// method is about three times faster without).
     pub track_energy: bool,
-    /// Matrices of the exact method, per configuration met.
-    pub exact: ExactCache,
 }
 
 /// What the rest of the emulator reads off the plant.
@@ -396,9 +344,6 @@ pub struct Driveline {
     pub params: DrivelineParams,
     pub gearbox: Gearbox,
     j_wheel_eff: f64,
-    h: f64,
-    /// Piece length of the exact method, s (divides 1 ms).
-    h_exact: f64,
     /// `theta' = G T z`: mesh deflection rates from the transformed speeds.
     gt: nalgebra::DMatrix<f64>,
 }
@@ -408,24 +353,13 @@ impl Driveline {
         params.validate()?;
         let gearbox = Gearbox::new(&params.gearbox)?;
         let r = params.wheel_radius_m;
-        let h = gearbox.step_for(params.max_substep_s, params.mesh_step_rad);
-        // Exact pieces: a whole number of them per millisecond.
-        let per_ms = (1e-3 / gearbox.step_for(1e-3, params.event_step_rad)).ceil();
         let gt = &gearbox.g * &gearbox.t;
         Ok(Self {
             j_wheel_eff: params.wheel_inertia_kg_m2 + params.vehicle_mass_kg * r * r,
             params: params.clone(),
             gearbox,
-            h,
-            h_exact: 1e-3 / per_ms,
             gt,
         })
-    }
-
-    /// Piece length of the exact method, s.
-    #[must_use]
-    pub fn exact_step_s(&self) -> f64 {
-        self.h_exact
     }
 
     pub(crate) fn mesh_rate_matrix(&self) -> &nalgebra::DMatrix<f64> {
@@ -491,7 +425,6 @@ impl Driveline {
             t_s: 0.0,
             clutch_torque_nm: 0.0,
             track_energy: true,
-            exact: ExactCache::default(),
         }
     }
 
@@ -545,35 +478,19 @@ impl Driveline {
             + self.params.damper_damping_nm_s_rad * (st.w_disc_rad_s - w_p)
     }
 
-    /// Advances `dt` seconds with inputs held, with the configured
-    /// [`Integrator`].
-    pub fn step(
-        &self,
-        st: &mut DrivelineState,
-        u: &DrivelineInputs,
-        dt: f64,
-        events: &mut Vec<Event>,
-    ) {
-        if self.params.integrator == Integrator::Exact
-            && self.gearbox.n <= super::exact::MAX_EXACT_GEARS
-        {
-            super::exact::step(self, st, u, dt, events);
-        } else {
-            self.step_substep(st, u, dt, events);
-        }
-    }
-
-    /// Advances `dt` seconds with the paper's semi-implicit method, sub-stepping
-    /// as the meshes need (`mesh_step_rad`).
+    /// Advances `dt` seconds with inputs held by the paper's semi-implicit
+    /// method (the fine method), in equal substeps of at most `max_step_s`
+    /// (the solver chooses it from the mesh frequencies, `crate::solver`).
     #[allow(clippy::too_many_lines)] // one substep of every element, in order
-    pub fn step_substep(
+    pub fn step_fine(
         &self,
         st: &mut DrivelineState,
         u: &DrivelineInputs,
         dt: f64,
+        max_step_s: f64,
         events: &mut Vec<Event>,
     ) {
-        let steps = (dt / self.h).ceil().max(1.0) as usize;
+        let steps = (dt / max_step_s).ceil().max(1.0) as usize;
         let h = dt / steps as f64;
         let p = &self.params;
         let capacity: Vec<f64> = (0..self.gearbox.n)

@@ -9,20 +9,19 @@
 //! - [`driveline`]: engine, clutch, damper, final drive, axle, wheels, vehicle
 //!   around the gearbox; the clutch is a second stick/slip element, the
 //!   crank and the braked wheels others.
-//! - [`exact`]: the driveline integrated exactly between events (matrix
-//!   exponentials per configuration), the fine method for the pieces in
-//!   which something changes.
+//!
+//! The fine method (the paper's semi-implicit step with the stick/slip
+//! algorithm) is here, since it is the paper's; its step size, the exact
+//! integrator and its matrix cache are `crate::solver`'s.
 
 pub mod driveline;
-pub mod exact;
 pub mod gearbox;
-mod kernel;
+pub(crate) mod kernel;
 pub mod params;
 
 pub use driveline::{
     ClutchState, Driveline, DrivelineInputs, DrivelineOutputs, DrivelineParams, DrivelineState,
-    Integrator, SyncCommand,
+    SyncCommand,
 };
-pub use exact::{ExactCache, ExactStats};
 pub use gearbox::{Contact, EnergyLedger, Event, Gearbox, GearboxInputs, GearboxState};
 pub use params::{GearPair, GearboxParams, ParamError, Shaft};

@@ -11,12 +11,11 @@ pub mod params;
 
 pub use params::StrategyParams;
 
-use crate::core::Selector;
-use crate::engine::TorqueRequest;
 use crate::model::DrivelineParams;
 use crate::model::driveline::SyncCommand;
-
-const RAD_S_PER_RPM: f64 = 2.0 * std::f64::consts::PI / 60.0;
+use crate::tcu::error::TcuError;
+use crate::tcu::types::{Gear, Phase, Selector, TorqueRequest};
+use crate::units::RAD_S_PER_RPM;
 
 /// What the strategy learns from the driver and the engine ECU.
 #[allow(clippy::struct_excessive_bools)] // the driver's switches, as on the bus
@@ -50,35 +49,6 @@ pub struct StrategyInputs {
     pub c_p_nm: f64,
     /// Clutch position sensor, engagement 0..1.
     pub clutch_engagement: f64,
-}
-
-/// Phases of a shift (the bus coding of `ShiftPhase`).
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
-pub enum Phase {
-    None = 0,
-    TorqueOffClutchOpen = 1,
-    Synchronize = 2,
-    ClutchClose = 3,
-}
-
-/// Gear as the strategy sees it: an index into the gearbox's gear pairs.
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
-pub enum Gear {
-    Neutral,
-    Forward(usize),
-    Reverse,
-}
-
-impl Gear {
-    /// Bus coding: 0 N, 1..6, 7 R.
-    #[must_use]
-    pub fn code(self) -> u8 {
-        match self {
-            Self::Neutral => 0,
-            Self::Forward(k) => k as u8 + 1,
-            Self::Reverse => 7,
-        }
-    }
 }
 
 /// What the strategy commands.
@@ -169,21 +139,24 @@ pub struct Strategy {
 
 impl Strategy {
     /// `plant` gives the gear ratios and the clutch characteristic (`f_T`).
-    pub fn new(params: StrategyParams, plant: &DrivelineParams) -> Result<Self, String> {
+    pub fn new(params: StrategyParams, plant: &DrivelineParams) -> Result<Self, TcuError> {
         let gears = &plant.gearbox.gears;
         let forward: Vec<usize> = (1..=gears.len())
             .filter_map(|k| plant.gearbox.gear_index(&k.to_string()))
             .collect();
         if forward.is_empty() {
-            return Err(
-                "gearbox.gears: the strategy needs forward gears named \"1\", \"2\", ...".into(),
-            );
+            return Err(TcuError::strategy(
+                "driveline.gearbox.gears",
+                "the strategy needs forward gears named \"1\", \"2\", ...",
+            ));
         }
         params.validate(forward.len())?;
         let mut clutch = plant.clone();
         if let Some(t) = &params.clutch_capacity_table {
             clutch.clutch_capacity_table.clone_from(t);
-            clutch.validate().map_err(|e| format!("strategy.{e}"))?;
+            clutch
+                .validate()
+                .map_err(|e| TcuError::strategy(format!("strategy.{}", e.field), e.problem))?;
         }
         Ok(Self {
             params: std::sync::Arc::new(params),
@@ -220,7 +193,7 @@ impl Strategy {
     }
 
     fn refuse(&mut self, t: f64, what: String, events: &mut Vec<StrategyEvent>) {
-        self.refused_until = t + 1.0;
+        self.refused_until = t + self.params.refused_hold_s;
         events.push(StrategyEvent::Refused { what, t_s: t });
     }
 
@@ -402,7 +375,7 @@ impl Strategy {
                         * RAD_S_PER_RPM;
                     let mut c_des = u.driver.engine_torque_nm - u.driver.engine_loss_nm
                         + p.launch_gain_nm_s_rad * (u.engine_speed_rad_s - w_launch);
-                    if u.driver.pedal_pct < 1.0 {
+                    if u.driver.pedal_pct < p.pedal_released_pct {
                         // Creep: a fixed clutch torque that the idle controller carries,
                         // backed off if the engine sags toward a stall.
                         c_des = if u.driver.brake {
@@ -421,9 +394,10 @@ impl Strategy {
                     // speed down through the gears (no torque to interrupt).
                     if let Gear::Forward(k) = gear {
                         let want = self.gear_for_speed(u);
-                        if u.driver.pedal_pct < 1.0
+                        if u.driver.pedal_pct < p.pedal_released_pct
                             && want < k
-                            && t - self.last_shift_end > p.min_time_between_shifts_s * 0.5
+                            && t - self.last_shift_end
+                                > p.min_time_between_shifts_s * p.coast_downshift_dwell_fraction
                         {
                             self.mode = Mode::Engaging {
                                 gear: Gear::Forward(k - 1),
@@ -433,9 +407,9 @@ impl Strategy {
                         }
                     }
                     if slip_e.abs() < p.lock_slip_rad_s
-                        && u.engine_speed_rad_s > idle * 0.9
+                        && u.engine_speed_rad_s > idle * p.launch_lock_min_idle_fraction
                         && c_des > 0.0
-                        && u.driver.pedal_pct >= 1.0
+                        && u.driver.pedal_pct >= p.pedal_released_pct
                     {
                         self.mode = Mode::Drive {
                             gear,
@@ -500,12 +474,15 @@ impl Strategy {
                         let transmitted =
                             (u.driver.engine_torque_nm - u.driver.engine_loss_nm).max(0.0);
                         clutch = if transmitted > p.torque_zero_nm {
-                            self.engagement_for(transmitted * 1.2 + p.clutch_margin_nm)
+                            self.engagement_for(
+                                transmitted * p.clutch_capacity_factor + p.clutch_margin_nm,
+                            )
                         } else {
                             0.0
                         };
                         if (u.driver.engine_torque_nm.abs() < p.torque_zero_nm
-                            && self.clutch.clutch_capacity_nm(u.clutch_engagement) < 0.5)
+                            && self.clutch.clutch_capacity_nm(u.clutch_engagement)
+                                < p.clutch_open_nm)
                             || timeout
                         {
                             next = Some(Phase::Synchronize);
@@ -531,7 +508,8 @@ impl Strategy {
                         let f_t = 1.0 - self.engagement_for(c_x - b_c);
                         let r_c = p.clutch_kp_per_nm * (u.c_p_nm + b_c - c_x) + f_t;
                         clutch = (1.0 - r_c).clamp(0.0, 1.0);
-                        if dt > 0.02 && slip_e.abs() < p.lock_slip_rad_s || timeout {
+                        if dt > p.min_clutch_close_s && slip_e.abs() < p.lock_slip_rad_s || timeout
+                        {
                             next = Some(Phase::None);
                         }
                     }

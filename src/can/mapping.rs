@@ -1,11 +1,38 @@
-//! The one table between the core's logical inputs/outputs and
-//! `MESSAGE.SIGNAL` names of the DBC. A user with another DBC changes this
-//! table (in the config file), not the code. Pure.
+//! The one table between logical signals and `MESSAGE.SIGNAL` names of the
+//! DBC: the core's inputs and outputs, and the bench signals that only the
+//! simulated peers exchange (the driver's pedal). The TCU's node, the
+//! simulated engine ECU and the driver tool all read their names from here.
+//! A user with another DBC changes this table (in the config file), not the
+//! code. Pure.
 
 use std::collections::BTreeMap;
 
-use crate::core::{Input, Output};
 use crate::dbc::Database;
+use crate::tcu::core::{Input, Output};
+
+/// Signals of the bench that are not the TCU's: the simulated peers
+/// exchange them.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Bench {
+    /// The driver's accelerator pedal, from the driver tool to the engine ECU, %.
+    DriverPedalPct,
+}
+
+impl Bench {
+    /// Every variant, in declaration order.
+    pub const ALL: &'static [Bench] = &[Bench::DriverPedalPct];
+
+    /// The key used in the configuration's signal table.
+    #[must_use]
+    pub fn key(self) -> &'static str {
+        match self {
+            Bench::DriverPedalPct => "driver_pedal_pct",
+        }
+    }
+}
+
+/// The default table of bench signals, matching `dbc/tcu.dbc`.
+pub const DEFAULT_BENCH: &[(Bench, &str)] = &[(Bench::DriverPedalPct, "DRV_Pedal.PedalPosition")];
 
 /// The default table, matching `dbc/tcu.dbc`.
 pub const DEFAULT_INPUTS: &[(Input, &str)] = &[
@@ -70,6 +97,36 @@ pub struct SignalRef {
 pub struct Mapping {
     pub inputs: Vec<(Input, SignalRef)>,
     pub outputs: Vec<(Output, SignalRef)>,
+    pub bench: Vec<(Bench, SignalRef)>,
+}
+
+impl Mapping {
+    /// Where `input` is on the bus, if anywhere.
+    #[must_use]
+    pub fn input(&self, input: Input) -> Option<SignalRef> {
+        self.inputs
+            .iter()
+            .find(|(i, _)| *i == input)
+            .map(|(_, r)| *r)
+    }
+
+    /// Where `output` is on the bus, if anywhere.
+    #[must_use]
+    pub fn output(&self, output: Output) -> Option<SignalRef> {
+        self.outputs
+            .iter()
+            .find(|(o, _)| *o == output)
+            .map(|(_, r)| *r)
+    }
+
+    /// Where a bench signal is on the bus, if anywhere.
+    #[must_use]
+    pub fn bench(&self, bench: Bench) -> Option<SignalRef> {
+        self.bench
+            .iter()
+            .find(|(b, _)| *b == bench)
+            .map(|(_, r)| *r)
+    }
 }
 
 /// A table entry that does not fit the DBC.
@@ -107,12 +164,14 @@ pub fn resolve(
             .iter()
             .map(|i| i.key())
             .chain(Output::ALL.iter().map(|o| o.key()))
+            .chain(Bench::ALL.iter().map(|b| b.key()))
             .collect::<Vec<_>>()
             .join(", ")
     };
     for key in overrides.keys() {
-        let ok =
-            Input::ALL.iter().any(|i| i.key() == key) || Output::ALL.iter().any(|o| o.key() == key);
+        let ok = Input::ALL.iter().any(|i| i.key() == key)
+            || Output::ALL.iter().any(|o| o.key() == key)
+            || Bench::ALL.iter().any(|b| b.key() == key);
         if !ok {
             return Err(MappingError::UnknownKey(key.clone(), known()));
         }
@@ -161,7 +220,17 @@ pub fn resolve(
             outputs.push((*output, r));
         }
     }
-    Ok(Mapping { inputs, outputs })
+    let mut bench = Vec::new();
+    for (b, default) in DEFAULT_BENCH {
+        if let Some(r) = locate(b.key(), default)? {
+            bench.push((*b, r));
+        }
+    }
+    Ok(Mapping {
+        inputs,
+        outputs,
+        bench,
+    })
 }
 
 #[cfg(test)]
@@ -181,6 +250,7 @@ mod tests {
         let m = resolve(&tcu_db(), &BTreeMap::new()).expect("default table fits tcu.dbc");
         assert_eq!(m.inputs.len(), Input::ALL.len());
         assert_eq!(m.outputs.len(), Output::ALL.len());
+        assert_eq!(m.bench.len(), Bench::ALL.len());
     }
 
     #[test]

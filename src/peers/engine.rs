@@ -6,16 +6,15 @@
 
 use serde::Deserialize;
 
-const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
+use crate::tcu::types::TorqueRequest;
+use crate::units::RPM_PER_RAD_S;
 
-/// What the TCU asks of the engine (`TCU_TorqueRequest`).
-#[derive(Copy, Clone, Debug, PartialEq)]
-pub enum TorqueRequest {
-    None,
-    /// Do not exceed this torque, N m.
-    Limit(f64),
-    /// Control the engine speed to this, rpm.
-    Speed(f64),
+/// An engine parameter that does not hold; `field` is its config key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {problem}")]
+pub struct EngineError {
+    pub field: &'static str,
+    pub problem: String,
 }
 
 /// Engine ECU parameters.
@@ -98,16 +97,17 @@ impl EngineParams {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), EngineError> {
         let t = &self.full_load;
         if t.len() < 2
             || t.windows(2).any(|w| w[1].0 <= w[0].0)
             || t.iter()
                 .any(|p| p.1 < 0.0 || !p.0.is_finite() || !p.1.is_finite())
         {
-            return Err(
-                "engine.full_load: at least two points, speeds increasing, torques >= 0".into(),
-            );
+            return Err(EngineError {
+                field: "engine.full_load",
+                problem: "at least two points, speeds increasing, torques >= 0".into(),
+            });
         }
         for (name, v) in [
             ("engine.idle_rpm", self.idle_rpm),
@@ -119,11 +119,17 @@ impl EngineParams {
             ("engine.stall_rpm", self.stall_rpm),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} = {v}: must be positive"));
+                return Err(EngineError {
+                    field: name,
+                    problem: format!("{v}: must be positive"),
+                });
             }
         }
         if self.stall_rpm >= self.idle_rpm {
-            return Err("engine.stall_rpm must be below engine.idle_rpm".into());
+            return Err(EngineError {
+                field: "engine.stall_rpm",
+                problem: "must be below engine.idle_rpm".into(),
+            });
         }
         Ok(())
     }
@@ -266,6 +272,11 @@ mod tests {
             full_load: vec![(1000.0, 100.0), (900.0, 120.0)],
             ..EngineParams::default()
         };
-        assert!(p.validate().expect_err("bad").contains("engine.full_load"));
+        assert!(
+            p.validate()
+                .expect_err("bad")
+                .to_string()
+                .contains("engine.full_load")
+        );
     }
 }

@@ -9,10 +9,14 @@ use std::fmt::Write as _;
 use std::sync::Arc;
 
 use crate::bus::Frame;
-use crate::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
-use crate::dbc::{Database, EncodeOptions, FrameId, SignalKind, Value};
+use crate::can::mapping::Mapping;
+use crate::can::peer::{Level, Note, Peer};
+use crate::can::protection::{Protection, ProtectionError};
+use crate::dbc::{Database, EncodeOptions, FrameId, Value};
 use crate::e2e::{self, CounterState};
-use crate::mapping::Mapping;
+use crate::tcu::TcuError;
+use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
+use crate::tcu::strategy::StrategyEvent;
 
 /// Node settings (validated by `config`).
 #[derive(Clone, Debug, PartialEq)]
@@ -43,15 +47,6 @@ impl Default for NodeSettings {
     }
 }
 
-/// Counter/CRC layout of one message.
-#[derive(Copy, Clone, Debug)]
-struct E2e {
-    data_id: u16,
-    crc_signal: usize,
-    crc_byte: usize,
-    counter_signal: Option<usize>,
-}
-
 /// Per-message counts, reported at shutdown.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct MessageStats {
@@ -77,7 +72,7 @@ impl MessageStats {
 
 struct RxMessage {
     message: usize,
-    e2e: Option<E2e>,
+    e2e: Option<Protection>,
     counter: CounterState,
     inputs: Vec<(usize, Input)>,
     last_rx_s: Option<f64>,
@@ -91,7 +86,7 @@ struct TxMessage {
     period_s: f64,
     next_due_s: f64,
     counter: u8,
-    e2e: Option<E2e>,
+    e2e: Option<Protection>,
     outputs: Vec<(usize, Output)>,
     stats: MessageStats,
 }
@@ -150,43 +145,23 @@ pub struct Node {
 /// Error building a node from a database and settings.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
-    #[error("{0}")]
-    Layout(String),
+    #[error(transparent)]
+    Protection(#[from] ProtectionError),
+    #[error("message {message} is both transmitted (by {transmitter}) and received by this node")]
+    BothWays {
+        message: String,
+        transmitter: String,
+    },
+    #[error(transparent)]
+    Core(#[from] TcuError),
 }
 
-fn e2e_layout(db: &Database, idx: usize, s: &NodeSettings) -> Result<Option<E2e>, NodeError> {
-    let m = &db.messages[idx];
-    let Some(id) = m.attribute("E2EDataID").filter(|v| *v > 0.0) else {
-        return Ok(None);
-    };
-    let data_id = u16::try_from(id as i64).map_err(|_| {
-        NodeError::Layout(format!(
-            "message {}: E2EDataID {id} does not fit 16 bits",
-            m.name
-        ))
-    })?;
-    let crc = m.signal_index(&s.crc_signal).ok_or_else(|| {
-        NodeError::Layout(format!(
-            "message {} has an E2EDataID but no CRC signal {}",
-            m.name, s.crc_signal
-        ))
-    })?;
-    let cs = &m.signals[crc];
-    if cs.size != 8
-        || !cs.start_bit.is_multiple_of(8)
-        || cs.kind != (SignalKind::Integer { signed: false })
-    {
-        return Err(NodeError::Layout(format!(
-            "message {}: CRC signal {} must be an unsigned byte-aligned 8-bit signal",
-            m.name, cs.name
-        )));
-    }
-    Ok(Some(E2e {
-        data_id,
-        crc_signal: crc,
-        crc_byte: usize::from(cs.start_bit / 8),
-        counter_signal: m.signal_index(&s.counter_signal),
-    }))
+fn e2e_layout(
+    db: &Database,
+    idx: usize,
+    s: &NodeSettings,
+) -> Result<Option<Protection>, ProtectionError> {
+    Protection::of(db, idx, &s.counter_signal, &s.crc_signal)
 }
 
 impl Node {
@@ -231,11 +206,10 @@ impl Node {
                 continue;
             };
             if rx_by_id.contains_key(&m.id) {
-                return Err(NodeError::Layout(format!(
-                    "message {} is both transmitted (by {}) and received by this node",
-                    m.name,
-                    m.transmitter.as_deref().unwrap_or("?")
-                )));
+                return Err(NodeError::BothWays {
+                    message: m.name.clone(),
+                    transmitter: m.transmitter.clone().unwrap_or_default(),
+                });
             }
             tx.push(TxMessage {
                 message: idx,
@@ -257,7 +231,7 @@ impl Node {
             rx_by_id,
             tx,
             inputs: InputSet::default(),
-            core: Tcu::new(settings.core.clone()).map_err(|e| NodeError::Layout(e.0))?,
+            core: Tcu::new(settings.core.clone())?,
             max_delta_counter: settings.max_delta_counter,
             engine_slot: Self::slot_of(&rx, Input::EngineTorqueActualNm),
             driver_slot: Self::slot_of(&rx, Input::SelectorRequest),
@@ -302,7 +276,7 @@ impl Node {
                 };
             }
             if let Some(e) = rx.e2e {
-                let expected = e2e::crc8(e.data_id, data, e.crc_byte);
+                let expected = e.crc(data);
                 if data[e.crc_byte] != expected {
                     rx.stats.dropped_crc += 1;
                     break 'check Drop::Crc {
@@ -430,7 +404,7 @@ impl Node {
             match msg.encode_indexed(&values, opts) {
                 Ok(mut data) => {
                     if let Some(e) = t.e2e {
-                        data[e.crc_byte] = e2e::crc8(e.data_id, &data, e.crc_byte);
+                        e.seal(&mut data);
                     }
                     t.counter = (t.counter + 1) & 0x0F;
                     t.stats.sent += 1;
@@ -503,5 +477,76 @@ impl Node {
             );
         }
         s
+    }
+}
+
+/// What the daemon logs of a core event.
+fn note(e: Event) -> Note {
+    match e {
+        Event::LimpHomeEntered { reason } => Note::new(Level::Warn, format!("limp-home: {reason}")),
+        Event::LimpHomeLeft => Note::new(Level::Info, "limp-home left: peers present"),
+        Event::SelectorChanged { from, to } => {
+            Note::new(Level::Info, format!("selector {from:?} -> {to:?}"))
+        }
+        Event::PlantDiverged { what } => Note::new(
+            Level::Error,
+            format!("the plant diverged ({what}); the TCU keeps running"),
+        ),
+        Event::Strategy(ev) => match ev {
+            StrategyEvent::Refused { what, .. } => {
+                Note::new(Level::Warn, format!("refused: {what}"))
+            }
+            StrategyEvent::ShiftDone {
+                from,
+                to,
+                duration_s,
+            } => Note::new(
+                Level::Info,
+                format!(
+                    "shift {} -> {} done in {:.0} ms",
+                    from.code(),
+                    to.code(),
+                    duration_s * 1e3
+                ),
+            ),
+            StrategyEvent::PhaseTimeout { phase, .. } => Note::new(
+                Level::Warn,
+                format!("shift phase {phase:?} hit its time limit"),
+            ),
+            other => Note::new(Level::Debug, format!("{other:?}")),
+        },
+    }
+}
+
+impl Peer for Node {
+    fn rx_ids(&self) -> Vec<FrameId> {
+        Node::rx_ids(self)
+    }
+
+    fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note> {
+        match Node::on_frame(self, now_s, frame.id, &frame.data) {
+            RxOutcome::Dropped {
+                message,
+                why,
+                log: true,
+            } => Some(Note::new(
+                Level::Warn,
+                format!("dropped {message} ({}): {why:?}", frame.id),
+            )),
+            _ => None,
+        }
+    }
+
+    fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>, notes: &mut Vec<Note>) {
+        notes.extend(self.step(now_s).into_iter().map(note));
+        self.due_frames(now_s, out);
+    }
+
+    fn send_failed(&mut self, id: FrameId) {
+        self.count_send_failure(id);
+    }
+
+    fn summary(&self) -> String {
+        Node::summary(self)
     }
 }

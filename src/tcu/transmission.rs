@@ -2,12 +2,16 @@
 //! the offline closed loop share, so that `simulate --drive` runs exactly the
 //! code that runs on the bus. Pure: handed the time.
 
-use crate::model::driveline::DrivelineInputs;
+use crate::model::driveline::{DrivelineInputs, Event as PlantEvent};
 use crate::model::{Driveline, DrivelineOutputs, DrivelineParams, DrivelineState};
-pub use crate::shift::Readings;
-use crate::shift::{Strategy, StrategyEvent, StrategyInputs, StrategyOutputs, StrategyParams};
+use crate::solver::{Solver, SolverParams};
+use crate::tcu::error::TcuError;
+pub use crate::tcu::strategy::Readings;
+use crate::tcu::strategy::{
+    Strategy, StrategyEvent, StrategyInputs, StrategyOutputs, StrategyParams,
+};
+use crate::units::{KMH_PER_M_S, RPM_PER_RAD_S};
 
-const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 /// Brake torque at the wheels while the brake switch is on, N m.
 pub const BRAKE_TORQUE_NM: f64 = 3000.0;
 /// Parking lock, N m at the wheels.
@@ -17,13 +21,19 @@ pub const PARK_TORQUE_NM: f64 = 20_000.0;
 pub struct Transmission {
     pub plant: Driveline,
     pub state: DrivelineState,
+    pub solver: Solver,
     strategy: Strategy,
 }
 
 impl Transmission {
     /// Plant at rest, engine at the strategy's idle speed, box in neutral.
-    pub fn new(driveline: &DrivelineParams, strategy: StrategyParams) -> Result<Self, String> {
-        let plant = Driveline::new(driveline).map_err(|e| format!("driveline.{e}"))?;
+    pub fn new(
+        driveline: &DrivelineParams,
+        solver: &SolverParams,
+        strategy: StrategyParams,
+    ) -> Result<Self, TcuError> {
+        let plant = Driveline::new(driveline)?;
+        let solver = Solver::new(&plant, solver)?;
         let mut state = plant.rest();
         state.w_engine_rad_s = strategy.idle_rpm / RPM_PER_RAD_S;
         // Nobody reads the plant's energy ledger here (the daemon and the
@@ -34,6 +44,7 @@ impl Transmission {
         Ok(Self {
             plant,
             state,
+            solver,
             strategy,
         })
     }
@@ -56,20 +67,22 @@ impl Transmission {
             engine_speed_rad_s: o.engine_speed_rad_s,
             primary_speed_rad_s: o.primary_speed_rad_s,
             secondary_speed_rad_s: o.secondary_speed_rad_s,
-            vehicle_speed_kmh: o.vehicle_speed_m_s * 3.6,
+            vehicle_speed_kmh: o.vehicle_speed_m_s * KMH_PER_M_S,
             c_p_nm: o.c_p_nm,
             clutch_engagement: self.state.clutch_engagement,
         };
         self.strategy.step(t_s, &u, events)
     }
 
-    /// The plant advances `dt_s` under the strategy's commands.
+    /// The plant advances `dt_s` under the strategy's commands; its events
+    /// (locks, contacts, a divergence) are appended to `events`.
     pub fn advance(
         &mut self,
         s: &StrategyOutputs,
         combustion_torque_nm: f64,
         brake: bool,
         dt_s: f64,
+        events: &mut Vec<PlantEvent>,
     ) {
         let brake_nm =
             if brake { BRAKE_TORQUE_NM } else { 0.0 } + if s.park { PARK_TORQUE_NM } else { 0.0 };
@@ -80,7 +93,7 @@ impl Transmission {
             brake_torque_nm: brake_nm,
             grade_rad: 0.0,
         };
-        self.plant
-            .step(&mut self.state, &inputs, dt_s, &mut Vec::new());
+        self.solver
+            .step(&self.plant, &mut self.state, &inputs, dt_s, events);
     }
 }

@@ -3,6 +3,8 @@
 
 use serde::Deserialize;
 
+use crate::tcu::error::TcuError;
+
 /// Strategy parameters.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -52,6 +54,26 @@ pub struct StrategyParams {
     /// meets the primary shaft (the paper's `C_r` becomes `C_r + K_s slip` in
     /// the clutch law; the engine is still limited to `C_r`), N m s/rad. Default 0.25.
     pub slip_gain_nm_s_rad: f64,
+    /// Phase I: clutch capacity kept at this multiple of the transmitted
+    /// torque (plus `clutch_margin_nm`). Default 1.2.
+    pub clutch_capacity_factor: f64,
+    /// Phase I: the clutch counts as open below this capacity, N m. Default 0.5.
+    pub clutch_open_nm: f64,
+    /// Phase III lasts at least this long before the clutch may count as
+    /// locked, s. Default 0.02.
+    pub min_clutch_close_s: f64,
+    /// Coasting down through the gears with the clutch open: the dwell
+    /// between such downshifts, as a fraction of `min_time_between_shifts_s`.
+    /// Default 0.5.
+    pub coast_downshift_dwell_fraction: f64,
+    /// A launch ends (clutch closed) only with the engine above this
+    /// fraction of idle. Default 0.9.
+    pub launch_lock_min_idle_fraction: f64,
+    /// Below this pedal the driver counts as off the pedal (creep, coast), %.
+    /// Default 1.
+    pub pedal_released_pct: f64,
+    /// `SelectorRefused` stays set this long after a refusal, s. Default 1.
+    pub refused_hold_s: f64,
     /// Time limit of phases I, II, III, s. Default [0.4, 0.6, 0.8].
     pub phase_timeout_s: [f64; 3],
     /// The TCU's model of the clutch characteristic (engagement, N m), whose
@@ -96,6 +118,13 @@ impl Default for StrategyParams {
             torque_ramp_up_s: 0.25,
             clutch_kp_per_nm: 0.002,
             slip_gain_nm_s_rad: 0.25,
+            clutch_capacity_factor: 1.2,
+            clutch_open_nm: 0.5,
+            min_clutch_close_s: 0.02,
+            coast_downshift_dwell_fraction: 0.5,
+            launch_lock_min_idle_fraction: 0.9,
+            pedal_released_pct: 1.0,
+            refused_hold_s: 1.0,
             phase_timeout_s: [0.4, 0.6, 0.8],
             clutch_capacity_table: None,
         }
@@ -125,32 +154,40 @@ impl StrategyParams {
     }
 
     /// Checks the tables against `forward` gears; errors name the table.
-    pub fn validate(&self, forward: usize) -> Result<(), String> {
+    pub fn validate(&self, forward: usize) -> Result<(), TcuError> {
         let rows = forward.saturating_sub(1);
         if self.upshift_kmh.len() != rows || self.downshift_kmh.len() != rows {
-            return Err(format!(
-                "strategy.upshift_kmh / strategy.downshift_kmh: {rows} rows needed for {forward} forward gears, got {} and {}",
-                self.upshift_kmh.len(),
-                self.downshift_kmh.len()
+            return Err(TcuError::strategy(
+                "strategy.upshift_kmh / strategy.downshift_kmh",
+                format!(
+                    "{rows} rows needed for {forward} forward gears, got {} and {}",
+                    self.upshift_kmh.len(),
+                    self.downshift_kmh.len()
+                ),
             ));
         }
         for (k, (up, down)) in self.upshift_kmh.iter().zip(&self.downshift_kmh).enumerate() {
             for j in 0..2 {
                 if !(up[j].is_finite() && down[j].is_finite() && down[j] >= 0.0) {
-                    return Err(format!(
-                        "strategy.upshift_kmh[{k}] / downshift_kmh[{k}]: values must be finite and >= 0"
+                    return Err(TcuError::strategy(
+                        format!("strategy.upshift_kmh[{k}] / downshift_kmh[{k}]"),
+                        "values must be finite and >= 0",
                     ));
                 }
                 if down[j] + self.min_hysteresis_kmh > up[j] {
-                    return Err(format!(
-                        "strategy.downshift_kmh[{k}] = {down:?} is not below strategy.upshift_kmh[{k}] = {up:?} by {} km/h: the schedule would hunt or never shift",
-                        self.min_hysteresis_kmh
+                    return Err(TcuError::strategy(
+                        format!("strategy.downshift_kmh[{k}]"),
+                        format!(
+                            "{down:?} is not below strategy.upshift_kmh[{k}] = {up:?} by {} km/h: the schedule would hunt or never shift",
+                            self.min_hysteresis_kmh
+                        ),
                     ));
                 }
             }
             if k > 0 && (up[0] < self.upshift_kmh[k - 1][0] || up[1] < self.upshift_kmh[k - 1][1]) {
-                return Err(format!(
-                    "strategy.upshift_kmh[{k}]: upshift speeds must grow with the gear"
+                return Err(TcuError::strategy(
+                    format!("strategy.upshift_kmh[{k}]"),
+                    "upshift speeds must grow with the gear",
                 ));
             }
         }
@@ -160,9 +197,14 @@ impl StrategyParams {
             ("strategy.sync_tolerance_rad_s", self.sync_tolerance_rad_s),
             ("strategy.lock_slip_rad_s", self.lock_slip_rad_s),
             ("strategy.idle_rpm", self.idle_rpm),
+            (
+                "strategy.clutch_capacity_factor",
+                self.clutch_capacity_factor,
+            ),
+            ("strategy.refused_hold_s", self.refused_hold_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} = {v}: must be positive"));
+                return Err(TcuError::strategy(name, format!("{v}: must be positive")));
             }
         }
         if self
@@ -170,10 +212,33 @@ impl StrategyParams {
             .iter()
             .any(|t| !(t.is_finite() && *t > 0.0))
         {
-            return Err("strategy.phase_timeout_s: every limit must be positive".into());
+            return Err(TcuError::strategy(
+                "strategy.phase_timeout_s",
+                "every limit must be positive",
+            ));
+        }
+        for (name, v) in [
+            ("strategy.clutch_open_nm", self.clutch_open_nm),
+            ("strategy.min_clutch_close_s", self.min_clutch_close_s),
+            (
+                "strategy.coast_downshift_dwell_fraction",
+                self.coast_downshift_dwell_fraction,
+            ),
+            (
+                "strategy.launch_lock_min_idle_fraction",
+                self.launch_lock_min_idle_fraction,
+            ),
+            ("strategy.pedal_released_pct", self.pedal_released_pct),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(TcuError::strategy(name, format!("{v}: must be >= 0")));
+            }
         }
         if !(self.clutch_kp_per_nm.is_finite() && self.clutch_kp_per_nm >= 0.0) {
-            return Err("strategy.clutch_kp_per_nm must be >= 0".into());
+            return Err(TcuError::strategy(
+                "strategy.clutch_kp_per_nm",
+                "must be >= 0",
+            ));
         }
         Ok(())
     }
@@ -190,7 +255,10 @@ mod tests {
             .expect("default valid");
         let mut p = StrategyParams::default();
         p.downshift_kmh[2] = [50.0, 95.0];
-        let e = p.validate(6).expect_err("upshift below downshift");
+        let e = p
+            .validate(6)
+            .expect_err("upshift below downshift")
+            .to_string();
         assert!(
             e.contains("strategy.downshift_kmh[2]") && e.contains("strategy.upshift_kmh[2]"),
             "{e}"

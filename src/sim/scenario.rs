@@ -25,6 +25,17 @@ use crate::model::driveline::{DrivelineInputs, SyncCommand};
 use crate::model::{
     Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState,
 };
+use crate::sim::error::SimError;
+use crate::solver::{Solver, SolverParams};
+use crate::units::KMH_PER_M_S;
+
+/// A profile whose points do not hold: `field` is its key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {problem}")]
+pub struct ProfileError {
+    pub field: String,
+    pub problem: &'static str,
+}
 
 /// A piecewise-linear signal: `[[t_s, value], ...]`, held before the first and after the last point.
 #[derive(Clone, Debug, Default, Deserialize)]
@@ -51,12 +62,18 @@ impl Profile {
         }
     }
 
-    fn validate(&self, field: &str) -> Result<(), String> {
+    fn validate(&self, field: &str) -> Result<(), ProfileError> {
+        let bad = |problem| {
+            Err(ProfileError {
+                field: field.into(),
+                problem,
+            })
+        };
         if self.0.iter().any(|(t, v)| !t.is_finite() || !v.is_finite()) {
-            return Err(format!("{field}: every point must be finite"));
+            return bad("every point must be finite");
         }
         if self.0.windows(2).any(|w| w[1].0 < w[0].0) {
-            return Err(format!("{field}: times must not decrease"));
+            return bad("times must not decrease");
         }
         Ok(())
     }
@@ -73,6 +90,9 @@ struct RawScenario {
     gearbox: Option<GearboxParams>,
     #[serde(default)]
     driveline: Option<DrivelineParams>,
+    /// How the driveline rig is integrated.
+    #[serde(default)]
+    solver: SolverParams,
     #[serde(default)]
     gearbox_rig: GearboxRig,
     #[serde(default)]
@@ -139,6 +159,7 @@ pub enum Scenario {
     },
     Driveline {
         driveline: Box<Driveline>,
+        solver: Box<Solver>,
         duration_s: f64,
         output_interval_s: f64,
         control_period_s: f64,
@@ -158,14 +179,19 @@ pub struct DrivelineRigResolved {
 
 #[allow(clippy::too_many_lines)] // two rigs, field by field
 /// Parses and validates a scenario; errors name the file and the field (or line).
-pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
-    let raw: RawScenario = toml::from_str(text).map_err(|e| {
-        let line = e.span().map_or(1, |s| {
+pub fn parse(path: &Path, text: &str) -> Result<Scenario, SimError> {
+    let raw: RawScenario = toml::from_str(text).map_err(|e| SimError::Syntax {
+        path: path.to_path_buf(),
+        line: e.span().map_or(1, |s| {
             text[..s.start.min(text.len())].matches('\n').count() + 1
-        });
-        format!("{}:{line}: {}", path.display(), e.message())
+        }),
+        problem: e.message().to_string(),
     })?;
-    let err = |m: String| format!("{}: {m}", path.display());
+    let err = |m: String| SimError::Invalid {
+        path: path.to_path_buf(),
+        problem: m,
+    };
+    let perr = |e: ProfileError| err(e.to_string());
     if !(raw.duration_s.is_finite() && raw.duration_s > 0.0) {
         return Err(err(format!(
             "duration_s = {}: must be positive",
@@ -210,15 +236,15 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
                 }
                 None => DVector::zeros(n),
             };
-            r.c_p_nm.validate("gearbox_rig.c_p_nm").map_err(&err)?;
-            r.c_s_nm.validate("gearbox_rig.c_s_nm").map_err(&err)?;
+            r.c_p_nm.validate("gearbox_rig.c_p_nm").map_err(perr)?;
+            r.c_s_nm.validate("gearbox_rig.c_s_nm").map_err(perr)?;
             let mut capacity = vec![None; n];
             for (name, prof) in r.capacity_nm {
                 let i = gearbox.params.gear_index(&name).ok_or_else(|| {
                     err(format!("gearbox_rig.capacity_nm: no gear named {name:?}"))
                 })?;
                 prof.validate(&format!("gearbox_rig.capacity_nm.{name}"))
-                    .map_err(&err)?;
+                    .map_err(perr)?;
                 if prof.0.iter().any(|p| p.1 < 0.0) {
                     return Err(err(format!(
                         "gearbox_rig.capacity_nm.{name}: capacities must be >= 0"
@@ -247,6 +273,8 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
         "driveline" => {
             let params = raw.driveline.unwrap_or_default();
             let driveline = Driveline::new(&params).map_err(|e| err(format!("driveline.{e}")))?;
+            let solver =
+                Solver::new(&driveline, &raw.solver).map_err(|e| err(format!("solver.{e}")))?;
             let r = raw.driveline_rig;
             for (p, f) in [
                 (&r.combustion_torque_nm, "combustion_torque_nm"),
@@ -254,7 +282,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
                 (&r.brake_torque_nm, "brake_torque_nm"),
                 (&r.grade_rad, "grade_rad"),
             ] {
-                p.validate(&format!("driveline_rig.{f}")).map_err(&err)?;
+                p.validate(&format!("driveline_rig.{f}")).map_err(perr)?;
             }
             let mut sync = Vec::new();
             for (t, name, cmd) in r.sync {
@@ -273,6 +301,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, String> {
             }
             Ok(Scenario::Driveline {
                 driveline: Box::new(driveline),
+                solver: Box::new(solver),
                 duration_s: raw.duration_s,
                 output_interval_s: raw.output_interval_s.unwrap_or(1e-3).max(control_period_s),
                 control_period_s,
@@ -396,6 +425,7 @@ pub fn run(
         }
         Scenario::Driveline {
             driveline,
+            solver,
             duration_s,
             output_interval_s,
             control_period_s,
@@ -403,6 +433,7 @@ pub fn run(
             rig,
         } => {
             let dl = driveline;
+            let mut solver = solver.as_ref().clone();
             let n = dl.gearbox.n;
             let names: Vec<&str> = dl
                 .gearbox
@@ -455,7 +486,7 @@ pub fn run(
                         st.w_disc_rad_s,
                         o.primary_speed_rad_s,
                         o.secondary_speed_rad_s,
-                        o.vehicle_speed_m_s * 3.6,
+                        o.vehicle_speed_m_s * KMH_PER_M_S,
                         o.c_p_nm,
                         o.clutch_torque_nm,
                         dl.params.clutch_capacity_nm(st.clutch_engagement),
@@ -491,7 +522,7 @@ pub fn run(
                     grade_rad: rig.grade_rad.at(t),
                 };
                 ev.clear();
-                dl.step(&mut st, &u, *control_period_s, &mut ev);
+                solver.step(dl, &mut st, &u, *control_period_s, &mut ev);
                 s.events += ev.len();
                 if let Some(crate::model::driveline::Event::Gearbox(
                     crate::model::Event::Diverged { what },
@@ -536,27 +567,31 @@ mod tests {
             "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig]\nw_rad_s = [1.0]\n",
         )
         .err()
-        .expect("bad");
+        .expect("bad")
+        .to_string();
         assert!(e.contains("w_rad_s has 1 values"), "{e}");
-        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig.capacity_nm]\n\"9\" = [[0.0, 1.0]]\n").err().expect("bad");
+        let e = parse(Path::new("s.toml"), "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox_rig.capacity_nm]\n\"9\" = [[0.0, 1.0]]\n").err().expect("bad").to_string();
         assert!(e.contains("no gear named \"9\""), "{e}");
         let e = parse(
             Path::new("s.toml"),
             "rig = \"gearbox\"\nduration_s = 0.1\n[gearbox]\nprimary_inertia_kg_m2 = -1\n",
         )
         .err()
-        .expect("bad");
+        .expect("bad")
+        .to_string();
         assert!(e.contains("gearbox.primary_inertia_kg_m2"), "{e}");
         let e = parse(Path::new("s.toml"), "rig = \"boat\"\nduration_s = 1\n")
             .err()
-            .expect("bad");
+            .expect("bad")
+            .to_string();
         assert!(e.contains("rig"), "{e}");
         let e = parse(
             Path::new("s.toml"),
             "rig = \"gearbox\"\nduration_s = 1\nbogus = 2\n",
         )
         .err()
-        .expect("bad");
+        .expect("bad")
+        .to_string();
         assert!(e.starts_with("s.toml:3:"), "{e}");
     }
 }

@@ -32,15 +32,20 @@
 //! `H^2 / 8` of it of its chord, and the piece holds if both ends clear the
 //! backlash on both sides by that much.
 
+// Matrix notation (x, y, f, h, l, n, ...), as in the exact integrator.
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
 use nalgebra::DMatrix;
 
-use super::{Check, Config, Contact, Layout, Level, Nodes, Period, gemv_padded, padded};
+use super::system::{Check, Config, Layout, Level, Nodes, Period, QUIET_PIECES};
 use crate::model::driveline::Driveline;
-use crate::model::kernel::{Padded, Pool, all_finite, sum_squares};
-
-/// Short pieces per quiet piece (one 1 ms control period at the default
-/// `event_step_rad`).
-pub(super) const QUIET_PIECES: usize = 6;
+use crate::model::gearbox::Contact;
+use crate::model::kernel::{Padded, Pool, all_finite, gemv_padded, padded, sum_squares};
 
 /// What a configuration keeps of its linear system to build its quiet piece
 /// on first use (with its level-0 piece: `e^{A h}` and `Psi(h) B`, pinned,
@@ -273,6 +278,7 @@ impl Source {
     pub(super) fn build(
         &self,
         dl: &Driveline,
+        piece_s: f64,
         cfg: &Config,
         checks: &[Check],
         ledger: bool,
@@ -280,7 +286,7 @@ impl Source {
     ) -> Option<Quiet> {
         let l = Layout { n: dl.gearbox.n };
         let (n, dim, nf) = (l.n, l.dim(), self.b.ncols());
-        let h = QUIET_PIECES as f64 * dl.exact_step_s();
+        let h = QUIET_PIECES as f64 * piece_s;
         let (free, pm) = energy_form(dl, cfg);
         let chol = pm.clone().cholesky()?;
         if !(gaps_drive_nothing(l, cfg, &self.a) && self.passive(l, cfg, &free, &pm, h)) {
@@ -537,11 +543,20 @@ impl Quiet {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{CacheInner, Mats, configuration, expm_pair, forcing, load, pin};
     use super::*;
     use crate::model::driveline::{DrivelineInputs, DrivelineState};
     use crate::model::{DrivelineParams, SyncCommand};
+    use crate::solver::exact::{Mats, configuration, load, store};
+    use crate::solver::system::{Decays, expm_pair, forcing, pin};
+    use crate::solver::{Solver, SolverParams};
     use std::sync::Arc;
+
+    /// The exact method's piece at the default settings, s.
+    fn piece_s(dl: &Driveline) -> f64 {
+        Solver::new(dl, &SolverParams::default())
+            .expect("valid")
+            .exact_step_s()
+    }
 
     fn cruise_inputs(n: usize, t: f64) -> DrivelineInputs {
         let mut sync = vec![SyncCommand::Released; n];
@@ -598,24 +613,21 @@ mod tests {
         w_engine_rad_s: f64,
     ) -> (Driveline, DrivelineState, Config, Arc<Mats>) {
         let dl = Driveline::new(&DrivelineParams::default()).expect("valid");
+        let mut sol = Solver::new(&dl, &SolverParams::default()).expect("valid");
         let mut st = dl.rest();
         st.w_engine_rad_s = w_engine_rad_s;
         st.track_energy = false;
         let mut ev = Vec::new();
         for k in 0..ms {
-            dl.step(
+            sol.step(
+                &dl,
                 &mut st,
                 &inputs(dl.gearbox.n, f64::from(k) * 1e-3),
                 1e-3,
                 &mut ev,
             );
         }
-        let inner: &CacheInner = st.exact.inner.as_deref().expect("exact cache");
-        let (cfg, mats) = inner
-            .scratch
-            .resume
-            .clone()
-            .expect("ends in an exact piece");
+        let (cfg, mats) = sol.cache().resume().expect("ends in an exact piece");
         (dl, st, cfg, mats)
     }
 
@@ -781,15 +793,22 @@ mod tests {
             let l = Layout { n: dl.gearbox.n };
             let qt = mats
                 .src
-                .build(dl, &mats.shape, &mats.checks, false, &mats.levels[0])
+                .build(
+                    dl,
+                    piece_s(dl),
+                    &mats.shape,
+                    &mats.checks,
+                    false,
+                    &mats.levels[0],
+                )
                 .unwrap_or_else(|| panic!("{name}: gets a quiet piece"));
-            let h = dl.exact_step_s();
+            let h = piece_s(dl);
             let u = inputs(l.n, 10.0);
             let per = Period::new(
                 dl,
                 st.clutch_engagement,
                 &u,
-                &super::super::Decays::new(dl, h, QUIET_PIECES),
+                &Decays::new(dl, h, QUIET_PIECES),
             );
             // The exact trajectory sampled every H/600.
             let samples: usize = 600;
@@ -860,7 +879,7 @@ mod tests {
 
         fn in_cfg(&self, x: &[f64]) -> bool {
             let mut probe = self.st.clone();
-            super::super::store(self.dl, &mut probe, x);
+            store(self.dl, &mut probe, x);
             configuration(self.dl, &probe, &self.per.cap, self.per.clutch_cap) == Some(self.cfg)
         }
 
@@ -979,7 +998,7 @@ mod tests {
             let gaps: Vec<usize> = (0..n)
                 .filter(|&i| self.cfg.contact[i] == Contact::Gap)
                 .collect();
-            let big_h = QUIET_PIECES as f64 * dl.exact_step_s();
+            let big_h = QUIET_PIECES as f64 * piece_s(dl);
             let gt = dl.mesh_rate_matrix();
             let rate = |x: &[f64], i: usize| (0..n + 2).map(|k| gt[(i, k)] * x[k]).sum::<f64>();
             // theta_i''(0) = g_i^T (A x + B f).
@@ -1073,7 +1092,7 @@ mod tests {
         let level0 = &mats.levels[0];
         assert!(
             source(src.a.clone())
-                .build(&dl, &mats.shape, &mats.checks, false, level0)
+                .build(&dl, piece_s(&dl), &mats.shape, &mats.checks, false, level0)
                 .is_some()
         );
         // Negative damping on the crank: E grows, the bound would be unsound.
@@ -1082,7 +1101,7 @@ mod tests {
         a[(we, we)] += 1.0;
         assert!(
             source(a)
-                .build(&dl, &mats.shape, &mats.checks, false, level0)
+                .build(&dl, piece_s(&dl), &mats.shape, &mats.checks, false, level0)
                 .is_none()
         );
         // A mesh in the gap stores no energy: its deflection is left out of

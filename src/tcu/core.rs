@@ -7,10 +7,14 @@
 //! supervises the CAN peers: an engine ECU that falls silent puts the TCU in
 //! limp-home mode (and the plant sees no combustion torque).
 
-use crate::engine::TorqueRequest;
+use crate::model::driveline::Event as PlantEvent;
 use crate::model::{ClutchState, DrivelineParams};
-use crate::shift::{Phase, StrategyEvent, StrategyParams};
-use crate::transmission::{Readings, Transmission};
+use crate::solver::SolverParams;
+use crate::tcu::error::TcuError;
+use crate::tcu::strategy::{StrategyEvent, StrategyParams};
+use crate::tcu::transmission::{Readings, Transmission};
+use crate::tcu::types::{Phase, Selector, TorqueRequest};
+use crate::units::{KMH_PER_M_S, RPM_PER_RAD_S};
 
 /// Logical inputs, named after what they mean, not after a DBC signal.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -104,30 +108,6 @@ names!(Output {
     EngineSpeedRpm => "engine_speed_rpm",
 });
 
-/// Selector positions, as coded on the bus (0 P, 1 R, 2 N, 3 D, 4 M).
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
-pub enum Selector {
-    P = 0,
-    R = 1,
-    N = 2,
-    D = 3,
-    M = 4,
-}
-
-impl Selector {
-    #[must_use]
-    pub fn from_code(code: f64) -> Option<Self> {
-        match code.round() as i64 {
-            0 => Some(Self::P),
-            1 => Some(Self::R),
-            2 => Some(Self::N),
-            3 => Some(Self::D),
-            4 => Some(Self::M),
-            _ => None,
-        }
-    }
-}
-
 /// The latest value of every input and when it last arrived.
 #[derive(Clone, Debug)]
 pub struct InputSet {
@@ -169,6 +149,8 @@ pub struct CoreParams {
     pub oil_temp_degc: f64,
     /// The plant: gearbox and driveline.
     pub driveline: DrivelineParams,
+    /// How the plant is integrated.
+    pub solver: SolverParams,
     pub strategy: StrategyParams,
 }
 
@@ -177,6 +159,7 @@ impl Default for CoreParams {
         Self {
             oil_temp_degc: 60.0,
             driveline: DrivelineParams::default(),
+            solver: SolverParams::default(),
             strategy: StrategyParams::default(),
         }
     }
@@ -185,13 +168,22 @@ impl Default for CoreParams {
 /// An event the core reports (the daemon logs them).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Event {
-    LimpHomeEntered { reason: &'static str },
+    LimpHomeEntered {
+        reason: &'static str,
+    },
     LimpHomeLeft,
-    SelectorChanged { from: Selector, to: Selector },
+    SelectorChanged {
+        from: Selector,
+        to: Selector,
+    },
     Strategy(StrategyEvent),
+    /// The plant's state left the physical range (reported once; the TCU
+    /// keeps running on what the plant gives).
+    PlantDiverged {
+        what: String,
+    },
 }
 
-const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 /// Most simulated time the plant advances in one control step, s.
 const MAX_PLANT_STEP_S: f64 = 0.005;
 
@@ -205,18 +197,14 @@ pub struct Tcu {
     /// Elapsed time not yet simulated (less than one plant piece), s.
     plant_debt_s: f64,
     selector: Selector,
+    plant_events: Vec<PlantEvent>,
+    diverged: bool,
 }
-
-/// The core could not be built from its parameters.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct CoreError(pub String);
 
 impl Tcu {
     /// The plant starts at rest with the engine at idle and the box in neutral.
-    pub fn new(params: CoreParams) -> Result<Self, CoreError> {
-        let box_ =
-            Transmission::new(&params.driveline, params.strategy.clone()).map_err(CoreError)?;
+    pub fn new(params: CoreParams) -> Result<Self, TcuError> {
+        let box_ = Transmission::new(&params.driveline, &params.solver, params.strategy.clone())?;
         let mut tcu = Self {
             params,
             limp_home: false,
@@ -225,6 +213,8 @@ impl Tcu {
             last_now_s: None,
             plant_debt_s: 0.0,
             selector: Selector::N,
+            plant_events: Vec::new(),
+            diverged: false,
         };
         tcu.set(Output::OilTempDegc, tcu.params.oil_temp_degc);
         tcu.set(Output::ClutchTempDegc, tcu.params.oil_temp_degc);
@@ -304,13 +294,20 @@ impl Tcu {
         // default); the rest of the elapsed time is carried to the next tick,
         // so simulated time trails the clock by less than one piece instead
         // of ending every tick with a fine-method remainder.
-        let piece = self.box_.plant.exact_step_s();
+        let piece = self.box_.solver.exact_step_s();
         let due = self.plant_debt_s + dt;
         let pieces = (due / piece + 1e-9).floor();
         self.plant_debt_s = (due - pieces * piece).max(0.0);
         if pieces > 0.0 {
-            self.box_
-                .advance(&s, engine_torque, r.brake, pieces * piece);
+            self.plant_events.clear();
+            self.box_.advance(
+                &s,
+                engine_torque,
+                r.brake,
+                pieces * piece,
+                &mut self.plant_events,
+            );
+            self.watch_plant(&mut events);
         }
         let o = self.box_.outputs();
         let (mode, limit, speed) = match s.torque_request {
@@ -345,13 +342,36 @@ impl Tcu {
             Output::OutputShaftSpeedRpm,
             o.secondary_speed_rad_s.abs() * RPM_PER_RAD_S,
         );
-        self.set(Output::VehicleSpeedKmh, o.vehicle_speed_m_s.abs() * 3.6);
+        self.set(
+            Output::VehicleSpeedKmh,
+            o.vehicle_speed_m_s.abs() * KMH_PER_M_S,
+        );
         self.set(Output::ClutchTorqueNm, o.c_p_nm);
         self.set(
             Output::EngineSpeedRpm,
             o.engine_speed_rad_s.max(0.0) * RPM_PER_RAD_S,
         );
         events
+    }
+
+    /// Reports the first divergence of the plant among its events.
+    fn watch_plant(&mut self, events: &mut Vec<Event>) {
+        if self.diverged {
+            return;
+        }
+        for e in &self.plant_events {
+            if let PlantEvent::Gearbox(crate::model::Event::Diverged { what }) = e {
+                self.diverged = true;
+                events.push(Event::PlantDiverged { what: what.clone() });
+                return;
+            }
+        }
+    }
+
+    /// The plant and its solver (counters, state), for tests and benchmarks.
+    #[must_use]
+    pub fn transmission(&self) -> &Transmission {
+        &self.box_
     }
 
     #[must_use]
@@ -409,7 +429,7 @@ mod tests {
     fn plant_advances_in_whole_pieces_and_trails_the_clock_by_less_than_one() {
         let mut tcu = Tcu::new(CoreParams::default()).expect("core");
         let inputs = InputSet::default();
-        let piece = tcu.box_.plant.exact_step_s();
+        let piece = tcu.box_.solver.exact_step_s();
         // Jittery ticks around 1 ms (0.7..1.3 ms), as a loaded host gives.
         let mut now = 0.0;
         for k in 0..2000 {
@@ -430,7 +450,7 @@ mod tests {
         }
         // Every piece exact (the engine idles, nothing changes): no
         // fine-method remainders at the ends of the ticks.
-        let s = tcu.box_.state.exact.stats;
+        let s = tcu.box_.solver.stats();
         assert!(s.fine_s < 0.01 * s.exact_s, "{s:?}");
     }
 }

@@ -1,0 +1,15 @@
+//! The TCU (and its bench peers) as CAN nodes: the one table between logical
+//! signals and `MESSAGE.SIGNAL` names ([`mapping`]), the Counter/CRC layout
+//! of a protected message ([`protection`]), the TCU's node ([`node`]: frames
+//! in, checked and decoded; the core stepped; frames out on their cycle),
+//! and the [`Peer`] interface the daemon drives. Pure: handed the time and
+//! the frames.
+
+pub mod mapping;
+pub mod node;
+pub mod peer;
+pub mod protection;
+
+pub use mapping::{Bench, Mapping, MappingError, SignalRef};
+pub use node::{Node, NodeError, NodeSettings};
+pub use peer::{Level, Note, Peer};

@@ -1,0 +1,56 @@
+//! What the daemon drives: any CAN node that is handed the time and the
+//! frames (the TCU's [`Node`](super::node::Node), the simulated engine ECU,
+//! the driver tool). A peer is pure: it returns what to log as [`Note`]s and
+//! the daemon writes them.
+
+use crate::bus::Frame;
+use crate::dbc::FrameId;
+
+/// How much a note matters.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Level {
+    Debug,
+    Info,
+    Warn,
+    Error,
+}
+
+/// A line for the daemon's log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Note {
+    pub level: Level,
+    pub text: String,
+}
+
+impl Note {
+    #[must_use]
+    pub fn new(level: Level, text: impl Into<String>) -> Self {
+        Self {
+            level,
+            text: text.into(),
+        }
+    }
+}
+
+/// A CAN node the daemon can drive.
+pub trait Peer: Send + 'static {
+    /// IDs to receive (the kernel filter).
+    fn rx_ids(&self) -> Vec<FrameId>;
+    /// A received frame; returns a note to log (at most once a second for drops).
+    fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note>;
+    /// One scheduler tick: frames to send are appended to `out`, notes to
+    /// log to `notes`.
+    fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>, notes: &mut Vec<Note>);
+    /// A frame the bus refused.
+    fn send_failed(&mut self, _id: FrameId) {}
+    /// Per-message counts at shutdown.
+    fn summary(&self) -> String;
+    /// The peer's work is over (a driving cycle ended): stop as on SIGINT.
+    fn finished(&self) -> bool {
+        false
+    }
+    /// A live status line, shown by the daemon now and then.
+    fn status(&self) -> Option<String> {
+        None
+    }
+}

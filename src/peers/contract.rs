@@ -1,0 +1,249 @@
+//! What the bench peers share to speak the contract: a message located once
+//! ([`Port`]: its ID, cycle, counter and CRC), encoding and checked decoding
+//! by signal index, and per-message counts. Names come from the mapping
+//! table and the node settings, never from code. Pure.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use crate::bus::Frame;
+use crate::can::protection::Protection;
+use crate::can::{Level, Note, SignalRef};
+use crate::dbc::{CodecError, Database, EncodeOptions, FrameId, Value};
+use crate::e2e::CounterState;
+use crate::peers::error::PeerError;
+
+/// Signal names of the Counter/CRC rule (the node settings' names).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ContractNames {
+    /// Default `"Counter"`.
+    pub counter_signal: String,
+    /// Default `"CRC"`.
+    pub crc_signal: String,
+}
+
+impl Default for ContractNames {
+    fn default() -> Self {
+        Self {
+            counter_signal: "Counter".into(),
+            crc_signal: "CRC".into(),
+        }
+    }
+}
+
+/// A message of the contract, located once.
+#[derive(Clone, Debug)]
+pub(crate) struct Port {
+    pub index: usize,
+    pub id: FrameId,
+    pub name: String,
+    pub counter: Option<usize>,
+    pub protection: Option<Protection>,
+    /// `GenMsgCycleTime`, s (`None` where the DBC gives none).
+    pub period_s: Option<f64>,
+    /// `GenMsgSendType` is one of the on-change kinds: also sent at once
+    /// when a value changes.
+    pub on_change: bool,
+}
+
+impl Port {
+    pub fn new(db: &Database, index: usize, names: &ContractNames) -> Result<Self, PeerError> {
+        let m = &db.messages[index];
+        Ok(Self {
+            index,
+            id: m.id,
+            name: m.name.clone(),
+            counter: m.signal_index(&names.counter_signal),
+            protection: Protection::of(db, index, &names.counter_signal, &names.crc_signal)?,
+            period_s: m.cycle_time_ms.map(|c| f64::from(c) * 1e-3),
+            on_change: m
+                .send_type
+                .as_deref()
+                .is_some_and(|t| t.contains("OnChange")),
+        })
+    }
+
+    /// The cycle, or an error naming the message.
+    pub fn cycle_s(&self) -> Result<f64, PeerError> {
+        self.period_s.ok_or_else(|| PeerError::NoCycle {
+            message: self.name.clone(),
+        })
+    }
+}
+
+/// A signal the table must have, for a peer that needs it.
+pub(crate) fn required(r: Option<SignalRef>, key: &'static str) -> Result<SignalRef, PeerError> {
+    r.ok_or(PeerError::Unmapped { key })
+}
+
+/// Messages with their fields: (signal index, the caller's tag).
+pub(crate) type Ports<T> = Vec<(Port, Vec<(usize, T)>)>;
+
+/// The ports of the messages that carry `refs`, in first-seen order, with
+/// each one's fields.
+pub(crate) fn ports_of<T: Copy>(
+    db: &Database,
+    names: &ContractNames,
+    refs: &[(SignalRef, T)],
+) -> Result<Ports<T>, PeerError> {
+    let mut out: Ports<T> = Vec::new();
+    for (r, tag) in refs {
+        if let Some((_, fields)) = out.iter_mut().find(|(p, _)| p.index == r.message) {
+            fields.push((r.signal, *tag));
+        } else {
+            out.push((Port::new(db, r.message, names)?, vec![(r.signal, *tag)]));
+        }
+    }
+    Ok(out)
+}
+
+/// Encodes `values` (signal index, physical value, clamped into the DBC's
+/// range) with the counter, then the CRC.
+pub(crate) fn encode(
+    db: &Database,
+    port: &Port,
+    values: &[(usize, f64)],
+    counter: u8,
+) -> Result<Frame, CodecError> {
+    let m = &db.messages[port.index];
+    let mut indexed: Vec<Option<Value>> = vec![None; m.signals.len()];
+    for (i, v) in values {
+        let s = &m.signals[*i];
+        let v = if s.has_phys_range() {
+            v.clamp(s.minimum, s.maximum)
+        } else {
+            *v
+        };
+        indexed[*i] = Some(Value::Float(v));
+    }
+    if let Some(c) = port.counter {
+        indexed[c] = Some(Value::Int(i128::from(counter)));
+    }
+    let mut data = m.encode_indexed(
+        &indexed,
+        EncodeOptions {
+            check_physical_range: false,
+            fill_missing: true,
+        },
+    )?;
+    if let Some(p) = port.protection {
+        p.seal(&mut data);
+    }
+    Ok(Frame {
+        id: m.id,
+        data,
+        fd: m.fd,
+    })
+}
+
+/// Why a peer dropped a frame.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum DropKind {
+    Length,
+    Crc,
+    Counter,
+    Decode,
+}
+
+/// Decodes a received frame, checking length, CRC and counter where the
+/// message is protected.
+pub(crate) fn decode_checked(
+    db: &Database,
+    port: &Port,
+    data: &[u8],
+    counter: &mut CounterState,
+    max_delta_counter: u8,
+) -> Result<Vec<(usize, f64)>, DropKind> {
+    let m = &db.messages[port.index];
+    if let Some(p) = port.protection {
+        if data.len() != m.size {
+            return Err(DropKind::Length);
+        }
+        if data[p.crc_byte] != p.crc(data) {
+            return Err(DropKind::Crc);
+        }
+    }
+    let values = m.decode(data).map_err(|_| DropKind::Decode)?;
+    if let (Some(_), Some(c)) = (port.protection, port.counter) {
+        let raw = values
+            .iter()
+            .find(|(i, _)| *i == c)
+            .map_or(0.0, |(_, v)| v.as_f64());
+        if !counter.check(raw as u8, max_delta_counter).accepted() {
+            return Err(DropKind::Counter);
+        }
+    }
+    Ok(values.into_iter().map(|(i, v)| (i, v.as_f64())).collect())
+}
+
+/// Per-message counts of one peer.
+#[derive(Clone, Debug)]
+pub(crate) struct Counts {
+    received: BTreeMap<String, u64>,
+    dropped: BTreeMap<String, BTreeMap<DropKind, u64>>,
+    sent: BTreeMap<String, u64>,
+    last_log_s: f64,
+}
+
+impl Default for Counts {
+    fn default() -> Self {
+        Self {
+            received: BTreeMap::new(),
+            dropped: BTreeMap::new(),
+            sent: BTreeMap::new(),
+            last_log_s: f64::NEG_INFINITY,
+        }
+    }
+}
+
+impl Counts {
+    pub fn sent(&mut self, name: &str) {
+        *self.sent.entry(name.into()).or_default() += 1;
+    }
+
+    pub fn received(&mut self, name: &str) {
+        *self.received.entry(name.into()).or_default() += 1;
+    }
+
+    /// Counts a drop; a note at most once a second.
+    pub fn dropped(&mut self, now_s: f64, name: &str, why: DropKind) -> Option<Note> {
+        *self
+            .dropped
+            .entry(name.into())
+            .or_default()
+            .entry(why)
+            .or_default() += 1;
+        (now_s - self.last_log_s >= 1.0).then(|| {
+            self.last_log_s = now_s;
+            Note::new(Level::Warn, format!("dropped {name}: {why:?}"))
+        })
+    }
+
+    pub fn text(&self) -> String {
+        let mut names: Vec<&String> = self
+            .received
+            .keys()
+            .chain(self.dropped.keys())
+            .chain(self.sent.keys())
+            .collect();
+        names.sort();
+        names.dedup();
+        let mut out = String::new();
+        for n in names {
+            let drops = self.dropped.get(n);
+            let total: u64 = drops.map_or(0, |d| d.values().sum());
+            let _ = write!(
+                out,
+                "{n}: sent {} received {} dropped {total}",
+                self.sent.get(n).unwrap_or(&0),
+                self.received.get(n).unwrap_or(&0),
+            );
+            if let Some(d) = drops {
+                let kinds: Vec<String> = d.iter().map(|(k, c)| format!("{k:?} {c}")).collect();
+                let _ = write!(out, " ({})", kinds.join(", "));
+            }
+            out.push('\n');
+        }
+        out
+    }
+}

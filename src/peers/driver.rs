@@ -1,0 +1,241 @@
+//! The driver tool (`tcu-emu drive`): replays a driving cycle as the
+//! driver's messages (each on its cycle, and at once on a change where the
+//! DBC's send type says so) and shows the TCU's status. Which messages and
+//! signals those are comes from the mapping table. Pure.
+
+use std::sync::Arc;
+
+use crate::bus::Frame;
+use crate::can::{Bench, Level, Mapping, Note, Peer, SignalRef};
+use crate::dbc::{Database, FrameId};
+use crate::e2e::CounterState;
+use crate::peers::contract::{ContractNames, Counts, Port, decode_checked, encode, ports_of};
+use crate::peers::cycle::{Cycle, Driver};
+use crate::peers::error::PeerError;
+use crate::tcu::core::{Input, Output};
+use crate::tcu::types::Selector;
+
+/// Largest accepted counter step of the TCU's status frames.
+const MAX_DELTA_COUNTER: u8 = 3;
+/// The driver tool keeps running this long after its cycle, s.
+const LINGER_S: f64 = 0.2;
+
+/// What the driver sends.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+enum Tx {
+    Pedal,
+    Selector,
+    PaddleUp,
+    PaddleDown,
+    Brake,
+}
+
+/// What the status line shows.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+enum Shown {
+    Gear,
+    Phase,
+    Selector,
+    EngineSpeed,
+    InputSpeed,
+    VehicleSpeed,
+    EngineTorque,
+}
+
+const SHOWN: usize = 7;
+
+struct TxPort {
+    port: Port,
+    fields: Vec<(usize, Tx)>,
+    period_s: f64,
+    next_s: f64,
+    counter: u8,
+    last: Option<Vec<f64>>,
+}
+
+struct RxPort {
+    port: Port,
+    fields: Vec<(usize, Shown)>,
+    counter: CounterState,
+}
+
+/// The driver tool.
+pub struct DriverPeer {
+    db: Arc<Database>,
+    cycle: Cycle,
+    tx: Vec<TxPort>,
+    rx: Vec<RxPort>,
+    start_s: Option<f64>,
+    status: [Option<f64>; SHOWN],
+    now_s: f64,
+    counts: Counts,
+}
+
+fn value(tx: Tx, d: &Driver) -> f64 {
+    let flag = |b: bool| f64::from(u8::from(b));
+    match tx {
+        Tx::Pedal => d.pedal_pct,
+        Tx::Selector => f64::from(d.selector as u8),
+        Tx::PaddleUp => flag(d.paddle_up),
+        Tx::PaddleDown => flag(d.paddle_down),
+        Tx::Brake => flag(d.brake),
+    }
+}
+
+impl DriverPeer {
+    pub fn new(
+        db: Arc<Database>,
+        map: &Mapping,
+        names: &ContractNames,
+        cycle: Cycle,
+    ) -> Result<Self, PeerError> {
+        let sent: Vec<(SignalRef, Tx)> = [
+            (map.bench(Bench::DriverPedalPct), Tx::Pedal),
+            (map.input(Input::SelectorRequest), Tx::Selector),
+            (map.input(Input::PaddleUp), Tx::PaddleUp),
+            (map.input(Input::PaddleDown), Tx::PaddleDown),
+            (map.input(Input::BrakePressed), Tx::Brake),
+        ]
+        .into_iter()
+        .filter_map(|(r, t)| r.map(|r| (r, t)))
+        .collect();
+        let mut tx = Vec::new();
+        for (port, fields) in ports_of(&db, names, &sent)? {
+            tx.push(TxPort {
+                period_s: port.cycle_s()?,
+                port,
+                fields,
+                next_s: 0.0,
+                counter: 0,
+                last: None,
+            });
+        }
+        let shown: Vec<(SignalRef, Shown)> = [
+            (map.output(Output::GearActual), Shown::Gear),
+            (map.output(Output::ShiftPhase), Shown::Phase),
+            (map.output(Output::SelectorPosition), Shown::Selector),
+            (map.output(Output::InputShaftSpeedRpm), Shown::InputSpeed),
+            (map.output(Output::VehicleSpeedKmh), Shown::VehicleSpeed),
+            (map.output(Output::EngineSpeedRpm), Shown::EngineSpeed),
+            (map.input(Input::EngineTorqueActualNm), Shown::EngineTorque),
+        ]
+        .into_iter()
+        .filter_map(|(r, t)| r.map(|r| (r, t)))
+        .collect();
+        let rx = ports_of(&db, names, &shown)?
+            .into_iter()
+            .map(|(port, fields)| RxPort {
+                port,
+                fields,
+                counter: CounterState::default(),
+            })
+            .collect();
+        Ok(Self {
+            db,
+            cycle,
+            tx,
+            rx,
+            start_s: None,
+            status: [None; SHOWN],
+            now_s: 0.0,
+            counts: Counts::default(),
+        })
+    }
+}
+
+impl Peer for DriverPeer {
+    fn rx_ids(&self) -> Vec<FrameId> {
+        self.rx.iter().map(|r| r.port.id).collect()
+    }
+
+    fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note> {
+        let rx = self.rx.iter_mut().find(|r| r.port.id == frame.id)?;
+        let values = match decode_checked(
+            &self.db,
+            &rx.port,
+            &frame.data,
+            &mut rx.counter,
+            MAX_DELTA_COUNTER,
+        ) {
+            Ok(v) => v,
+            Err(why) => return self.counts.dropped(now_s, &rx.port.name, why),
+        };
+        for (sig, shown) in &rx.fields {
+            if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
+                self.status[*shown as usize] = Some(*v);
+            }
+        }
+        self.counts.received(&rx.port.name);
+        None
+    }
+
+    fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>, notes: &mut Vec<Note>) {
+        self.now_s = now_s;
+        let start = *self.start_s.get_or_insert(now_s);
+        let t = now_s - start;
+        if t > self.cycle.duration_s {
+            return;
+        }
+        let d = self.cycle.at(t);
+        for p in &mut self.tx {
+            let values: Vec<f64> = p.fields.iter().map(|(_, f)| value(*f, &d)).collect();
+            let changed = p.port.on_change && p.last.as_ref() != Some(&values);
+            if now_s + 1e-9 < p.next_s && !changed {
+                continue;
+            }
+            // A change restarts the cycle of an on-change message.
+            if p.port.on_change {
+                p.next_s = now_s + p.period_s;
+            } else {
+                p.next_s += p.period_s;
+            }
+            let indexed: Vec<(usize, f64)> = p
+                .fields
+                .iter()
+                .zip(&values)
+                .map(|((s, _), v)| (*s, *v))
+                .collect();
+            p.last = Some(values);
+            match encode(&self.db, &p.port, &indexed, p.counter) {
+                Ok(f) => {
+                    out.push(f);
+                    p.counter = (p.counter + 1) & 0x0F;
+                    self.counts.sent(&p.port.name);
+                }
+                Err(e) => notes.push(Note::new(
+                    Level::Error,
+                    format!("cannot encode {}: {e}", p.port.name),
+                )),
+            }
+        }
+    }
+
+    fn summary(&self) -> String {
+        self.counts.text()
+    }
+
+    fn finished(&self) -> bool {
+        self.start_s
+            .is_some_and(|s| self.now_s - s > self.cycle.duration_s + LINGER_S)
+    }
+
+    fn status(&self) -> Option<String> {
+        let g = |k: Shown| self.status[k as usize];
+        let gear = match g(Shown::Gear)? as i64 {
+            0 => "N".to_string(),
+            7 => "R".to_string(),
+            k => k.to_string(),
+        };
+        let sel =
+            Selector::from_code(g(Shown::Selector).unwrap_or(2.0)).map_or("?", Selector::letter);
+        let t = self.start_s.map_or(0.0, |s| self.now_s - s);
+        Some(format!(
+            "t={t:6.1}s sel={sel} gear={gear} phase={} engine={:5.0} rpm input={:5.0} rpm v={:5.1} km/h torque={:5.1} Nm",
+            g(Shown::Phase).unwrap_or(0.0),
+            g(Shown::EngineSpeed).unwrap_or(0.0),
+            g(Shown::InputSpeed).unwrap_or(0.0),
+            g(Shown::VehicleSpeed).unwrap_or(0.0),
+            g(Shown::EngineTorque).unwrap_or(0.0),
+        ))
+    }
+}

@@ -1,0 +1,106 @@
+//! `simulate --drive`: a driving cycle through the closed loop at the
+//! control period, as CSV of the bus-level signals (and the synchronizer
+//! torques, which are internal to the plant). Simulated time only: the same
+//! cycle and settings give the same bytes.
+
+use std::io::Write;
+
+use crate::peers::cycle::Cycle;
+use crate::sim::closed_loop::ClosedLoop;
+use crate::tcu::strategy::StrategyEvent;
+use crate::units::RPM_PER_RAD_S;
+
+/// Control period of the offline loop, s.
+pub const PERIOD_S: f64 = 0.001;
+/// A CSV row every this many periods.
+const ROW_EVERY: usize = 10;
+
+/// What a drive did.
+#[derive(Clone, Debug, Default)]
+pub struct DriveSummary {
+    /// Simulated time, s.
+    pub simulated_s: f64,
+    /// Every event the strategy reported, in order.
+    pub events: Vec<StrategyEvent>,
+}
+
+impl DriveSummary {
+    /// The shifts done, as `from->to duration`.
+    #[must_use]
+    pub fn shifts(&self) -> Vec<String> {
+        self.events
+            .iter()
+            .filter_map(|e| match e {
+                StrategyEvent::ShiftDone {
+                    from,
+                    to,
+                    duration_s,
+                } => Some(format!(
+                    "{}->{} {:.0} ms",
+                    from.code(),
+                    to.code(),
+                    duration_s * 1e3
+                )),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+/// Runs `cycle` through `cl`, writing the trace to `out`.
+pub fn run(
+    cl: &mut ClosedLoop,
+    cycle: &Cycle,
+    out: &mut dyn Write,
+) -> std::io::Result<DriveSummary> {
+    let sync_cols =
+        cl.transmission
+            .plant
+            .gearbox
+            .params
+            .gears
+            .iter()
+            .fold(String::new(), |mut acc, g| {
+                acc.push_str(",F_");
+                acc.push_str(&g.name);
+                acc
+            });
+    writeln!(
+        out,
+        "t,gear_actual,gear_target,shift_phase,selector,engine_rpm,input_rpm,output_rpm,vehicle_kmh,engine_torque_nm,c_p_nm,w_oby_rpm,refused{sync_cols}"
+    )?;
+    let mut events = Vec::new();
+    let steps = (cycle.duration_s / PERIOD_S) as usize;
+    let rpm = RPM_PER_RAD_S;
+    for k in 0..steps {
+        let d = cycle.at(k as f64 * PERIOD_S);
+        let s = cl.step(&d, PERIOD_S, &mut events);
+        if k % ROW_EVERY == 0 {
+            write!(
+                out,
+                "{:.3},{},{},{},{},{:.1},{:.1},{:.1},{:.2},{:.1},{:.1},{:.1},{}",
+                s.t_s,
+                s.strategy.gear_actual.code(),
+                s.strategy.gear_target.code(),
+                s.strategy.phase as u8,
+                s.strategy.selector as u8,
+                s.engine_rpm,
+                s.primary_rad_s * rpm,
+                s.secondary_rad_s * rpm,
+                s.vehicle_kmh,
+                s.engine.torque_actual_nm,
+                s.c_p_nm,
+                s.strategy.w_oby_rad_s * rpm,
+                u8::from(s.strategy.refused)
+            )?;
+            for f in &s.sync_torque_nm {
+                write!(out, ",{f:.2}")?;
+            }
+            writeln!(out)?;
+        }
+    }
+    Ok(DriveSummary {
+        simulated_s: cl.t_s,
+        events,
+    })
+}
