@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
-# The README's test command: unit and property tests (cargo test), the
-# host-side Python checks against cantools, then the integration tests on a
-# real kernel CAN bus: native vcan where the host has it, else inside a
-# virtme-ng VM with Debian's kernel. Exit status is non-zero on any failure.
+# The README's test command: format, module graph and lint checks, unit and
+# property tests (cargo test), the DBC codec against golden vectors made by
+# cantools (our fixtures always; the shared corpus where it exists), the
+# host-side Python checks, then the integration tests on a real kernel CAN
+# bus: native vcan where the host has it, else inside a virtme-ng VM with
+# Debian's kernel. Exit status is non-zero on any failure; a check that could
+# not run is named in a NOT RUN line, never counted as passed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=never
@@ -10,13 +13,33 @@ export MPLCONFIGDIR="${TMPDIR:-/tmp}/tcu-emu-mpl"
 
 scripts/setup.sh
 
+echo "== cargo fmt --check" >&2
+cargo fmt --all -- --check
+echo "== module dependency graph" >&2
+python3 scripts/deps.py
+echo "== cargo clippy" >&2
+cargo clippy -j 2 --all-targets -- -D warnings
 echo "== cargo test" >&2
 cargo test -j 2
+
+echo "== DBC codec against cantools: the project's fixture DBCs" >&2
+vectors="$PWD/target/fixture-vectors"
+.venv/bin/python tests/python/golden.py "$vectors"
+TCU_FIXTURE_VECTORS="$vectors" cargo test -j 2 --test dbc_golden -- --ignored fixture_golden_vectors
+corpus="${TCU_DBC_CORPUS:-$PWD/../shared/dbc-corpus}"
+not_run=()
+if [ -d "$corpus" ]; then
+  echo "== DBC codec against cantools: the shared corpus at $corpus" >&2
+  TCU_DBC_CORPUS="$corpus" cargo test -j 2 --test dbc_golden -- --ignored corpus_golden_vectors
+else
+  not_run+=("the DBC corpus check (no corpus at $corpus; set TCU_DBC_CORPUS)")
+fi
+
 echo "== cargo build --release" >&2
 cargo build --release -j 2
 
 echo "== host-side checks against cantools" >&2
-.venv/bin/python -m pytest -q tests/python
+TCU_DBC_CORPUS="$corpus" .venv/bin/python -m pytest -q -rs tests/python
 
 echo "== vcan integration tests" >&2
 if scripts/vcan.sh probe; then
@@ -27,3 +50,8 @@ else
   # Through a pipe: the guest reopens a host stdout that is a file and would truncate it.
   scripts/vcan.sh vm "scripts/vcan.sh up vcan0 && .venv/bin/python -m pytest -q -s -p no:cacheprovider tests/vcan" 2>&1 | cat
 fi
+
+for n in "${not_run[@]}"; do
+  echo "NOT RUN: $n" >&2
+done
+echo "scripts/test.sh: all checks that ran passed" >&2

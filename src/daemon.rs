@@ -25,7 +25,7 @@ use tracing::{debug, error, info, warn};
 
 use crate::bus::socketcan::{SocketTx, convert, explain_open_error, open_rx};
 use crate::bus::{Frame, FrameSink};
-use crate::can::{Level, Mapping, MappingError, Node, NodeError, Note, Peer, mapping};
+use crate::can::{Level, Mapping, MappingError, Node, NodeError, Note, Peer, Scope, mapping};
 use crate::config::{Settings, TimerKind};
 use crate::dbc::{Database, FrameId, LoadError};
 use crate::peers::{ContractNames, DriverPeer, EcmPeer, PeerError};
@@ -80,9 +80,9 @@ fn log(note: &Note) {
 }
 
 /// The DBC and the signal table of the settings (no I/O but reading the DBC).
-fn contract(settings: &Settings) -> Result<(Arc<Database>, Mapping), DaemonError> {
+fn contract(settings: &Settings, scope: Scope) -> Result<(Arc<Database>, Mapping), DaemonError> {
     let db = Arc::new(Database::load_strict(&settings.dbc)?);
-    let map = mapping::resolve(&db, &settings.signals)?;
+    let map = mapping::resolve(&db, &settings.signals, scope)?;
     Ok((db, map))
 }
 
@@ -95,13 +95,13 @@ fn names(settings: &Settings) -> ContractNames {
 
 /// Builds the TCU's node from the settings.
 pub fn build_node(settings: &Settings) -> Result<Node, DaemonError> {
-    let (db, map) = contract(settings)?;
+    let (db, map) = contract(settings, Scope::Tcu)?;
     Ok(Node::new(db, &map, &settings.node)?)
 }
 
 /// Builds the simulated engine ECU from the settings.
 pub fn build_ecm(settings: &Settings) -> Result<EcmPeer, DaemonError> {
-    let (db, map) = contract(settings)?;
+    let (db, map) = contract(settings, Scope::Bench)?;
     Ok(EcmPeer::new(
         db,
         &map,
@@ -115,7 +115,7 @@ pub fn build_driver(
     settings: &Settings,
     cycle: crate::peers::cycle::Cycle,
 ) -> Result<DriverPeer, DaemonError> {
-    let (db, map) = contract(settings)?;
+    let (db, map) = contract(settings, Scope::Bench)?;
     Ok(DriverPeer::new(db, &map, &names(settings), cycle)?)
 }
 

@@ -17,7 +17,7 @@ fn setup() -> (Arc<Database>, Node) {
         Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc"))
             .expect("tcu.dbc"),
     );
-    let map = mapping::resolve(&db, &BTreeMap::new()).expect("table");
+    let map = mapping::resolve(&db, &BTreeMap::new(), mapping::Scope::Tcu).expect("table");
     let node = Node::new(Arc::clone(&db), &map, &NodeSettings::default()).expect("node");
     (db, node)
 }

@@ -153,11 +153,22 @@ pub enum MappingError {
     },
 }
 
+/// Which signals of the table a program needs.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Scope {
+    /// The TCU's inputs and outputs (`tcu-emu run`).
+    Tcu,
+    /// Those and the bench signals (the simulated peers).
+    Bench,
+}
+
 /// The default table with `overrides` (key -> `MESSAGE.SIGNAL`) applied.
-/// An empty value removes the entry (the logical signal is then not on the bus).
+/// An empty value removes the entry (the logical signal is then not on the
+/// bus). Bench signals are resolved only for [`Scope::Bench`].
 pub fn resolve(
     db: &Database,
     overrides: &BTreeMap<String, String>,
+    scope: Scope,
 ) -> Result<Mapping, MappingError> {
     let known = || {
         Input::ALL
@@ -221,7 +232,7 @@ pub fn resolve(
         }
     }
     let mut bench = Vec::new();
-    for (b, default) in DEFAULT_BENCH {
+    for (b, default) in DEFAULT_BENCH.iter().filter(|_| scope == Scope::Bench) {
         if let Some(r) = locate(b.key(), default)? {
             bench.push((*b, r));
         }
@@ -247,29 +258,40 @@ mod tests {
     fn default_table_covers_every_logical_signal() {
         assert_eq!(DEFAULT_INPUTS.len(), Input::ALL.len());
         assert_eq!(DEFAULT_OUTPUTS.len(), Output::ALL.len());
-        let m = resolve(&tcu_db(), &BTreeMap::new()).expect("default table fits tcu.dbc");
+        let m =
+            resolve(&tcu_db(), &BTreeMap::new(), Scope::Bench).expect("default table fits tcu.dbc");
         assert_eq!(m.inputs.len(), Input::ALL.len());
         assert_eq!(m.outputs.len(), Output::ALL.len());
         assert_eq!(m.bench.len(), Bench::ALL.len());
+    }
+
+    fn resolve_bench(db: &Database, o: &BTreeMap<String, String>) -> Result<Mapping, MappingError> {
+        resolve(db, o, Scope::Bench)
+    }
+
+    #[test]
+    fn bench_signals_only_for_the_bench() {
+        let m = resolve(&tcu_db(), &BTreeMap::new(), Scope::Tcu).expect("fits");
+        assert!(m.bench.is_empty() && m.bench(Bench::DriverPedalPct).is_none());
     }
 
     #[test]
     fn entries_the_dbc_lacks_are_errors() {
         let db = tcu_db();
         let one = |k: &str, v: &str| BTreeMap::from([(k.to_string(), v.to_string())]);
-        let e = resolve(&db, &one("gear_actual", "TCU_Status.Gear")).expect_err("no signal");
+        let e = resolve_bench(&db, &one("gear_actual", "TCU_Status.Gear")).expect_err("no signal");
         assert!(e.to_string().contains("has no signal Gear"), "{e}");
-        let e = resolve(&db, &one("gear_actual", "Nope.Gear")).expect_err("no message");
+        let e = resolve_bench(&db, &one("gear_actual", "Nope.Gear")).expect_err("no message");
         assert!(e.to_string().contains("has no message Nope"), "{e}");
         assert!(matches!(
-            resolve(&db, &one("gear", "TCU_Status.GearActual")),
+            resolve_bench(&db, &one("gear", "TCU_Status.GearActual")),
             Err(MappingError::UnknownKey(..))
         ));
         assert!(matches!(
-            resolve(&db, &one("gear_actual", "TCU_Status")),
+            resolve_bench(&db, &one("gear_actual", "TCU_Status")),
             Err(MappingError::Syntax { .. })
         ));
-        let m = resolve(&db, &one("clutch_temp_degc", "")).expect("removal");
+        let m = resolve_bench(&db, &one("clutch_temp_degc", "")).expect("removal");
         assert!(m.outputs.iter().all(|(o, _)| *o != Output::ClutchTempDegc));
     }
 }

@@ -10,6 +10,6 @@ pub mod node;
 pub mod peer;
 pub mod protection;
 
-pub use mapping::{Bench, Mapping, MappingError, SignalRef};
+pub use mapping::{Bench, Mapping, MappingError, Scope, SignalRef};
 pub use node::{Node, NodeError, NodeSettings};
 pub use peer::{Level, Note, Peer};

@@ -81,7 +81,7 @@ pub(crate) type Ports<T> = Vec<(Port, Vec<(usize, T)>)>;
 
 /// The ports of the messages that carry `refs`, in first-seen order, with
 /// each one's fields.
-pub(crate) fn ports_of<T: Copy>(
+fn ports_of<T: Copy>(
     db: &Database,
     names: &ContractNames,
     refs: &[(SignalRef, T)],
@@ -97,9 +97,133 @@ pub(crate) fn ports_of<T: Copy>(
     Ok(out)
 }
 
+/// A message a peer receives, with the fields it reads (tagged `T`).
+pub(crate) struct RxPort<T> {
+    pub port: Port,
+    pub fields: Vec<(usize, T)>,
+    counter: CounterState,
+}
+
+/// The receive ports of the messages that carry `refs`.
+pub(crate) fn rx_ports<T: Copy>(
+    db: &Database,
+    names: &ContractNames,
+    refs: &[(SignalRef, T)],
+) -> Result<Vec<RxPort<T>>, PeerError> {
+    Ok(ports_of(db, names, refs)?
+        .into_iter()
+        .map(|(port, fields)| RxPort {
+            port,
+            fields,
+            counter: CounterState::default(),
+        })
+        .collect())
+}
+
+impl<T> RxPort<T> {
+    /// Forgets the counter history: the next frame starts a sequence.
+    pub fn resync(&mut self) {
+        self.counter.reset();
+    }
+
+    /// Checks and decodes a frame; a dropped one is counted, with a note at
+    /// most once a second.
+    pub fn receive(
+        &mut self,
+        db: &Database,
+        data: &[u8],
+        max_delta_counter: u8,
+        (counts, now_s): (&mut Counts, f64),
+    ) -> Result<Vec<(usize, f64)>, Option<Note>> {
+        match decode_checked(db, &self.port, data, &mut self.counter, max_delta_counter) {
+            Ok(v) => {
+                counts.received(&self.port.name);
+                Ok(v)
+            }
+            Err(why) => Err(counts.dropped(now_s, &self.port.name, why)),
+        }
+    }
+}
+
+/// A message a peer sends, with the fields it writes (tagged `T`).
+pub(crate) struct TxPort<T> {
+    pub port: Port,
+    pub fields: Vec<(usize, T)>,
+    period_s: f64,
+    next_s: f64,
+    counter: u8,
+    last: Option<Vec<f64>>,
+}
+
+/// The transmit ports of the messages that carry `refs`; each needs a cycle.
+pub(crate) fn tx_ports<T: Copy>(
+    db: &Database,
+    names: &ContractNames,
+    refs: &[(SignalRef, T)],
+) -> Result<Vec<TxPort<T>>, PeerError> {
+    let mut out = Vec::new();
+    for (port, fields) in ports_of(db, names, refs)? {
+        out.push(TxPort {
+            period_s: port.cycle_s()?,
+            port,
+            fields,
+            next_s: 0.0,
+            counter: 0,
+            last: None,
+        });
+    }
+    Ok(out)
+}
+
+impl<T> TxPort<T> {
+    /// The message's cycle, s.
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    /// Sends `values` (one per field, in order) at `now_s` if the message is
+    /// due: on its cycle (absolute deadlines), or at once on a change for an
+    /// on-change message, whose cycle then restarts.
+    pub fn send_if_due(
+        &mut self,
+        db: &Database,
+        now_s: f64,
+        values: Vec<f64>,
+        (out, notes, counts): (&mut Vec<Frame>, &mut Vec<Note>, &mut Counts),
+    ) {
+        let changed = self.port.on_change && self.last.as_ref() != Some(&values);
+        if now_s + 1e-9 < self.next_s && !changed {
+            return;
+        }
+        if self.port.on_change {
+            self.next_s = now_s + self.period_s;
+        } else {
+            self.next_s += self.period_s;
+        }
+        let indexed: Vec<(usize, f64)> = self
+            .fields
+            .iter()
+            .zip(&values)
+            .map(|((s, _), v)| (*s, *v))
+            .collect();
+        self.last = Some(values);
+        match encode(db, &self.port, &indexed, self.counter) {
+            Ok(f) => {
+                out.push(f);
+                self.counter = (self.counter + 1) & 0x0F;
+                counts.sent(&self.port.name);
+            }
+            Err(e) => notes.push(Note::new(
+                Level::Error,
+                format!("cannot encode {}: {e}", self.port.name),
+            )),
+        }
+    }
+}
+
 /// Encodes `values` (signal index, physical value, clamped into the DBC's
 /// range) with the counter, then the CRC.
-pub(crate) fn encode(
+fn encode(
     db: &Database,
     port: &Port,
     values: &[(usize, f64)],
@@ -147,7 +271,7 @@ pub(crate) enum DropKind {
 
 /// Decodes a received frame, checking length, CRC and counter where the
 /// message is protected.
-pub(crate) fn decode_checked(
+fn decode_checked(
     db: &Database,
     port: &Port,
     data: &[u8],

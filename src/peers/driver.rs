@@ -6,10 +6,9 @@
 use std::sync::Arc;
 
 use crate::bus::Frame;
-use crate::can::{Bench, Level, Mapping, Note, Peer, SignalRef};
+use crate::can::{Bench, Mapping, Note, Peer, SignalRef};
 use crate::dbc::{Database, FrameId};
-use crate::e2e::CounterState;
-use crate::peers::contract::{ContractNames, Counts, Port, decode_checked, encode, ports_of};
+use crate::peers::contract::{ContractNames, Counts, RxPort, TxPort, rx_ports, tx_ports};
 use crate::peers::cycle::{Cycle, Driver};
 use crate::peers::error::PeerError;
 use crate::tcu::core::{Input, Output};
@@ -44,27 +43,12 @@ enum Shown {
 
 const SHOWN: usize = 7;
 
-struct TxPort {
-    port: Port,
-    fields: Vec<(usize, Tx)>,
-    period_s: f64,
-    next_s: f64,
-    counter: u8,
-    last: Option<Vec<f64>>,
-}
-
-struct RxPort {
-    port: Port,
-    fields: Vec<(usize, Shown)>,
-    counter: CounterState,
-}
-
 /// The driver tool.
 pub struct DriverPeer {
     db: Arc<Database>,
     cycle: Cycle,
-    tx: Vec<TxPort>,
-    rx: Vec<RxPort>,
+    tx: Vec<TxPort<Tx>>,
+    rx: Vec<RxPort<Shown>>,
     start_s: Option<f64>,
     status: [Option<f64>; SHOWN],
     now_s: f64,
@@ -99,17 +83,7 @@ impl DriverPeer {
         .into_iter()
         .filter_map(|(r, t)| r.map(|r| (r, t)))
         .collect();
-        let mut tx = Vec::new();
-        for (port, fields) in ports_of(&db, names, &sent)? {
-            tx.push(TxPort {
-                period_s: port.cycle_s()?,
-                port,
-                fields,
-                next_s: 0.0,
-                counter: 0,
-                last: None,
-            });
-        }
+        let tx = tx_ports(&db, names, &sent)?;
         let shown: Vec<(SignalRef, Shown)> = [
             (map.output(Output::GearActual), Shown::Gear),
             (map.output(Output::ShiftPhase), Shown::Phase),
@@ -122,14 +96,7 @@ impl DriverPeer {
         .into_iter()
         .filter_map(|(r, t)| r.map(|r| (r, t)))
         .collect();
-        let rx = ports_of(&db, names, &shown)?
-            .into_iter()
-            .map(|(port, fields)| RxPort {
-                port,
-                fields,
-                counter: CounterState::default(),
-            })
-            .collect();
+        let rx = rx_ports(&db, names, &shown)?;
         Ok(Self {
             db,
             cycle,
@@ -150,22 +117,20 @@ impl Peer for DriverPeer {
 
     fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note> {
         let rx = self.rx.iter_mut().find(|r| r.port.id == frame.id)?;
-        let values = match decode_checked(
+        let values = match rx.receive(
             &self.db,
-            &rx.port,
             &frame.data,
-            &mut rx.counter,
             MAX_DELTA_COUNTER,
+            (&mut self.counts, now_s),
         ) {
             Ok(v) => v,
-            Err(why) => return self.counts.dropped(now_s, &rx.port.name, why),
+            Err(note) => return note,
         };
         for (sig, shown) in &rx.fields {
             if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
                 self.status[*shown as usize] = Some(*v);
             }
         }
-        self.counts.received(&rx.port.name);
         None
     }
 
@@ -178,35 +143,8 @@ impl Peer for DriverPeer {
         }
         let d = self.cycle.at(t);
         for p in &mut self.tx {
-            let values: Vec<f64> = p.fields.iter().map(|(_, f)| value(*f, &d)).collect();
-            let changed = p.port.on_change && p.last.as_ref() != Some(&values);
-            if now_s + 1e-9 < p.next_s && !changed {
-                continue;
-            }
-            // A change restarts the cycle of an on-change message.
-            if p.port.on_change {
-                p.next_s = now_s + p.period_s;
-            } else {
-                p.next_s += p.period_s;
-            }
-            let indexed: Vec<(usize, f64)> = p
-                .fields
-                .iter()
-                .zip(&values)
-                .map(|((s, _), v)| (*s, *v))
-                .collect();
-            p.last = Some(values);
-            match encode(&self.db, &p.port, &indexed, p.counter) {
-                Ok(f) => {
-                    out.push(f);
-                    p.counter = (p.counter + 1) & 0x0F;
-                    self.counts.sent(&p.port.name);
-                }
-                Err(e) => notes.push(Note::new(
-                    Level::Error,
-                    format!("cannot encode {}: {e}", p.port.name),
-                )),
-            }
+            let values = p.fields.iter().map(|(_, f)| value(*f, &d)).collect();
+            p.send_if_due(&self.db, now_s, values, (out, notes, &mut self.counts));
         }
     }
 

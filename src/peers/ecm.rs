@@ -8,10 +8,7 @@ use std::sync::Arc;
 use crate::bus::Frame;
 use crate::can::{Bench, Mapping, Note, Peer};
 use crate::dbc::{Database, FrameId};
-use crate::e2e::CounterState;
-use crate::peers::contract::{
-    ContractNames, Counts, Port, decode_checked, encode, ports_of, required,
-};
+use crate::peers::contract::{ContractNames, Counts, RxPort, TxPort, required, rx_ports, tx_ports};
 use crate::peers::engine::{Engine, EngineParams, EngineReport};
 use crate::peers::error::PeerError;
 use crate::tcu::core::{Input, Output};
@@ -48,26 +45,12 @@ enum Rx {
     SpeedRequest,
 }
 
-struct RxPort {
-    port: Port,
-    fields: Vec<(usize, Rx)>,
-    counter: CounterState,
-}
-
-struct TxPort {
-    port: Port,
-    fields: Vec<(usize, Input)>,
-    period_s: f64,
-    next_s: f64,
-    counter: u8,
-}
-
 /// The simulated engine ECU.
 pub struct EcmPeer {
     db: Arc<Database>,
     engine: Engine,
-    rx: Vec<RxPort>,
-    tx: Vec<TxPort>,
+    rx: Vec<RxPort<Rx>>,
+    tx: Vec<TxPort<Input>>,
     step_period_s: f64,
     next_step_s: f64,
     speed_rad_s: f64,
@@ -122,29 +105,17 @@ impl EcmPeer {
                 rx_refs.push((r, tag));
             }
         }
-        let rx = ports_of(&db, names, &rx_refs)?
-            .into_iter()
-            .map(|(port, fields)| RxPort {
-                port,
-                fields,
-                counter: CounterState::default(),
-            })
-            .collect();
+        let rx = rx_ports(&db, names, &rx_refs)?;
         let tx_refs: Vec<_> = SENDS
             .iter()
             .filter_map(|i| map.input(*i).map(|r| (r, *i)))
             .collect();
-        let mut tx = Vec::new();
-        for (port, fields) in ports_of(&db, names, &tx_refs)? {
-            tx.push(TxPort {
-                period_s: port.cycle_s()?,
-                port,
-                fields,
-                next_s: 0.0,
-                counter: 0,
-            });
-        }
-        let step_period_s = tx.iter().map(|t| t.period_s).fold(f64::INFINITY, f64::min);
+        let tx = tx_ports(&db, names, &tx_refs)?;
+        // The engine law steps at the fastest message's cycle.
+        let step_period_s = tx
+            .iter()
+            .map(TxPort::period_s)
+            .fold(f64::INFINITY, f64::min);
         let idle = params.idle_rpm * RAD_S_PER_RPM;
         Ok(Self {
             db,
@@ -176,17 +147,16 @@ impl Peer for EcmPeer {
         let carries_request = rx.fields.iter().any(|(_, f)| *f == Rx::Mode);
         if carries_request && now_s - self.last_request_s > REQUEST_TIMEOUT_S {
             // A TCU back after silence starts a new counter sequence.
-            rx.counter.reset();
+            rx.resync();
         }
-        let values = match decode_checked(
+        let values = match rx.receive(
             &self.db,
-            &rx.port,
             &frame.data,
-            &mut rx.counter,
             MAX_DELTA_COUNTER,
+            (&mut self.counts, now_s),
         ) {
             Ok(v) => v,
-            Err(why) => return self.counts.dropped(now_s, &rx.port.name, why),
+            Err(note) => return note,
         };
         let get = |sig: usize| {
             values
@@ -212,7 +182,6 @@ impl Peer for EcmPeer {
             };
             self.last_request_s = now_s;
         }
-        self.counts.received(&rx.port.name);
         None
     }
 
@@ -235,23 +204,8 @@ impl Peer for EcmPeer {
             .engine
             .step(dt, self.speed_rad_s, self.pedal_pct, request);
         for t in &mut self.tx {
-            if now_s + 1e-9 < t.next_s {
-                continue;
-            }
-            t.next_s += t.period_s;
-            let values: Vec<(usize, f64)> =
-                t.fields.iter().map(|(s, i)| (*s, value(*i, &r))).collect();
-            match encode(&self.db, &t.port, &values, t.counter) {
-                Ok(f) => {
-                    out.push(f);
-                    t.counter = (t.counter + 1) & 0x0F;
-                    self.counts.sent(&t.port.name);
-                }
-                Err(e) => notes.push(Note::new(
-                    crate::can::Level::Error,
-                    format!("cannot encode {}: {e}", t.port.name),
-                )),
-            }
+            let values = t.fields.iter().map(|(_, i)| value(*i, &r)).collect();
+            t.send_if_due(&self.db, now_s, values, (out, notes, &mut self.counts));
         }
     }
 

@@ -260,19 +260,17 @@ impl Scratch {
 }
 
 /// Fine work a configuration is rented before its matrices are built, in
-/// smallest pieces (a piece of level `lv` counts `2^(LEVELS-1-lv)`): a
-/// build (about 330k instructions) costs about as much as 35 of them (9k
-/// instructions each, in pieces of a whole `h`). Measured flat from 28 to
-/// 40 in instructions, and 40 builds a quarter fewer configurations than
-/// 20 (less memory touched: 5-8 % faster).
+/// smallest pieces (a piece of level `lv` counts `2^(LEVELS-1-lv)`): ski
+/// rental, with a build costing about as much as a few dozen such pieces
+/// (the measurement that chose 40 is in docs/integrator.md).
 const BUILD_AFTER: u32 = 40;
 
 /// Builds allowed in one call of [`step`]: bounds the cost of a control
-/// period (about 100 us per build here) for a real-time caller; a further
-/// new configuration rents fine pieces until the next period.
+/// period for a real-time caller; a further new configuration rents fine
+/// pieces until the next period.
 const BUILDS_PER_STEP: u32 = 1;
 
-/// Bound on the cached configurations (about 30 kB each for 7 gears).
+/// Bound on the cached configurations (tens of kB each for 7 gears).
 const CACHE_LIMIT: usize = 1024;
 
 /// Stuck/free split of the relative coordinates with `A_SS^-1 A_SN` and the
@@ -1126,9 +1124,268 @@ fn outputs(
     };
 }
 
-// The period loop: forcing, pieces, splits, ledger; the cache and its
-// counters are passed apart from the state they were taken out of.
-#[allow(clippy::too_many_lines, clippy::too_many_arguments)]
+/// What the last piece of a period was, for the outputs it leaves in `y`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+enum Last {
+    /// Not an exact piece (fine work, or nothing yet since the state was loaded).
+    None,
+    /// A short exact piece: checks after the mesh rates and accelerations.
+    Short,
+    /// A quiet whole period: checks right after the state.
+    Quiet,
+}
+
+/// One call's walk over the pieces of a period: what the pieces share, the
+/// buffers, and where the walk stands. Each step of the walk is a method.
+struct Walk<'a> {
+    dl: &'a Driveline,
+    steps: &'a Steps,
+    u: &'a DrivelineInputs,
+    per: Period,
+    ledger: bool,
+    st: &'a mut DrivelineState,
+    tables: &'a mut Tables,
+    s: &'a mut Scratch,
+    stats: &'a mut ExactStats,
+    events: &'a mut Vec<Event>,
+    /// The state in `x` has a configuration (else a slipping element sits
+    /// at exactly zero slip).
+    determined: bool,
+    /// `x` is stale: the state must be loaded from `st` again (at the start
+    /// and after fine work).
+    fresh: bool,
+    last: Last,
+    /// The mesh accelerations at `x` are not computed for this forcing.
+    acc_stale: bool,
+    /// The level whose `Q f` is in `qf`.
+    q_level: Option<usize>,
+}
+
+impl Walk<'_> {
+    fn length(&self, lv: usize) -> f64 {
+        self.steps.exact_s / f64::from(1u32 << lv)
+    }
+
+    /// Takes up the state: where the last period's exact piece left it
+    /// (`resumed`), or loaded from `st` and its configuration looked up.
+    /// Returns the configuration and its matrices, if determined and built.
+    fn enter(
+        &mut self,
+        lv: usize,
+        resumed: &mut Option<(Config, Arc<Mats>)>,
+    ) -> Option<(Config, Arc<Mats>)> {
+        let current = if let Some(m) = resumed.take() {
+            self.determined = true;
+            Some(m)
+        } else {
+            load(self.dl, self.st, &mut self.s.x);
+            self.s.rates_stale = true;
+            let cfg = configuration(self.dl, self.st, &self.per.cap, self.per.clutch_cap);
+            self.determined = cfg.is_some();
+            let weight = 1 << (LEVELS - 1 - lv);
+            cfg.and_then(|cfg| {
+                lookup(
+                    self.dl,
+                    self.steps,
+                    self.tables,
+                    self.stats,
+                    &cfg,
+                    (self.ledger, weight),
+                )
+                .map(|m| (cfg, m))
+            })
+        };
+        if let Some((cfg, m)) = &current {
+            let s = &mut *self.s;
+            forcing(
+                self.dl,
+                cfg,
+                &self.per,
+                self.u.combustion_torque_nm,
+                &s.x,
+                &mut s.f,
+            );
+            m.fmap.reduce(&s.f, &mut s.fr);
+        }
+        // The mesh accelerations depend on the forcing: computed for the
+        // first short piece (a quiet piece needs none).
+        self.acc_stale = true;
+        self.q_level = None;
+        self.fresh = false;
+        self.last = Last::None;
+        current
+    }
+
+    /// A piece without matrices, with the fine method. Undetermined (a
+    /// slipping element at exactly zero slip): a smallest piece, which
+    /// decides, and the rest back in pieces. Not built yet (rented) or
+    /// unbuildable: the whole piece.
+    fn fine_piece(&mut self, lv: usize) {
+        let smallest = LEVELS - 1;
+        let fine_lv = if self.determined { lv } else { smallest };
+        let len = self.length(fine_lv);
+        self.stats.by_undetermined += 1;
+        store(self.dl, self.st, &self.s.x);
+        self.dl
+            .step_fine(self.st, self.u, len, self.steps.fine_s, self.events);
+        self.stats.fine_steps += 1;
+        self.stats.fine_s += len;
+        if fine_lv > lv {
+            self.s.todo.extend(lv + 1..=smallest);
+        }
+        self.fresh = true;
+        self.s.clean = 0;
+    }
+
+    /// The rest of the period in one quiet piece, if the walk is quiet,
+    /// the configuration has one and its bound holds. Returns whether taken.
+    fn quiet_period(&mut self, cfg: &Config, mats: &Mats) -> bool {
+        let run = QUIET_PIECES - 1;
+        let todo = &self.s.todo;
+        if !(self.steps.quiet
+            && self.s.clean >= QUIET_PIECES
+            && todo.len() >= run
+            && todo[todo.len() - run..].iter().all(|&v| v == 0))
+        {
+            return false;
+        }
+        let Some(qt) = mats.quiet_piece(self.dl, self.steps, self.ledger) else {
+            return false;
+        };
+        let s = &mut *self.s;
+        qt.product(&s.x, &s.fr, (&mut s.xf, &s.zeros), &mut s.y);
+        if !qt.holds(self.dl, &mats.checks, &self.per, &s.x, &s.y) {
+            self.stats.quiet_rejected += 1;
+            s.clean = 0;
+            return false;
+        }
+        let hq = QUIET_PIECES as f64 * self.steps.exact_s;
+        if self.ledger {
+            let bufs = (&s.zeros[..], &mut s.c[..], &mut s.xn[..], &mut s.w[..]);
+            qt.nodes
+                .integrate(self.dl, cfg, self.st, hq, &s.x, (&s.f, &s.fr), bufs);
+        }
+        let dim = s.x.len();
+        s.x.copy_from_slice(&s.y[..dim]);
+        // A following short piece needs the mesh rates there.
+        s.rates_stale = true;
+        s.todo.truncate(s.todo.len() - run);
+        self.acc_stale = true;
+        let per = &self.per;
+        self.st.clutch_engagement =
+            per.command + (self.st.clutch_engagement - per.command) * per.decay_quiet;
+        self.advance(hq, QUIET_PIECES as u64);
+        self.stats.quiet_steps += 1;
+        self.last = Last::Quiet;
+        true
+    }
+
+    /// One short exact piece of level `lv`; split in two where something
+    /// changes in it, or redone with the fine method at the smallest level.
+    fn short_piece(&mut self, lv: usize, cfg: &Config, mats: &Mats) {
+        let n = self.dl.gearbox.n;
+        let l = Layout { n };
+        let dim = l.dim();
+        let hl = self.length(lv);
+        let level = &mats.levels[lv];
+        let s = &mut *self.s;
+        if s.rates_stale {
+            mesh_rates(self.dl.mesh_rate_matrix(), &s.x, n, &mut s.rate0);
+            s.rates_stale = false;
+        }
+        if self.acc_stale {
+            gemv_padded(&mats.r2fp, mats.r2_stride, &s.fr, &s.zeros, &mut s.c);
+            gemv_padded(&mats.r2p, mats.r2_stride, &s.x, &s.c, &mut s.xn);
+            s.acc0.copy_from_slice(&s.xn[..n]);
+            self.acc_stale = false;
+        }
+        if self.q_level != Some(lv) {
+            gemv_padded(&level.q, level.stride, &s.fr, &s.zeros, &mut s.qf);
+            self.q_level = Some(lv);
+        }
+        gemv_padded(&level.p, level.stride, &s.x, &s.qf, &mut s.y);
+        if cfg.clutch_stuck {
+            s.y[l.wc()] = s.y[l.we()];
+        }
+        let ok = piece_ok(
+            self.dl, cfg, mats, &self.per, &s.x, &s.rate0, &s.acc0, &s.y, hl, self.stats,
+        );
+        if !ok {
+            s.clean = 0;
+            if lv < LEVELS - 1 {
+                s.todo.push(lv + 1);
+                s.todo.push(lv + 1);
+                self.stats.splits += 1;
+            } else {
+                store(self.dl, self.st, &s.x);
+                self.dl
+                    .step_fine(self.st, self.u, hl, self.steps.fine_s, self.events);
+                self.stats.fine_steps += 1;
+                self.stats.fine_s += hl;
+                self.fresh = true;
+            }
+            return;
+        }
+        if self.ledger {
+            let bufs = (&s.zeros[..], &mut s.c[..], &mut s.xn[..], &mut s.w[..]);
+            level
+                .nodes
+                .integrate(self.dl, cfg, self.st, hl, &s.x, (&s.f, &s.fr), bufs);
+        }
+        s.x.copy_from_slice(&s.y[..dim]);
+        s.rate0.copy_from_slice(&s.y[dim..dim + n]);
+        s.acc0.copy_from_slice(&s.y[dim + n..dim + 2 * n]);
+        s.clean += 1;
+        s.rates_stale = false;
+        self.acc_stale = false;
+        let per = &self.per;
+        self.st.clutch_engagement =
+            per.command + (self.st.clutch_engagement - per.command) * per.decay[lv];
+        self.advance(hl, 1);
+        self.last = Last::Short;
+    }
+
+    /// Time and counters of exact pieces covering `h` seconds.
+    fn advance(&mut self, h: f64, pieces: u64) {
+        self.st.t_s += h;
+        self.st.gearbox.t_s += h;
+        self.stats.exact_steps += pieces;
+        self.stats.exact_s += h;
+    }
+
+    /// Writes the state back, with the Coulomb elements' outputs of the last
+    /// exact piece, and keeps its configuration for the next period.
+    fn finish(self, current: Option<(Config, Arc<Mats>)>) {
+        if self.fresh {
+            return;
+        }
+        store(self.dl, self.st, &self.s.x);
+        if let (Some((cfg, mats)), true) = (current.as_ref(), self.last != Last::None) {
+            let n = self.dl.gearbox.n;
+            let dim = self.s.x.len();
+            let checks_at = if self.last == Last::Quiet {
+                dim
+            } else {
+                dim + 2 * n
+            };
+            outputs(
+                self.dl,
+                self.st,
+                (cfg, mats),
+                &self.per,
+                &self.s.f,
+                &self.s.y,
+                checks_at,
+            );
+            // Moved, not cloned: no reference count to touch.
+            self.s.resume = current;
+        }
+    }
+}
+
+/// The period loop: `pieces` pieces of `steps.exact_s`, each taken up,
+/// then a quiet period, a short exact piece or fine work.
+#[allow(clippy::too_many_arguments)]
 fn exact_pieces(
     dl: &Driveline,
     steps: &Steps,
@@ -1139,193 +1396,49 @@ fn exact_pieces(
     pieces: usize,
     events: &mut Vec<Event>,
 ) {
-    let n = dl.gearbox.n;
-    let l = Layout { n };
-    let dim = l.dim();
-    let h = steps.exact_s;
-    let ledger = st.track_energy;
-    let length = |lv: usize| h / f64::from(1u32 << lv);
     let CacheInner { tables, scratch } = cache;
-    let decays = Decays::cached(&mut scratch.decays, dl, h, pieces);
+    let decays = Decays::cached(&mut scratch.decays, dl, steps.exact_s, pieces);
     let per = Period::new(dl, st.clutch_engagement, u, &decays);
     tables.budget = BUILDS_PER_STEP;
-    scratch.size(n);
-    let Scratch {
-        x,
-        y,
-        xn,
-        qf,
-        zeros,
-        c,
-        f,
-        fr,
-        w: wbuf,
-        rate0,
-        acc0,
-        xf,
-        clean,
-        rates_stale,
-        todo,
-        resume,
-        ..
-    } = scratch;
-    let gt = dl.mesh_rate_matrix();
-    let smallest = LEVELS - 1;
-    let mut current: Option<(Config, Arc<Mats>)> = None;
-    let mut determined: Option<Config> = None;
-    let mut q_level = usize::MAX;
-    let mut fresh = true;
-    let mut last_ok = false;
-    let mut last_quiet = false;
-    let mut acc_stale = true;
-    todo.clear();
-    todo.resize(pieces, 0);
-    let mut resumed = resume
-        .take()
-        .filter(|(cfg, m)| m.ledger == ledger && unchanged(dl, st, cfg, x, per.clutch_cap));
-    while let Some(lv) = todo.pop() {
-        let hl = length(lv);
-        if fresh {
-            if let Some(m) = resumed.take() {
-                // The state is where the last period's exact piece left it.
-                determined = Some(m.0);
-                current = Some(m);
-            } else {
-                load(dl, st, x);
-                *rates_stale = true;
-                determined = configuration(dl, st, &per.cap, per.clutch_cap);
-                let weight = 1 << (smallest - lv);
-                current = determined.and_then(|cfg| {
-                    lookup(dl, steps, tables, stats, &cfg, (ledger, weight)).map(|m| (cfg, m))
-                });
-            }
-            if let Some((cfg, m)) = &current {
-                forcing(dl, cfg, &per, u.combustion_torque_nm, x, f);
-                m.fmap.reduce(f, fr);
-            }
-            // The mesh accelerations depend on the forcing: computed for
-            // the first short piece (a quiet piece needs none).
-            acc_stale = true;
-            q_level = usize::MAX;
-            fresh = false;
-            last_ok = false;
+    scratch.size(dl.gearbox.n);
+    scratch.todo.clear();
+    scratch.todo.resize(pieces, 0);
+    let ledger = st.track_energy;
+    let mut resumed = scratch.resume.take().filter(|(cfg, m)| {
+        m.ledger == ledger && unchanged(dl, st, cfg, &scratch.x, per.clutch_cap)
+    });
+    let mut walk = Walk {
+        dl,
+        steps,
+        u,
+        per,
+        ledger,
+        st,
+        tables,
+        s: scratch,
+        stats,
+        events,
+        determined: false,
+        fresh: true,
+        last: Last::None,
+        acc_stale: true,
+        q_level: None,
+    };
+    let mut current = None;
+    while let Some(lv) = walk.s.todo.pop() {
+        if walk.fresh {
+            current = walk.enter(lv, &mut resumed);
         }
-        let level = current
-            .as_ref()
-            .map(|(cfg, m)| (cfg, m.as_ref(), &m.levels[lv]));
-        let Some((cfg, mats, level)) = level else {
-            // Undetermined (a slipping element at exactly zero slip): a
-            // smallest piece with the fine method, which decides, and the
-            // rest back in pieces. Not built yet (rented) or unbuildable:
-            // the whole piece with the fine method.
-            let fine_lv = if determined.is_some() { lv } else { smallest };
-            stats.by_undetermined += 1;
-            store(dl, st, x);
-            dl.step_fine(st, u, length(fine_lv), steps.fine_s, events);
-            stats.fine_steps += 1;
-            stats.fine_s += length(fine_lv);
-            if fine_lv > lv {
-                todo.extend(lv + 1..=smallest);
-            }
-            fresh = true;
-            *clean = 0;
-            continue;
-        };
-        // Quiet: the rest of the period in one piece, if its bound holds.
-        let run = QUIET_PIECES - 1;
-        if lv == 0
-            && steps.quiet
-            && *clean >= QUIET_PIECES
-            && todo.len() >= run
-            && todo[todo.len() - run..].iter().all(|&v| v == 0)
-            && let Some(qt) = mats.quiet_piece(dl, steps, ledger)
-        {
-            qt.product(x, fr, (xf, zeros), y);
-            if qt.holds(dl, &mats.checks, &per, x, y) {
-                let hq = QUIET_PIECES as f64 * h;
-                if ledger {
-                    let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
-                    qt.nodes.integrate(dl, cfg, st, hq, x, (f, fr), bufs);
+        match &current {
+            None => walk.fine_piece(lv),
+            Some((cfg, mats)) => {
+                if !(lv == 0 && walk.quiet_period(cfg, mats)) {
+                    walk.short_piece(lv, cfg, mats);
                 }
-                x.copy_from_slice(&y[..dim]);
-                // A following short piece needs the mesh rates there.
-                *rates_stale = true;
-                acc_stale = true;
-                st.clutch_engagement =
-                    per.command + (st.clutch_engagement - per.command) * per.decay_quiet;
-                st.t_s += hq;
-                st.gearbox.t_s += hq;
-                stats.quiet_steps += 1;
-                stats.exact_steps += QUIET_PIECES as u64;
-                stats.exact_s += hq;
-                todo.truncate(todo.len() - run);
-                last_ok = true;
-                last_quiet = true;
-                continue;
             }
-            stats.quiet_rejected += 1;
-            *clean = 0;
-        }
-        if *rates_stale {
-            mesh_rates(gt, x, n, rate0);
-            *rates_stale = false;
-        }
-        if acc_stale {
-            gemv_padded(&mats.r2fp, mats.r2_stride, fr, zeros, c);
-            gemv_padded(&mats.r2p, mats.r2_stride, x, c, xn);
-            acc0.copy_from_slice(&xn[..n]);
-            acc_stale = false;
-        }
-        if q_level != lv {
-            gemv_padded(&level.q, level.stride, fr, zeros, qf);
-            q_level = lv;
-        }
-        gemv_padded(&level.p, level.stride, x, qf, y);
-        if cfg.clutch_stuck {
-            y[l.wc()] = y[l.we()];
-        }
-        if !piece_ok(dl, cfg, mats, &per, x, rate0, acc0, y, hl, stats) {
-            *clean = 0;
-            if lv < smallest {
-                todo.push(lv + 1);
-                todo.push(lv + 1);
-                stats.splits += 1;
-            } else {
-                store(dl, st, x);
-                dl.step_fine(st, u, hl, steps.fine_s, events);
-                stats.fine_steps += 1;
-                stats.fine_s += hl;
-                fresh = true;
-            }
-            continue;
-        }
-        if ledger {
-            let bufs = (&zeros[..], &mut c[..], &mut xn[..], &mut wbuf[..]);
-            level.nodes.integrate(dl, cfg, st, hl, x, (f, fr), bufs);
-        }
-        x.copy_from_slice(&y[..dim]);
-        rate0.copy_from_slice(&y[dim..dim + n]);
-        acc0.copy_from_slice(&y[dim + n..dim + 2 * n]);
-        st.clutch_engagement = per.command + (st.clutch_engagement - per.command) * per.decay[lv];
-        st.t_s += hl;
-        st.gearbox.t_s += hl;
-        stats.exact_steps += 1;
-        stats.exact_s += hl;
-        *clean += 1;
-        last_ok = true;
-        last_quiet = false;
-        *rates_stale = false;
-        acc_stale = false;
-    }
-    if !fresh {
-        store(dl, st, x);
-        if let (true, Some((cfg, mats))) = (last_ok, current.as_ref()) {
-            let checks_at = if last_quiet { dim } else { dim + 2 * n };
-            outputs(dl, st, (cfg, mats), &per, f, y, checks_at);
-            // Moved, not cloned: no reference count to touch.
-            *resume = current;
         }
     }
+    walk.finish(current);
 }
 
 /// Mesh deflection rates `theta' = G T z` (only the z part of the state).

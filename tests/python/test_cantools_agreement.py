@@ -27,7 +27,8 @@ def test_contract_loads_strictly_in_cantools():
 
 
 def corpus_files():
-    assert CORPUS.is_dir(), f"corpus not found at {CORPUS}"
+    if not CORPUS.is_dir():
+        pytest.skip(f"NOT RUN: no DBC corpus at {CORPUS} (set TCU_DBC_CORPUS)")
     return sorted(p for p in CORPUS.glob("*/*") if p.suffix.lower() == ".dbc")
 
 

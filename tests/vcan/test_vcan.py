@@ -236,7 +236,7 @@ BA_ "GenSigStartValue" SG_ 1792 Tail 171;
 ''')
     # A user DBC without our signals: the table maps none of them.
     import subprocess as sp
-    keys = [l.split('"')[1] for l in (ROOT / "src" / "core.rs").read_text().splitlines()
+    keys = [l.split('"')[1] for l in (ROOT / "src" / "tcu" / "core.rs").read_text().splitlines()
             if "=> \"" in l and l.strip()[0].isupper()]
     cfg = tmp_path / "fd.toml"
     from conftest import VM_PLANT

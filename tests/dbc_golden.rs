@@ -1,35 +1,55 @@
-//! Verifies the DBC codec against cantools' golden vectors in
-//! `../shared/dbc-corpus` (read in place, never copied): every frame of every
-//! `*.dbc.json` must decode to `decoded` (integers exact, floats within 1e-9
-//! relative) and encode back to `encoded` byte for byte. DBC files without
-//! vectors must load or fail with an error naming the file, never panic.
+//! The DBC codec against golden vectors made by cantools, an independent
+//! implementation: every frame of every `NAME.dbc.json` must decode to
+//! `decoded` (integers exact, floats within 1e-9 relative) and encode back
+//! to `encoded` byte for byte. DBC files without vectors must load or fail
+//! with an error naming the file, never panic.
+//!
+//! Two sets of vectors, each test ignored by a bare `cargo test` (they need
+//! inputs made outside it) and run by `scripts/test.sh`, which says plainly
+//! when one did not run:
+//! - `fixture_golden_vectors`: the project's own fixture DBCs
+//!   (`tests/fixtures/dbc`), vectors made by cantools in the test run
+//!   (`tests/python/golden.py` into `TCU_FIXTURE_VECTORS`);
+//! - `corpus_golden_vectors`: the shared corpus of real DBC files
+//!   (`TCU_DBC_CORPUS`, default `../shared/dbc-corpus`), where it exists.
+//!
+//! `malformed_fixtures_name_the_file_and_the_line` always runs.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use tcu_emu::dbc::{Database, EncodeOptions, FrameId, Value};
 
-fn corpus_dir() -> PathBuf {
-    let dir = std::env::var_os("TCU_DBC_CORPUS").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/dbc-corpus"),
-        PathBuf::from,
-    );
+fn manifest() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn dir_from_env(var: &str, default: Option<PathBuf>) -> PathBuf {
+    let dir = std::env::var_os(var)
+        .map(PathBuf::from)
+        .or(default)
+        .unwrap_or_default();
     assert!(
         dir.is_dir(),
-        "DBC corpus not found at {} (set TCU_DBC_CORPUS): this test must not be skipped",
+        "{var}: no directory at {} (scripts/test.sh sets it up)",
         dir.display()
     );
     dir
 }
 
-fn dbc_files(dir: &Path) -> Vec<PathBuf> {
+/// `*.dbc` files in `dir` (`deep`: in its subdirectories instead).
+fn dbc_files(dir: &Path, deep: bool) -> Vec<PathBuf> {
+    let mut dirs = vec![dir.to_path_buf()];
+    if deep {
+        dirs = std::fs::read_dir(dir)
+            .expect("read dir")
+            .map(|e| e.expect("entry").path())
+            .filter(|p| p.is_dir())
+            .collect();
+    }
     let mut out = Vec::new();
-    for sub in std::fs::read_dir(dir).expect("read corpus") {
-        let sub = sub.expect("entry").path();
-        if !sub.is_dir() {
-            continue;
-        }
-        for f in std::fs::read_dir(&sub).expect("read dir") {
+    for d in dirs {
+        for f in std::fs::read_dir(&d).expect("read dir") {
             let f = f.expect("entry").path();
             if f.extension().is_some_and(|e| e.eq_ignore_ascii_case("dbc")) {
                 out.push(f);
@@ -70,21 +90,24 @@ fn hex(text: &str) -> Vec<u8> {
         .collect()
 }
 
-#[test]
-#[allow(clippy::too_many_lines)] // one walk over the corpus with its reporting
-fn corpus_golden_vectors() {
-    let dir = corpus_dir();
-    let files = dbc_files(&dir);
-    assert!(
-        files.len() > 120,
-        "expected the whole corpus, found {} DBC files",
-        files.len()
-    );
+/// What a walk over DBC files and their vectors found.
+struct Report {
+    /// Frames checked.
+    total: usize,
+    /// Files with vectors.
+    with_vectors: usize,
+}
+
+/// Checks every file of `files` against its vectors (`vectors_of(dbc)`),
+/// printing a line per directory; panics on any mismatch.
+#[allow(clippy::too_many_lines)] // one walk over the files with its reporting
+fn check(files: &[PathBuf], vectors_of: impl Fn(&Path) -> PathBuf) -> Report {
+    let mut with_vectors = 0;
     // directory -> (files, frames passed, frames total)
     let mut per_dir: BTreeMap<String, (usize, usize, usize)> = BTreeMap::new();
     let mut failures = Vec::new();
     let mut clean_rejects = Vec::new();
-    for path in &files {
+    for path in files {
         let dir_name = path
             .parent()
             .and_then(|p| p.file_name())
@@ -92,7 +115,7 @@ fn corpus_golden_vectors() {
             .unwrap_or_default();
         let entry = per_dir.entry(dir_name).or_default();
         entry.0 += 1;
-        let vectors = PathBuf::from(format!("{}.json", path.display()));
+        let vectors = vectors_of(path);
         let loaded = Database::load(path);
         if !vectors.exists() {
             // Must load, or fail with an error naming the file.
@@ -106,6 +129,7 @@ fn corpus_golden_vectors() {
             }
             continue;
         }
+        with_vectors += 1;
         let db = match loaded {
             Ok(db) => db,
             Err(e) => {
@@ -195,10 +219,6 @@ fn corpus_golden_vectors() {
         println!("rejected cleanly: {r}");
     }
     let total: usize = per_dir.values().map(|v| v.2).sum();
-    assert!(
-        total > 20_000,
-        "expected the corpus' ~23k frames, found {total}"
-    );
     for f in failures.iter().take(40) {
         eprintln!("MISMATCH {f}");
     }
@@ -207,4 +227,60 @@ fn corpus_golden_vectors() {
         "{} mismatches against cantools",
         failures.len()
     );
+    Report {
+        total,
+        with_vectors,
+    }
+}
+
+#[test]
+#[ignore = "needs the shared DBC corpus (TCU_DBC_CORPUS or ../shared/dbc-corpus); scripts/test.sh runs it where it is"]
+fn corpus_golden_vectors() {
+    let dir = dir_from_env(
+        "TCU_DBC_CORPUS",
+        Some(manifest().join("..").join("shared").join("dbc-corpus")),
+    );
+    let files = dbc_files(&dir, true);
+    assert!(
+        files.len() > 120,
+        "expected the whole corpus, found {} DBC files",
+        files.len()
+    );
+    let r = check(&files, |p| PathBuf::from(format!("{}.json", p.display())));
+    assert!(
+        r.total > 20_000,
+        "expected the corpus' ~23k frames, found {}",
+        r.total
+    );
+}
+
+#[test]
+#[ignore = "needs golden vectors made by cantools (TCU_FIXTURE_VECTORS); scripts/test.sh makes them"]
+fn fixture_golden_vectors() {
+    let vectors = dir_from_env("TCU_FIXTURE_VECTORS", None);
+    let files = dbc_files(&manifest().join("tests/fixtures/dbc"), false);
+    assert!(files.len() >= 3, "fixtures: {files:?}");
+    let r = check(&files, |p| {
+        vectors.join(format!(
+            "{}.json",
+            p.file_name().expect("name").to_string_lossy()
+        ))
+    });
+    assert_eq!(r.with_vectors, files.len(), "every fixture has vectors");
+    // tests/python/golden.py makes 60 frames of every message.
+    let messages: usize = files
+        .iter()
+        .map(|f| Database::load(f).expect("fixture loads").messages.len())
+        .sum();
+    assert_eq!(r.total, 60 * messages, "frames");
+}
+
+#[test]
+fn malformed_fixtures_name_the_file_and_the_line() {
+    for (name, line) in [("syntax.dbc", 14), ("truncated.dbc", 11)] {
+        let path = manifest().join("tests/fixtures/dbc/bad").join(name);
+        let e = Database::load(&path).expect_err(name).to_string();
+        let at = format!("{}:{line}:", path.display());
+        assert!(e.starts_with(&at), "{name}: {e}");
+    }
 }
