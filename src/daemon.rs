@@ -143,7 +143,10 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
 /// it is finished.
 pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonError> {
     let iface = settings.interface.clone();
-    let (period_s, timer) = (settings.control_period_s, settings.timer);
+    // The bench peers tick at their messages' cycles: on an emulated CPU
+    // their wake-ups every control period would take it from the TCU.
+    let period_s = peer.tick_period_s().unwrap_or(settings.control_period_s);
+    let timer = settings.timer;
     let interface = |e: &std::io::Error| DaemonError::Interface {
         iface: iface.clone(),
         reason: explain_open_error(&iface, e),

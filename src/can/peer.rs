@@ -41,6 +41,11 @@ pub trait Peer: Send + 'static {
     /// One scheduler tick: frames to send are appended to `out`, notes to
     /// log to `notes`.
     fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>, notes: &mut Vec<Note>);
+    /// The scheduler's tick for this peer, s, where it needs none finer than
+    /// its own messages' cycles; `None`: the control period.
+    fn tick_period_s(&self) -> Option<f64> {
+        None
+    }
     /// A frame the bus refused.
     fn send_failed(&mut self, _id: FrameId) {}
     /// Per-message counts at shutdown.

@@ -148,6 +148,12 @@ impl Peer for DriverPeer {
         }
     }
 
+    fn tick_period_s(&self) -> Option<f64> {
+        // The fastest message's cycle: a change is sent within it (cycle
+        // points and paddle pulls last 0.1 s and more).
+        self.tx.iter().map(TxPort::period_s).reduce(f64::min)
+    }
+
     fn summary(&self) -> String {
         self.counts.text()
     }

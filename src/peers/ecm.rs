@@ -209,6 +209,11 @@ impl Peer for EcmPeer {
         }
     }
 
+    fn tick_period_s(&self) -> Option<f64> {
+        // Nothing happens between the engine's steps.
+        Some(self.step_period_s)
+    }
+
     fn summary(&self) -> String {
         self.counts.text()
     }

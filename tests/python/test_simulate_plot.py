@@ -24,3 +24,40 @@ def test_bad_scenario_exit_2(tmp_path):
     bad.write_text('rig = "gearbox"\nduration_s = 0.1\n[gearbox]\ngears = []\n')
     r = subprocess.run([BIN, "simulate", "--scenario", bad, "--out", tmp_path / "x.csv"], capture_output=True, text=True)
     assert r.returncode == 2 and "gearbox.gears" in r.stderr, r.stderr
+
+
+def test_every_subcommand_reads_the_same_checked_config(tmp_path):
+    """One config path: `simulate --drive`, `ecm`, `drive` and `run` all take
+    --config and reject a bad one at start-up, naming the file and the key."""
+    cycle = ROOT / "tests/cycles/demo.toml"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[engine]\nstall_rpm = 900.0\n")
+    for args in (["simulate", "--drive", cycle, "--out", tmp_path / "x.csv"], ["ecm"],
+                 ["drive", "--cycle", cycle], ["run"]):
+        r = subprocess.run([BIN, *args, "--config", bad], capture_output=True, text=True, timeout=20)
+        assert r.returncode == 2 and f"{bad}" in r.stderr and "engine.stall_rpm" in r.stderr, (args, r.stderr)
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[solver]\nmesh_step_radians = 0.8\n")
+    r = subprocess.run([BIN, "simulate", "--drive", cycle, "--out", tmp_path / "x.csv", "--config", typo],
+                       capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2 and f"{typo}:2:" in r.stderr, r.stderr
+
+
+def test_the_config_drives_the_offline_loop(tmp_path):
+    """`simulate --drive --config` runs the configured strategy, not the defaults."""
+    cycle = ROOT / "tests/cycles/demo.toml"
+    runs = []
+    for text in ("", "[strategy]\ntorque_ramp_down_s = 0.3\n"):
+        cfg = tmp_path / f"c{len(runs)}.toml"
+        cfg.write_text(text)
+        r = subprocess.run([BIN, "simulate", "--drive", cycle, "--out", tmp_path / "x.csv", "--config", cfg],
+                           capture_output=True, text=True, check=True, timeout=120)
+        runs.append(r.stderr.split("shifts: ")[1])
+    assert runs[0] != runs[1], runs
+
+
+def test_a_bad_cycle_names_the_file_and_line(tmp_path):
+    bad = tmp_path / "cycle.toml"
+    bad.write_text('duration_s = 3.0\npoints = [[0.0, 0.0, 1, "X"]]\n')
+    r = subprocess.run([BIN, "simulate", "--drive", bad, "--out", tmp_path / "x.csv"], capture_output=True, text=True)
+    assert r.returncode == 2 and f"{bad}:2:" in r.stderr, r.stderr
