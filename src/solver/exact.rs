@@ -1142,7 +1142,6 @@ struct Walk<'a> {
     steps: &'a Steps,
     u: &'a DrivelineInputs,
     per: Period,
-    ledger: bool,
     st: &'a mut DrivelineState,
     tables: &'a mut Tables,
     s: &'a mut Scratch,
@@ -1162,6 +1161,11 @@ struct Walk<'a> {
 }
 
 impl Walk<'_> {
+    /// Whether the energy flows are integrated (fixed over the call).
+    fn ledger(&self) -> bool {
+        self.st.track_energy
+    }
+
     fn length(&self, lv: usize) -> f64 {
         self.steps.exact_s / f64::from(1u32 << lv)
     }
@@ -1190,7 +1194,7 @@ impl Walk<'_> {
                     self.tables,
                     self.stats,
                     &cfg,
-                    (self.ledger, weight),
+                    (self.ledger(), weight),
                 )
                 .map(|m| (cfg, m))
             })
@@ -1249,7 +1253,7 @@ impl Walk<'_> {
         {
             return false;
         }
-        let Some(qt) = mats.quiet_piece(self.dl, self.steps, self.ledger) else {
+        let Some(qt) = mats.quiet_piece(self.dl, self.steps, self.ledger()) else {
             return false;
         };
         let s = &mut *self.s;
@@ -1260,7 +1264,7 @@ impl Walk<'_> {
             return false;
         }
         let hq = QUIET_PIECES as f64 * self.steps.exact_s;
-        if self.ledger {
+        if self.st.track_energy {
             let bufs = (&s.zeros[..], &mut s.c[..], &mut s.xn[..], &mut s.w[..]);
             qt.nodes
                 .integrate(self.dl, cfg, self.st, hq, &s.x, (&s.f, &s.fr), bufs);
@@ -1326,7 +1330,7 @@ impl Walk<'_> {
             }
             return;
         }
-        if self.ledger {
+        if self.st.track_energy {
             let bufs = (&s.zeros[..], &mut s.c[..], &mut s.xn[..], &mut s.w[..]);
             level
                 .nodes
@@ -1412,7 +1416,6 @@ fn exact_pieces(
         steps,
         u,
         per,
-        ledger,
         st,
         tables,
         s: scratch,

@@ -155,12 +155,6 @@ impl Solver {
         self.steps.exact_s
     }
 
-    /// Largest step of the fine method, s.
-    #[must_use]
-    pub fn fine_step_s(&self) -> f64 {
-        self.steps.fine_s
-    }
-
     /// The exact integrator's counters since the start (or the last reset).
     #[must_use]
     pub fn stats(&self) -> ExactStats {

@@ -1,0 +1,158 @@
+//! Cost of the daemon's tick (a benchmark, not a test): the TCU's node (frames
+//! in, strategy + plant, frames out) with the simulated engine ECU and the
+//! driver tool exchanging frames in memory, over the driving cycles, at the
+//! 1 ms control period, natively and without CAN. Only the TCU's tick is
+//! timed, every period; prints mean, p50, p99, p99.9 and max, and the five
+//! worst periods with what the plant did in them.
+//!
+//! Run: `cargo bench --bench tick` (`-- demo` for one cycle).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use tcu_emu::bus::Frame;
+use tcu_emu::can::mapping::{self, Scope};
+use tcu_emu::can::node::{Node, NodeSettings};
+use tcu_emu::can::{Note, Peer};
+use tcu_emu::dbc::Database;
+use tcu_emu::peers::cycle::Cycle;
+use tcu_emu::peers::engine::EngineParams;
+use tcu_emu::peers::{ContractNames, DriverPeer, EcmPeer};
+use tcu_emu::solver::ExactStats;
+
+const PERIOD_S: f64 = 1e-3;
+
+/// One timed period.
+#[derive(Clone, Copy, Debug)]
+struct Period {
+    t_s: f64,
+    cost_s: f64,
+    /// What the plant did in it.
+    work: ExactStats,
+}
+
+fn delta(a: &ExactStats, b: &ExactStats) -> ExactStats {
+    ExactStats {
+        configs_built: b.configs_built - a.configs_built,
+        fine_steps: b.fine_steps - a.fine_steps,
+        splits: b.splits - a.splits,
+        quiet_steps: b.quiet_steps - a.quiet_steps,
+        exact_steps: b.exact_steps - a.exact_steps,
+        ..ExactStats::default()
+    }
+}
+
+fn deliver(frames: &[Frame], to: &mut [&mut dyn Peer], now_s: f64) {
+    for f in frames {
+        for p in to.iter_mut() {
+            let _ = p.on_frame(now_s, f);
+        }
+    }
+}
+
+fn run(name: &str, cycle: Cycle) -> Vec<Period> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let db = Arc::new(Database::load_strict(&root.join("dbc/tcu.dbc")).expect("tcu.dbc"));
+    let overrides = BTreeMap::new();
+    let tcu_map = mapping::resolve(&db, &overrides, Scope::Tcu).expect("table");
+    let bench_map = mapping::resolve(&db, &overrides, Scope::Bench).expect("table");
+    let names = ContractNames::default();
+    let mut node = Node::new(Arc::clone(&db), &tcu_map, &NodeSettings::default()).expect("node");
+    let mut ecm =
+        EcmPeer::new(Arc::clone(&db), &bench_map, &names, EngineParams::default()).expect("ecm");
+    let duration_s = cycle.duration_s;
+    let mut driver = DriverPeer::new(Arc::clone(&db), &bench_map, &names, cycle).expect("driver");
+    node.start_schedule(0.0);
+    let (mut out, mut notes) = (Vec::new(), Vec::<Note>::new());
+    let mut periods = Vec::new();
+    let steps = (duration_s / PERIOD_S) as usize;
+    let peer_every = 10; // the peers tick at their 10 ms cycles
+    for k in 0..steps {
+        let now_s = k as f64 * PERIOD_S;
+        if k % peer_every == 0 {
+            out.clear();
+            driver.tick(now_s, &mut out, &mut notes);
+            ecm.tick(now_s, &mut out, &mut notes);
+            deliver(&out, &mut [&mut node, &mut ecm, &mut driver], now_s);
+        }
+        let before = node.core().transmission().solver.stats();
+        out.clear();
+        let start = Instant::now();
+        node.tick(now_s, &mut out, &mut notes);
+        let cost_s = start.elapsed().as_secs_f64();
+        let work = delta(&before, &node.core().transmission().solver.stats());
+        periods.push(Period {
+            t_s: now_s,
+            cost_s,
+            work,
+        });
+        deliver(&out, &mut [&mut ecm, &mut driver], now_s);
+        notes.clear();
+    }
+    let gear = node.core().output(tcu_emu::tcu::Output::GearActual);
+    println!(
+        "{name}: {:.0} s, {} periods, last gear {gear}",
+        duration_s,
+        periods.len()
+    );
+    periods
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+fn report(periods: &[Period]) {
+    let mut c: Vec<f64> = periods.iter().map(|p| p.cost_s).collect();
+    c.sort_by(f64::total_cmp);
+    let mean = c.iter().sum::<f64>() / c.len() as f64;
+    let us = |s: f64| s * 1e6;
+    println!(
+        "  tick cost: mean {:.2} us, p50 {:.2} us, p99 {:.2} us, p99.9 {:.1} us, max {:.1} us (of a {:.0} us period)",
+        us(mean),
+        us(quantile(&c, 0.5)),
+        us(quantile(&c, 0.99)),
+        us(quantile(&c, 0.999)),
+        us(c[c.len() - 1]),
+        us(PERIOD_S)
+    );
+    let mut worst: Vec<&Period> = periods.iter().collect();
+    worst.sort_by(|a, b| b.cost_s.total_cmp(&a.cost_s));
+    for p in worst.iter().take(5) {
+        println!(
+            "    {:8.3} s: {:6.1} us; {} built, {} fine pieces, {} splits, {} exact pieces, {} quiet",
+            p.t_s,
+            us(p.cost_s),
+            p.work.configs_built,
+            p.work.fine_steps,
+            p.work.splits,
+            p.work.exact_steps,
+            p.work.quiet_steps
+        );
+    }
+}
+
+fn main() {
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut all = Vec::new();
+    for name in ["demo", "city", "highway"] {
+        if !only.is_empty() && !only.iter().any(|o| o == name) {
+            continue;
+        }
+        let cycle = Cycle::load(&root.join(format!("tests/cycles/{name}.toml"))).expect("cycle");
+        let p = run(name, cycle);
+        report(&p);
+        all.extend(p);
+    }
+    if only.is_empty() {
+        println!("all cycles:");
+        report(&all);
+    }
+}
