@@ -23,29 +23,20 @@ pub enum Selector {
 }
 
 impl Selector {
+    /// Every position, in bus-code order.
+    pub const ALL: [Self; 5] = [Self::P, Self::R, Self::N, Self::D, Self::M];
+
+    /// From its bus code (rounded); `None` for a code no position has.
     #[must_use]
     pub fn from_code(code: f64) -> Option<Self> {
-        match code.round() as i64 {
-            0 => Some(Self::P),
-            1 => Some(Self::R),
-            2 => Some(Self::N),
-            3 => Some(Self::D),
-            4 => Some(Self::M),
-            _ => None,
-        }
+        let k = code.round();
+        (0.0..=4.0).contains(&k).then(|| Self::ALL[k as usize])
     }
 
     /// From its letter, as cycle files write it: `P`, `R`, `N`, `D` or `M`.
     #[must_use]
     pub fn from_letter(letter: &str) -> Option<Self> {
-        match letter {
-            "P" => Some(Self::P),
-            "R" => Some(Self::R),
-            "N" => Some(Self::N),
-            "D" => Some(Self::D),
-            "M" => Some(Self::M),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|s| s.letter() == letter)
     }
 
     /// Its letter.
@@ -81,5 +72,23 @@ impl Gear {
             Self::Forward(k) => k as u8 + 1,
             Self::Reverse => 7,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn selector_codes_and_letters_round_trip() {
+        for s in Selector::ALL {
+            assert_eq!(Selector::from_code(f64::from(s as u8)), Some(s));
+            assert_eq!(Selector::from_code(f64::from(s as u8) + 0.3), Some(s));
+            assert_eq!(Selector::from_letter(s.letter()), Some(s));
+        }
+        for bad in [-1.0, 4.6, 7.0, f64::NAN] {
+            assert_eq!(Selector::from_code(bad), None, "{bad}");
+        }
+        assert_eq!(Selector::from_letter("d"), None);
     }
 }
