@@ -16,7 +16,7 @@ if [ "${1:-}" != "--inside" ]; then
     echo "results in out/" >&2
     exit 0
   fi
-  echo "host kernel has no vcan: running the demo in a VM (QEMU/TCG, ~20 s to boot)" >&2
+  echo "host kernel has no vcan: running the demo in a VM (QEMU/TCG, about 40 s to boot)" >&2
   mkdir -p out
   scripts/vcan.sh vm "TCU_IN_VM=1 $0 --inside" 2>&1 | cat
   cp -r target/vm-out/demo/. out/

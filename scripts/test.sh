@@ -46,7 +46,7 @@ if scripts/vcan.sh probe; then
   scripts/vcan.sh up vcan0
   .venv/bin/python -m pytest -q -s tests/vcan
 else
-  echo "host kernel has no vcan: running the integration tests in a VM (QEMU/TCG, ~20 s to boot)" >&2
+  echo "host kernel has no vcan: running the integration tests in a VM (QEMU/TCG, about 40 s to boot)" >&2
   # Through a pipe: the guest reopens a host stdout that is a file and would truncate it.
   scripts/vcan.sh vm "scripts/vcan.sh up vcan0 && .venv/bin/python -m pytest -q -s -p no:cacheprovider tests/vcan" 2>&1 | cat
 fi
