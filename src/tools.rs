@@ -80,14 +80,32 @@ pub fn decode_stream(
     mut out: impl Write,
     choices: bool,
 ) -> std::io::Result<()> {
-    for line in input.lines() {
-        let line = line?;
-        if line.trim().is_empty() {
-            continue;
+    let mut input = input;
+    let mut raw = Vec::new();
+    let mut number = 0usize;
+    loop {
+        raw.clear();
+        if input.read_until(b'\n', &mut raw)? == 0 {
+            return Ok(());
         }
-        writeln!(out, "{}", decode_line(db, &line, choices))?;
+        number += 1;
+        let bytes = raw.strip_suffix(b"\n").unwrap_or(&raw);
+        let bytes = bytes.strip_suffix(b"\r").unwrap_or(bytes);
+        let json = match std::str::from_utf8(bytes) {
+            Err(e) => bad_line(
+                number,
+                &format!("invalid UTF-8 at byte {}", e.valid_up_to()),
+            ),
+            Ok(line) if line.trim().is_empty() => bad_line(number, "empty line"),
+            Ok(line) => decode_line(db, line, choices),
+        };
+        writeln!(out, "{json}")?;
     }
-    Ok(())
+}
+
+/// The output line of an input line that is no frame at all.
+fn bad_line(number: usize, why: &str) -> Json {
+    json!({"t": null, "id": null, "message": null, "signals": {}, "error": format!("line {number}: {why}")})
 }
 
 /// Parses `SIGNAL=VALUE` arguments (numbers or value-table names) and encodes.
@@ -262,6 +280,28 @@ mod tests {
                 .expect("error")
                 .contains("2 bytes")
         );
+    }
+
+    /// Issue 14: invalid UTF-8 and blank lines each get an error line with
+    /// their number, and the lines after them are still decoded.
+    #[test]
+    fn bad_bytes_and_blank_lines_do_not_end_the_stream() {
+        let db = db();
+        let mut input = b"vcan0 120#0000000000000000\n".to_vec();
+        input.extend_from_slice(b"vcan0 120#00\xff\xfe00\r\n\n");
+        input.extend_from_slice(b"vcan0 120#0000000000000000");
+        let mut out = Vec::new();
+        decode_stream(&db, input.as_slice(), &mut out, false).expect("io");
+        let lines: Vec<Json> = String::from_utf8(out)
+            .expect("utf8")
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("json"))
+            .collect();
+        assert_eq!(lines.len(), 4, "{lines:?}");
+        assert_eq!(lines[1]["error"], "line 2: invalid UTF-8 at byte 12");
+        assert_eq!(lines[2]["error"], "line 3: empty line");
+        assert_eq!(lines[0]["message"], "TCU_Status");
+        assert_eq!(lines[3]["message"], "TCU_Status");
     }
 
     #[test]

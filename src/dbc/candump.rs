@@ -36,13 +36,16 @@ fn err(msg: impl Into<String>) -> ParseError {
 
 fn parse_id(text: &str) -> Result<FrameId, ParseError> {
     let raw = u32::from_str_radix(text, 16).map_err(|_| err(format!("bad CAN ID {text:?}")))?;
-    if text.len() > 3 || raw > 0x7FF {
-        if raw > 0x1FFF_FFFF {
-            return Err(err(format!("CAN ID {text} exceeds 29 bits")));
+    if text.len() <= 3 {
+        // As candump and cansend: three hex digits are a standard ID.
+        if raw > 0x7FF {
+            return Err(err(format!("standard CAN ID {text} exceeds 11 bits")));
         }
-        Ok(FrameId::extended(raw))
-    } else {
         Ok(FrameId::standard(raw as u16))
+    } else if raw > 0x1FFF_FFFF {
+        Err(err(format!("CAN ID {text} exceeds 29 bits")))
+    } else {
+        Ok(FrameId::extended(raw))
     }
 }
 
@@ -201,6 +204,20 @@ mod tests {
         assert_eq!(f.id, FrameId::standard(0x123));
         assert_eq!(f.data, vec![0xDE, 0xAD, 0xBE, 0xEF]);
         assert!(!f.fd);
+    }
+
+    #[test]
+    fn three_digits_are_a_standard_id() {
+        let e = parse_line("800#00").expect_err("not 11 bits");
+        assert!(e.to_string().contains("exceeds 11 bits"), "{e}");
+        assert_eq!(
+            parse_line("7FF#00").expect("ok").id,
+            FrameId::standard(0x7FF)
+        );
+        assert_eq!(
+            parse_line("00000800#00").expect("ok").id,
+            FrameId::extended(0x800)
+        );
     }
 
     #[test]

@@ -260,6 +260,8 @@ impl Database {
     /// a message with a signal outside its payload or overlapping signals is
     /// kept but unusable (see [`Message::problems`]), as cantools' non-strict mode.
     pub fn parse(path: &Path, text: &str) -> Result<Self, LoadError> {
+        // A UTF-8 byte-order mark (some editors write one) is not DBC text.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let dbc = parse_ast(path, text)?;
         let lines = LineIndex::new(text);
         resolve(path, &dbc, &lines)

@@ -252,3 +252,14 @@ fn candump_strings_decode() {
     let dec = m.decode(&f.data).expect("decodes");
     assert_eq!(dec[0].1, Value::Float(100.0));
 }
+
+/// Issue 14: a DBC that starts with a UTF-8 byte-order mark loads.
+#[test]
+fn a_byte_order_mark_is_not_dbc_text() {
+    let text = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 16 M: 1 A\n SG_ S : 0|8@1+ (1,0) [0|255] \"\" A\n";
+    let plain = Database::parse(Path::new("p.dbc"), text).expect("plain");
+    let marked =
+        Database::parse(Path::new("b.dbc"), &format!("\u{feff}{text}")).expect("with a BOM");
+    assert_eq!(plain.messages.len(), marked.messages.len());
+    assert_eq!(marked.messages[0].name, "M");
+}
