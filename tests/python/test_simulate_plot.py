@@ -61,3 +61,11 @@ def test_a_bad_cycle_names_the_file_and_line(tmp_path):
     bad.write_text('duration_s = 3.0\npoints = [[0.0, 0.0, 1, "X"]]\n')
     r = subprocess.run([BIN, "simulate", "--drive", bad, "--out", tmp_path / "x.csv"], capture_output=True, text=True)
     assert r.returncode == 2 and f"{bad}:2:" in r.stderr, r.stderr
+
+
+def test_logs_are_plain_text_off_a_terminal():
+    """Issue 14: log files carried ANSI colour codes; colour only on a terminal."""
+    r = subprocess.run([BIN, "run", "--can", "nosuchcan0"], capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2, r.stderr
+    assert "transmitting TCU_Status" in r.stderr, r.stderr
+    assert "\x1b[" not in r.stderr, repr(r.stderr[:300])
