@@ -50,8 +50,8 @@ pub enum Command {
         )]
         scenario: Option<PathBuf>,
         /// Closed loop instead: a driving cycle through strategy, plant and
-        /// engine, no CAN, with the config's [driveline], [solver],
-        /// [strategy] and [engine].
+        /// engine, no CAN, with the config's `[driveline]`, `[solver]`,
+        /// `[strategy]` and `[engine]`.
         #[arg(long, value_name = "FILE")]
         drive: Option<PathBuf>,
         /// CSV trace to write.

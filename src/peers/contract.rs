@@ -1,5 +1,5 @@
 //! What the bench peers share to speak the contract: a message located once
-//! ([`Port`]: its ID, cycle, counter and CRC), encoding and checked decoding
+//! (`Port`: its ID, cycle, counter and CRC), encoding and checked decoding
 //! by signal index, and per-message counts. Names come from the mapping
 //! table and the node settings, never from code. Pure.
 
@@ -118,6 +118,16 @@ pub(crate) fn rx_ports<T: Copy>(
             counter: CounterState::default(),
         })
         .collect())
+}
+
+/// The IDs of `ports` (the kernel filter).
+pub(crate) fn ids<T>(ports: &[RxPort<T>]) -> Vec<FrameId> {
+    ports.iter().map(|r| r.port.id).collect()
+}
+
+/// The port that receives `id`.
+pub(crate) fn port_for<T>(ports: &mut [RxPort<T>], id: FrameId) -> Option<&mut RxPort<T>> {
+    ports.iter_mut().find(|r| r.port.id == id)
 }
 
 impl<T> RxPort<T> {

@@ -8,7 +8,9 @@ use std::sync::Arc;
 use crate::bus::Frame;
 use crate::can::{Bench, Mapping, Note, Peer, SignalRef};
 use crate::dbc::{Database, FrameId};
-use crate::peers::contract::{ContractNames, Counts, RxPort, TxPort, rx_ports, tx_ports};
+use crate::peers::contract::{
+    ContractNames, Counts, RxPort, TxPort, ids, port_for, rx_ports, tx_ports,
+};
 use crate::peers::cycle::{Cycle, Driver};
 use crate::peers::error::PeerError;
 use crate::tcu::core::{Input, Output};
@@ -112,11 +114,11 @@ impl DriverPeer {
 
 impl Peer for DriverPeer {
     fn rx_ids(&self) -> Vec<FrameId> {
-        self.rx.iter().map(|r| r.port.id).collect()
+        ids(&self.rx)
     }
 
     fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note> {
-        let rx = self.rx.iter_mut().find(|r| r.port.id == frame.id)?;
+        let rx = port_for(&mut self.rx, frame.id)?;
         let values = match rx.receive(
             &self.db,
             &frame.data,

@@ -8,7 +8,9 @@ use std::sync::Arc;
 use crate::bus::Frame;
 use crate::can::{Bench, Mapping, Note, Peer};
 use crate::dbc::{Database, FrameId};
-use crate::peers::contract::{ContractNames, Counts, RxPort, TxPort, required, rx_ports, tx_ports};
+use crate::peers::contract::{
+    ContractNames, Counts, RxPort, TxPort, ids, port_for, required, rx_ports, tx_ports,
+};
 use crate::peers::engine::{Engine, EngineParams, EngineReport};
 use crate::peers::error::PeerError;
 use crate::tcu::core::{Input, Output};
@@ -139,11 +141,11 @@ impl EcmPeer {
 
 impl Peer for EcmPeer {
     fn rx_ids(&self) -> Vec<FrameId> {
-        self.rx.iter().map(|r| r.port.id).collect()
+        ids(&self.rx)
     }
 
     fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note> {
-        let rx = self.rx.iter_mut().find(|r| r.port.id == frame.id)?;
+        let rx = port_for(&mut self.rx, frame.id)?;
         let carries_request = rx.fields.iter().any(|(_, f)| *f == Rx::Mode);
         if carries_request && now_s - self.last_request_s > REQUEST_TIMEOUT_S {
             // A TCU back after silence starts a new counter sequence.

@@ -23,7 +23,7 @@
 //! e^{A s} ds` (scaling and squaring of a Taylor series after balancing),
 //! computed per configuration (once it has cost `BUILD_AFTER` smallest
 //! fine pieces, at most `BUILDS_PER_STEP` per call) and cached in the
-//! state. The piece length
+//! [`Solver`](super::Solver), apart from the physical state. The piece length
 //! `h` only serves event detection: it advances the stiffest mesh by
 //! `event_step_rad` of its oscillation, and a quintic Hermite interpolation
 //! of every mesh deflection (value, rate and acceleration at both ends) tells
@@ -31,14 +31,14 @@
 //! anything changes (a contact, a synchronizer, the clutch, the wheels or
 //! the crank locking or breaking loose) is split in halves down to
 //! `h / 2^(LEVELS-1)`, and such a smallest piece is done with the fine
-//! semi-implicit method ([`Driveline::step_substep`]), which handles the
+//! semi-implicit method ([`Driveline::step_fine`]), which handles the
 //! event; then the exact pieces resume in the new configuration. A
 //! configuration not built yet runs its pieces whole with the fine method
 //! meanwhile.
 //!
 //! In quiet stretches the rest of a control period (six pieces) is taken in
 //! one product where an energy bound proves that nothing changes inside it
-//! (`exact/quiet.rs`; `DrivelineParams::quiet_periods`).
+//! (`solver/quiet.rs`; `SolverParams::quiet_periods`).
 //!
 //! The energy flows of an exact piece are integrated with 3-point
 //! Gauss-Legendre quadrature on the exact trajectory (`DrivelineState::

@@ -1,7 +1,8 @@
 //! The TCU's logical inputs, outputs and state. Pure: the caller hands in the
 //! time and the inputs; nothing here knows DBC names, sockets or clocks.
 //!
-//! The core joins the shift strategy (`shift`) and the plant (`model`): each
+//! The core joins the shift strategy (`strategy`) and the plant (`model`,
+//! through `transmission`): each
 //! step the strategy decides from the latest CAN inputs and the plant's
 //! sensors, and the plant advances to the time the daemon hands in. It also
 //! supervises the CAN peers: an engine ECU that falls silent puts the TCU in
