@@ -15,11 +15,12 @@ use std::time::Instant;
 use tcu_emu::bus::Frame;
 use tcu_emu::can::mapping::{self, Scope};
 use tcu_emu::can::node::{Node, NodeSettings};
+use tcu_emu::can::protection::E2eSettings;
 use tcu_emu::can::{Note, Peer};
 use tcu_emu::dbc::Database;
 use tcu_emu::peers::cycle::Cycle;
 use tcu_emu::peers::engine::EngineParams;
-use tcu_emu::peers::{ContractNames, DriverPeer, EcmPeer};
+use tcu_emu::peers::{DriverPeer, EcmPeer};
 use tcu_emu::solver::ExactStats;
 
 const PERIOD_S: f64 = 1e-3;
@@ -58,7 +59,7 @@ fn run(name: &str, cycle: Cycle) -> Vec<Period> {
     let overrides = BTreeMap::new();
     let tcu_map = mapping::resolve(&db, &overrides, Scope::Tcu).expect("table");
     let bench_map = mapping::resolve(&db, &overrides, Scope::Bench).expect("table");
-    let names = ContractNames::default();
+    let names = E2eSettings::default();
     let mut node = Node::new(Arc::clone(&db), &tcu_map, &NodeSettings::default()).expect("node");
     let mut ecm =
         EcmPeer::new(Arc::clone(&db), &bench_map, &names, EngineParams::default()).expect("ecm");

@@ -33,8 +33,8 @@ ALLOWED = {
     "can": {"tcu", "model", "dbc", "e2e", "bus", "units"},
     "peers": {"can", "tcu", "dbc", "e2e", "bus", "units"},
     "sim": {"peers", "tcu", "model", "solver", "units"},
-    "tools": {"dbc"},
-    "config": {"can", "peers", "sim", "tcu", "model", "solver", "dbc", "units"},
+    "tools": {"dbc", "can"},
+    "config": {"can", "peers", "sim", "tcu", "model", "solver", "dbc", "e2e", "units"},
     "daemon": {"config", "can", "peers", "tcu", "dbc", "bus", "units"},
 }
 

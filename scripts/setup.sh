@@ -2,7 +2,7 @@
 # Installs what the tests and the demo need on a fresh Debian/Ubuntu machine:
 # apt packages (can-utils, iproute2, kmod; qemu + Debian's kernel when the host
 # kernel has no vcan), and a Python venv in .venv (python-can, cantools,
-# pytest; virtme-ng for the VM path). Idempotent.
+# pytest, autosar-e2e, opendbc; virtme-ng for the VM path). Idempotent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,7 +25,8 @@ fi
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
-py_pkgs=(python-can==4.6.1 cantools==45.1.0 pytest matplotlib)
+# autosar-e2e and opendbc: the reference implementations the E2E profiles are checked against.
+py_pkgs=(python-can==4.6.1 cantools==45.1.0 pytest matplotlib autosar-e2e==1.0.0 opendbc==0.3.1)
 [ "$need_vm" = 1 ] && py_pkgs+=(virtme-ng)
 .venv/bin/pip install -q --disable-pip-version-check "${py_pkgs[@]}"
 echo "setup: ok (vm needed: $need_vm)" >&2

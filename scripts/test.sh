@@ -2,6 +2,7 @@
 # The README's test command: format, module graph and lint checks, unit and
 # property tests (cargo test), the DBC codec against golden vectors made by
 # cantools (our fixtures always; the shared corpus where it exists), the
+# E2E profiles against autosar-e2e and opendbc, the
 # host-side Python checks, then the integration tests on a real kernel CAN
 # bus: native vcan where the host has it, else inside a virtme-ng VM with
 # Debian's kernel. Exit status is non-zero on any failure; a check that could
@@ -26,6 +27,9 @@ echo "== DBC codec against cantools: the project's fixture DBCs" >&2
 vectors="$PWD/target/fixture-vectors"
 .venv/bin/python tests/python/golden.py "$vectors"
 TCU_FIXTURE_VECTORS="$vectors" cargo test -j 2 --test dbc_golden -- --ignored fixture_golden_vectors
+echo "== E2E profiles against autosar-e2e and opendbc" >&2
+.venv/bin/python tests/python/e2e_vectors.py "$PWD/target/e2e-vectors.json"
+TCU_E2E_VECTORS="$PWD/target/e2e-vectors.json" cargo test -j 2 --test e2e_reference -- --ignored --nocapture
 corpus="${TCU_DBC_CORPUS:-$PWD/../shared/dbc-corpus}"
 not_run=()
 if [ -d "$corpus" ]; then

@@ -13,7 +13,9 @@
 //! tx_nodes = ["TCU", "PLANT"]  # DBC nodes whose cyclic messages we send
 //! counter_signal = "Counter"
 //! crc_signal = "CRC"
+//! e2e_profile = "P11"          # profile of messages with an E2EDataID (see e2e::catalogue)
 //! max_delta_counter = 3        # largest accepted counter step
+//! sync_frames = 2              # frames in sequence to trust a counter again after a jump
 //! timeout_cycles = 5.0         # a peer is missing after this many cycle times
 //!
 //! [daemon]
@@ -35,6 +37,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::can::node::NodeSettings;
+use crate::can::protection::E2eSettings;
 use crate::peers::engine::EngineParams;
 use crate::solver::SolverParams;
 
@@ -72,7 +75,9 @@ struct RawNode {
     tx_nodes: Option<Vec<String>>,
     counter_signal: Option<String>,
     crc_signal: Option<String>,
-    max_delta_counter: Option<u8>,
+    e2e_profile: Option<String>,
+    max_delta_counter: Option<u16>,
+    sync_frames: Option<u16>,
     timeout_cycles: Option<f64>,
     oil_temp_degc: Option<f64>,
 }
@@ -190,15 +195,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
             "node.timeout_cycles = {timeout_cycles}: must be >= 1"
         )));
     }
-    let max_delta_counter = raw
-        .node
-        .max_delta_counter
-        .unwrap_or(defaults.max_delta_counter);
-    if !(1..=14).contains(&max_delta_counter) {
-        return Err(invalid(format!(
-            "node.max_delta_counter = {max_delta_counter}: must be within 1..=14"
-        )));
-    }
+    let e2e = resolve_e2e(&raw.node, defaults.e2e.clone(), &invalid)?;
     let mut core = defaults.core;
     if let Some(d) = raw.driveline {
         d.validate()
@@ -239,9 +236,8 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
             .unwrap_or_else(|| PathBuf::from("dbc/tcu.dbc")),
         node: NodeSettings {
             tx_nodes: raw.node.tx_nodes.unwrap_or(defaults.tx_nodes),
-            counter_signal: raw.node.counter_signal.unwrap_or(defaults.counter_signal),
-            crc_signal: raw.node.crc_signal.unwrap_or(defaults.crc_signal),
-            max_delta_counter,
+            e2e,
+            e2e_window: defaults.e2e_window,
             timeout_cycles,
             core,
         },
@@ -250,6 +246,46 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         timer,
         engine,
     })
+}
+
+/// The `[node]` keys of E2E protection, checked.
+fn resolve_e2e(
+    n: &RawNode,
+    mut e: E2eSettings,
+    invalid: &dyn Fn(String) -> ConfigError,
+) -> Result<E2eSettings, ConfigError> {
+    if let Some(c) = &n.counter_signal {
+        e.counter_signal.clone_from(c);
+    }
+    if let Some(c) = &n.crc_signal {
+        e.crc_signal.clone_from(c);
+    }
+    if let Some(p) = &n.e2e_profile {
+        let Some(known) = crate::e2e::catalogue::named(p) else {
+            return Err(invalid(format!(
+                "node.e2e_profile = {p:?}: unknown profile (known: {})",
+                crate::e2e::catalogue::names().join(", ")
+            )));
+        };
+        e.profile = known.name.to_string();
+    }
+    if let Some(d) = n.max_delta_counter {
+        if !(1..=255).contains(&d) {
+            return Err(invalid(format!(
+                "node.max_delta_counter = {d}: must be within 1..=255"
+            )));
+        }
+        e.rule.max_delta = d;
+    }
+    if let Some(f) = n.sync_frames {
+        if f > 100 {
+            return Err(invalid(format!(
+                "node.sync_frames = {f}: must be within 0..=100"
+            )));
+        }
+        e.rule.sync_frames = f;
+    }
+    Ok(e)
 }
 
 #[cfg(test)]

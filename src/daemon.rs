@@ -28,7 +28,7 @@ use crate::bus::{Frame, FrameSink};
 use crate::can::{Level, Mapping, MappingError, Node, NodeError, Note, Peer, Scope, mapping};
 use crate::config::{Settings, TimerKind};
 use crate::dbc::{Database, FrameId, LoadError};
-use crate::peers::{ContractNames, DriverPeer, EcmPeer, PeerError};
+use crate::peers::{DriverPeer, EcmPeer, PeerError};
 
 /// Why the daemon could not start (exit code 2) or stopped.
 #[derive(Debug, thiserror::Error)]
@@ -86,13 +86,6 @@ fn contract(settings: &Settings, scope: Scope) -> Result<(Arc<Database>, Mapping
     Ok((db, map))
 }
 
-fn names(settings: &Settings) -> ContractNames {
-    ContractNames {
-        counter_signal: settings.node.counter_signal.clone(),
-        crc_signal: settings.node.crc_signal.clone(),
-    }
-}
-
 /// Builds the TCU's node from the settings.
 pub fn build_node(settings: &Settings) -> Result<Node, DaemonError> {
     let (db, map) = contract(settings, Scope::Tcu)?;
@@ -105,7 +98,7 @@ pub fn build_ecm(settings: &Settings) -> Result<EcmPeer, DaemonError> {
     Ok(EcmPeer::new(
         db,
         &map,
-        &names(settings),
+        &settings.node.e2e,
         settings.engine.clone(),
     )?)
 }
@@ -116,7 +109,7 @@ pub fn build_driver(
     cycle: crate::peers::cycle::Cycle,
 ) -> Result<DriverPeer, DaemonError> {
     let (db, map) = contract(settings, Scope::Bench)?;
-    Ok(DriverPeer::new(db, &map, &names(settings), cycle)?)
+    Ok(DriverPeer::new(db, &map, &settings.node.e2e, cycle)?)
 }
 
 /// Runs the TCU until SIGINT/SIGTERM. Returns the per-message summary.

@@ -9,7 +9,8 @@
 //! - [`units`]: unit conversions, once. A leaf.
 //! - [`dbc`]: DBC loading, bit positions, the signal codec, candump text.
 //!   Pure, a leaf.
-//! - [`e2e`]: the Counter/CRC rule of the contract. Pure, a leaf.
+//! - [`e2e`]: E2E profiles as data (AUTOSAR and OEM checksums, counters)
+//!   and the receiver's checks. Pure, a leaf.
 //! - [`bus`]: frames on `SocketCAN` (tokio receive, blocking transmit) and an
 //!   in-memory bus for tests. Knows frames, not signals.
 //! - [`model`]: physics only: the gearbox of the paper (with its fine,
@@ -29,7 +30,8 @@
 //! - [`config`]: the TOML file (raw) resolved into validated settings for
 //!   every subcommand.
 //! - [`daemon`]: the only owner of the clock and of I/O; drives any peer.
-//! - [`cli`], [`tools`]: clap arguments; the `dbc` subcommands.
+//! - [`cli`], [`tools`]: clap arguments; the `dbc` subcommands (`dbc encode`
+//!   seals a protected message through `can::protection`).
 
 pub mod bus;
 pub mod can;

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 use clap::Parser as _;
+use tcu_emu::can::protection::{E2eSettings, Protection};
 use tcu_emu::cli::{Cli, Command, Common, DbcCommand};
 use tcu_emu::config::{self, Overrides, Settings};
 use tcu_emu::daemon::{self, DaemonError};
@@ -83,7 +84,16 @@ fn run_dbc(cmd: DbcCommand) -> anyhow::Result<Result<(), BadInput>> {
                     file.display()
                 ))));
             };
-            match tools::encode_args(msg, &signals, !no_strict) {
+            let idx = db
+                .messages
+                .iter()
+                .position(|m| m.name == msg.name)
+                .unwrap_or_default();
+            let protection = match Protection::of(&db, idx, &E2eSettings::default()) {
+                Ok(p) => p,
+                Err(e) => return Ok(Err(BadInput(format!("{}: {e}", file.display())))),
+            };
+            match tools::encode_args(msg, &signals, !no_strict, protection.as_ref()) {
                 Ok(line) => println!("{line}"),
                 Err(e) => return Ok(Err(e.into())),
             }

@@ -7,7 +7,9 @@ use std::io::{BufRead, Write};
 
 use serde_json::{Map, Value as Json, json};
 
+use crate::can::protection::Protection;
 use crate::dbc::candump::{format_cansend, parse_line};
+use crate::dbc::codec::decode_raw;
 use crate::dbc::{CodecError, Database, EncodeOptions, Message, SignalKind, Value};
 
 fn json_number(v: Value) -> Json {
@@ -109,7 +111,15 @@ fn bad_line(number: usize, why: &str) -> Json {
 }
 
 /// Parses `SIGNAL=VALUE` arguments (numbers or value-table names) and encodes.
-pub fn encode_args(msg: &Message, args: &[String], strict: bool) -> Result<String, CodecError> {
+///
+/// A protected message (`protection`) gets its checksum computed, with the
+/// counter given (`Counter=N`, default 0).
+pub fn encode_args(
+    msg: &Message,
+    args: &[String],
+    strict: bool,
+    protection: Option<&Protection>,
+) -> Result<String, CodecError> {
     let mut values = HashMap::new();
     for a in args {
         let (name, text) = a.split_once('=').ok_or_else(|| CodecError::UnknownChoice {
@@ -142,7 +152,13 @@ pub fn encode_args(msg: &Message, args: &[String], strict: bool) -> Result<Strin
         check_physical_range: strict,
         fill_missing: true,
     };
-    let data = msg.encode(&values, opts)?;
+    let mut data = msg.encode(&values, opts)?;
+    if let Some(p) = protection {
+        let counter = p
+            .counter_signal
+            .map_or(0, |c| decode_raw(&data, &msg.signals[c]) as u16);
+        p.seal(&mut data, counter);
+    }
     Ok(format_cansend(msg.id, &data, msg.fd))
 }
 
@@ -245,6 +261,7 @@ pub fn show(db: &Database, markdown: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::can::protection::E2eSettings;
     use std::path::Path;
 
     fn db() -> Database {
@@ -312,20 +329,44 @@ mod tests {
             encode_args(
                 m,
                 &["SelectorRequest=D".into(), "BrakePressed=1".into()],
-                true
+                true,
+                None
             )
             .expect("ok"),
-            "200#2300000000000000"
+            "200#0000230000000000"
         );
-        assert!(encode_args(m, &["SelectorRequest=Q".into()], true).is_err());
+        // With its protection (P11, Data ID 0x1200): counter 3 written, and a
+        // CRC that verifies.
+        let idx = db
+            .messages
+            .iter()
+            .position(|x| x.name == "DRV_Controls")
+            .expect("idx");
+        let p = Protection::of(&db, idx, &E2eSettings::default())
+            .expect("layout")
+            .expect("protected");
+        let line = encode_args(
+            m,
+            &["SelectorRequest=D".into(), "Counter=3".into()],
+            true,
+            Some(&p),
+        )
+        .expect("ok");
+        let bytes: Vec<u8> = (0..8)
+            .map(|i| u8::from_str_radix(&line[4 + 2 * i..6 + 2 * i], 16).expect("hex"))
+            .collect();
+        assert_eq!(bytes[1], 3);
+        assert_eq!(p.verify(&bytes), Ok(3));
+        assert!(encode_args(m, &["SelectorRequest=Q".into()], true, None).is_err());
         assert!(
-            encode_args(m, &["SelectorRequest=5".into()], true).is_err(),
+            encode_args(m, &["SelectorRequest=5".into()], true, None).is_err(),
             "physical range"
         );
         let line = encode_args(
             db.message_by_name("TCU_Status").expect("m"),
             &["GearActual=G3".into()],
             true,
+            None,
         )
         .expect("ok");
         let back = decode_line(&db, &line, true);

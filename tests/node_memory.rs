@@ -9,7 +9,6 @@ use tcu_emu::bus::memory::MemoryBus;
 use tcu_emu::can::mapping;
 use tcu_emu::can::node::{Drop, Node, NodeSettings, RxOutcome};
 use tcu_emu::dbc::{Database, EncodeOptions, Value};
-use tcu_emu::e2e;
 use tcu_emu::tcu::core::Output;
 
 fn setup() -> (Arc<Database>, Node) {
@@ -22,6 +21,26 @@ fn setup() -> (Arc<Database>, Node) {
     (db, node)
 }
 
+/// AUTOSAR E2E P11 (Data ID mode BOTH), bit by bit, written here from the
+/// specification so that the node is checked against a second
+/// implementation: CRC-8 poly 0x1D, start 0x00, no final XOR, over the Data
+/// ID low byte, high byte, then payload bytes 1.. (the CRC is byte 0).
+fn p11_crc(data_id: u16, data: &[u8]) -> u8 {
+    let mut crc = 0u8;
+    let bytes = [data_id as u8, (data_id >> 8) as u8];
+    for b in bytes.iter().chain(&data[1..]) {
+        crc ^= b;
+        for _ in 0..8 {
+            crc = if crc & 0x80 != 0 {
+                (crc << 1) ^ 0x1D
+            } else {
+                crc << 1
+            };
+        }
+    }
+    crc
+}
+
 /// A frame of `name` with `values`, its CRC set with `data_id`.
 fn protected(db: &Database, name: &str, data_id: u16, values: &[(&str, Value)]) -> Vec<u8> {
     let m = db.message_by_name(name).expect("message");
@@ -31,7 +50,7 @@ fn protected(db: &Database, name: &str, data_id: u16, values: &[(&str, Value)]) 
         fill_missing: true,
     };
     let mut data = m.encode(&vals, opts).expect("encodes");
-    data[0] = e2e::crc8(data_id, &data, 0);
+    data[0] = p11_crc(data_id, &data);
     data
 }
 
@@ -80,8 +99,12 @@ fn schedule_counters_and_crc_on_simulated_time() {
         assert_eq!(mine.len(), n, "{name}");
         if let Some(did) = m.attribute("E2EDataID") {
             for (i, f) in mine.iter().enumerate() {
-                assert_eq!(f.data[0], e2e::crc8(did as u16, &f.data, 0), "{name} CRC");
-                assert_eq!(usize::from(f.data[1] & 0x0F), i % 16, "{name} counter");
+                assert_eq!(f.data[0], p11_crc(did as u16, &f.data), "{name} CRC");
+                assert_eq!(
+                    usize::from(f.data[1] & 0x0F),
+                    i % 15,
+                    "{name} counter 0..14"
+                );
             }
         }
     }
@@ -114,7 +137,7 @@ fn bad_frames_are_counted_and_dropped_and_silence_means_limp_home() {
     assert!(matches!(
         node.on_frame(0.03, id, &bad),
         RxOutcome::Dropped {
-            why: Drop::Crc { .. },
+            why: Drop::Checksum(_),
             log: false,
             ..
         }
@@ -139,7 +162,7 @@ fn bad_frames_are_counted_and_dropped_and_silence_means_limp_home() {
     assert_eq!(
         (
             st.received,
-            st.dropped_counter,
+            st.dropped_repeated,
             st.dropped_crc,
             st.dropped_length
         ),
@@ -204,4 +227,125 @@ fn contradictory_engine_input_is_clamped_and_counted() {
         .2
         .clone();
     assert_eq!(st.clamped, 1, "the implausible torque is counted");
+}
+
+/// Found by an independent engine ECU: after a good frame with counter c,
+/// a forged pair c-2, c-1 (good CRCs, kickdown and 400 N m) was accepted.
+#[test]
+fn a_replayed_pair_of_older_counters_is_dropped() {
+    let (db, mut node) = setup();
+    let id = db.message_by_name("ECM_Torque").expect("m").id;
+    let forged = |c: u8| {
+        protected(
+            &db,
+            "ECM_Torque",
+            0x1110,
+            &[
+                ("Counter", Value::Int(i128::from(c))),
+                ("EngineRunning", Value::Int(1)),
+                ("Kickdown", Value::Int(1)),
+                ("EngineTorqueActual", Value::Float(400.0)),
+            ],
+        )
+    };
+    let mut t = 0.0;
+    for c in 0..12u8 {
+        t += 0.01;
+        assert_eq!(
+            node.on_frame(t, id, &ecm_torque(&db, c % 15)),
+            RxOutcome::Accepted
+        );
+    }
+    // Last accepted: 11. The pair 9, 10 must not get through.
+    for c in [9u8, 10] {
+        t += 0.001;
+        assert!(
+            matches!(
+                node.on_frame(t, id, &forged(c)),
+                RxOutcome::Dropped {
+                    why: Drop::Counter(_),
+                    ..
+                }
+            ),
+            "forged counter {c} accepted"
+        );
+    }
+    let st = node
+        .stats()
+        .find(|(n, d, _)| *n == "ECM_Torque" && *d == "rx")
+        .expect("s")
+        .2
+        .clone();
+    assert_eq!((st.dropped_sequence, st.dropped_sync), (1, 1));
+    // A counter of 15 is never valid in P11.
+    t += 0.001;
+    let mut fifteen = forged(14);
+    fifteen[1] |= 0x0F;
+    fifteen[0] = p11_crc(0x1110, &fifteen);
+    assert!(matches!(
+        node.on_frame(t, id, &fifteen),
+        RxOutcome::Dropped {
+            why: Drop::Checksum(_),
+            ..
+        }
+    ));
+}
+
+/// Found by an independent engine ECU: random frames on `DRV_Controls`'
+/// ID flipped the selector, because its counter (and any checksum) went
+/// unchecked. It is P11-protected now: a frame with a wrong CRC, or a
+/// replayed counter, must not move the selector.
+#[test]
+fn driver_controls_are_protected() {
+    let (db, mut node) = setup();
+    let m = db.message_by_name("DRV_Controls").expect("m");
+    let id = m.id;
+    let did = m
+        .attribute("E2EDataID")
+        .expect("DRV_Controls has a Data ID") as u16;
+    let frame = |c: u8, sel: i128| {
+        protected(
+            &db,
+            "DRV_Controls",
+            did,
+            &[
+                ("Counter", Value::Int(i128::from(c))),
+                ("SelectorRequest", Value::Int(sel)),
+            ],
+        )
+    };
+    assert_eq!(node.on_frame(0.0, id, &frame(0, 2)), RxOutcome::Accepted);
+    assert_eq!(node.on_frame(0.1, id, &frame(1, 2)), RxOutcome::Accepted);
+    // A replay of the last genuine frame with another selector is refused.
+    assert!(matches!(
+        node.on_frame(0.15, id, &frame(1, 3)),
+        RxOutcome::Dropped {
+            why: Drop::Counter(_),
+            ..
+        }
+    ));
+    let mut rng = 0x1234_5678_u32;
+    let mut accepted = 0;
+    for k in 0..1000 {
+        let mut data = [0u8; 8];
+        for b in &mut data {
+            rng ^= rng << 13;
+            rng ^= rng >> 17;
+            rng ^= rng << 5;
+            *b = rng as u8;
+        }
+        if node.on_frame(0.1 + f64::from(k) * 1e-4, id, &data) == RxOutcome::Accepted {
+            accepted += 1;
+        }
+    }
+    // A random frame passes an 8-bit CRC with probability 1/256, and the
+    // counter check as well with about 3/15: expect ~1 of 1000.
+    assert!(accepted <= 5, "{accepted} random frames accepted");
+    let st = node
+        .stats()
+        .find(|(n, d, _)| *n == "DRV_Controls" && *d == "rx")
+        .expect("s")
+        .2
+        .clone();
+    assert!(st.dropped_crc >= 990, "{st:?}");
 }

@@ -11,9 +11,9 @@ use std::sync::Arc;
 use crate::bus::Frame;
 use crate::can::mapping::Mapping;
 use crate::can::peer::{Level, Note, Peer};
-use crate::can::protection::{Protection, ProtectionError};
+use crate::can::protection::{E2eSettings, Protection, ProtectionError};
 use crate::dbc::{Database, EncodeOptions, FrameId, Value};
-use crate::e2e::{self, CounterState};
+use crate::e2e::{CounterCheck, Mismatch, SmConfig, SmState, StateMachine, Status};
 use crate::tcu::TcuError;
 use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
 use crate::tcu::strategy::StrategyEvent;
@@ -23,12 +23,11 @@ use crate::tcu::strategy::StrategyEvent;
 pub struct NodeSettings {
     /// DBC nodes whose messages this process transmits. Default `["TCU", "PLANT"]`.
     pub tx_nodes: Vec<String>,
-    /// Name of the rolling counter signal in E2E messages. Default `"Counter"`.
-    pub counter_signal: String,
-    /// Name of the CRC signal in E2E messages (8 bits, byte aligned). Default `"CRC"`.
-    pub crc_signal: String,
-    /// Largest accepted counter step (1 = no frame lost). Default 3.
-    pub max_delta_counter: u8,
+    /// Which messages are protected, by which profile, and the receiver's
+    /// counter check.
+    pub e2e: E2eSettings,
+    /// The E2E state machine's window, per received message.
+    pub e2e_window: SmConfig,
     /// A received message is missing after this many of its cycle times. Default 5.
     pub timeout_cycles: f64,
     pub core: CoreParams,
@@ -38,9 +37,8 @@ impl Default for NodeSettings {
     fn default() -> Self {
         Self {
             tx_nodes: vec!["TCU".into(), "PLANT".into()],
-            counter_signal: "Counter".into(),
-            crc_signal: "CRC".into(),
-            max_delta_counter: 3,
+            e2e: E2eSettings::default(),
+            e2e_window: SmConfig::default(),
             timeout_cycles: 5.0,
             core: CoreParams::default(),
         }
@@ -53,8 +51,14 @@ pub struct MessageStats {
     pub sent: u64,
     pub received: u64,
     pub dropped_length: u64,
+    /// Checksum, Data ID nibble or counter range wrong (E2E `ERROR`).
     pub dropped_crc: u64,
-    pub dropped_counter: u64,
+    /// The counter of the previous frame again (`REPEATED`).
+    pub dropped_repeated: u64,
+    /// A counter step outside `1..=max_delta` (`WRONGSEQUENCE`).
+    pub dropped_sequence: u64,
+    /// In sequence after a wrong sequence, not yet trusted (`SYNC`).
+    pub dropped_sync: u64,
     pub dropped_decode: u64,
     /// Values clamped into range: outputs to the DBC's range on transmit,
     /// inputs that were not finite.
@@ -66,14 +70,20 @@ pub struct MessageStats {
 impl MessageStats {
     #[must_use]
     pub fn dropped(&self) -> u64 {
-        self.dropped_length + self.dropped_crc + self.dropped_counter + self.dropped_decode
+        self.dropped_length
+            + self.dropped_crc
+            + self.dropped_repeated
+            + self.dropped_sequence
+            + self.dropped_sync
+            + self.dropped_decode
     }
 }
 
 struct RxMessage {
     message: usize,
     e2e: Option<Protection>,
-    counter: CounterState,
+    counter: CounterCheck,
+    sm: StateMachine,
     inputs: Vec<(usize, Input)>,
     last_rx_s: Option<f64>,
     timeout_s: Option<f64>,
@@ -85,7 +95,7 @@ struct TxMessage {
     message: usize,
     period_s: f64,
     next_due_s: f64,
-    counter: u8,
+    counter: u16,
     e2e: Option<Protection>,
     outputs: Vec<(usize, Output)>,
     stats: MessageStats,
@@ -94,9 +104,14 @@ struct TxMessage {
 /// Why a received frame was dropped.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Drop {
-    Length { got: usize, expected: usize },
-    Crc { got: u8, expected: u8 },
-    Counter(e2e::CounterCheck),
+    Length {
+        got: usize,
+        expected: usize,
+    },
+    /// The profile's check failed (checksum, Data ID nibble, counter range).
+    Checksum(Mismatch),
+    /// The counter check refused the frame.
+    Counter(Status),
     Decode(String),
 }
 
@@ -136,7 +151,8 @@ pub struct Node {
     tx: Vec<TxMessage>,
     inputs: InputSet,
     core: Tcu,
-    max_delta_counter: u8,
+    e2e: E2eSettings,
+    window: SmConfig,
     /// Receive slots of the engine ECU's torque message and the driver controls.
     engine_slot: Option<usize>,
     driver_slot: Option<usize>,
@@ -161,7 +177,7 @@ fn e2e_layout(
     idx: usize,
     s: &NodeSettings,
 ) -> Result<Option<Protection>, ProtectionError> {
-    Protection::of(db, idx, &s.counter_signal, &s.crc_signal)
+    Protection::of(db, idx, &s.e2e)
 }
 
 impl Node {
@@ -182,7 +198,8 @@ impl Node {
                 rx.push(RxMessage {
                     message: r.message,
                     e2e: e2e_layout(&db, r.message, settings)?,
-                    counter: CounterState::default(),
+                    counter: CounterCheck::default(),
+                    sm: StateMachine::default(),
                     inputs: Vec::new(),
                     last_rx_s: None,
                     timeout_s: m
@@ -232,7 +249,8 @@ impl Node {
             tx,
             inputs: InputSet::default(),
             core: Tcu::new(settings.core.clone())?,
-            max_delta_counter: settings.max_delta_counter,
+            e2e: settings.e2e.clone(),
+            window: settings.e2e_window,
             engine_slot: Self::slot_of(&rx, Input::EngineTorqueActualNm),
             driver_slot: Self::slot_of(&rx, Input::SelectorRequest),
             rx,
@@ -276,29 +294,31 @@ impl Node {
                 };
             }
             if let Some(e) = rx.e2e {
-                let expected = e.crc(data);
-                if data[e.crc_byte] != expected {
-                    rx.stats.dropped_crc += 1;
-                    break 'check Drop::Crc {
-                        got: data[e.crc_byte],
-                        expected,
-                    };
+                // A lost link is a new start: do not flag the first frame after it.
+                if rx
+                    .timeout_s
+                    .zip(rx.last_rx_s)
+                    .is_some_and(|(t, l)| now_s - l > t)
+                {
+                    rx.counter.reset();
                 }
-                if let Some(cs) = e.counter_signal {
-                    // A lost link is a new start: do not flag the first frame after it.
-                    if rx
-                        .timeout_s
-                        .zip(rx.last_rx_s)
-                        .is_some_and(|(t, l)| now_s - l > t)
-                    {
-                        rx.counter.reset();
+                let status = match e.verify(data) {
+                    Err(m) => {
+                        rx.sm.feed(Status::Error, &self.window);
+                        rx.stats.dropped_crc += 1;
+                        break 'check Drop::Checksum(m);
                     }
-                    let c = crate::dbc::codec::decode_raw(data, &msg.signals[cs]) as u8;
-                    let check = rx.counter.check(c, self.max_delta_counter);
-                    if !check.accepted() {
-                        rx.stats.dropped_counter += 1;
-                        break 'check Drop::Counter(check);
-                    }
+                    Ok(c) => rx.counter.check(c, e.counter_modulo(), self.e2e.rule),
+                };
+                rx.sm.feed(status, &self.window);
+                match status {
+                    Status::Repeated => rx.stats.dropped_repeated += 1,
+                    Status::WrongSequence(_) => rx.stats.dropped_sequence += 1,
+                    Status::Sync => rx.stats.dropped_sync += 1,
+                    _ => {}
+                }
+                if !status.accepted() {
+                    break 'check Drop::Counter(status);
                 }
             }
             match msg.decode(data) {
@@ -393,7 +413,7 @@ impl Node {
             }
             if let Some(e) = t.e2e {
                 if let Some(cs) = e.counter_signal {
-                    values[cs] = Some(Value::Int(i128::from(t.counter)));
+                    values[cs] = Some(Value::Int(0));
                 }
                 values[e.crc_signal] = Some(Value::Int(0));
             }
@@ -404,9 +424,9 @@ impl Node {
             match msg.encode_indexed(&values, opts) {
                 Ok(mut data) => {
                     if let Some(e) = t.e2e {
-                        e.seal(&mut data);
+                        e.seal(&mut data, t.counter);
+                        t.counter = e.next_counter(t.counter);
                     }
-                    t.counter = (t.counter + 1) & 0x0F;
                     t.stats.sent += 1;
                     out.push(Frame {
                         id: msg.id,
@@ -456,20 +476,33 @@ impl Node {
         tx.chain(rx)
     }
 
+    /// The E2E state machine's state of each protected received message.
+    pub fn e2e_states(&self) -> impl Iterator<Item = (&str, SmState)> {
+        self.rx
+            .iter()
+            .filter(|r| r.e2e.is_some())
+            .map(|r| (self.db.messages[r.message].name.as_str(), r.sm.state()))
+    }
+
     /// A human summary, one line per message.
     #[must_use]
     pub fn summary(&self) -> String {
         let mut s = String::new();
+        for (name, state) in self.e2e_states() {
+            let _ = writeln!(s, "rx {name}: E2E state {}", state.name());
+        }
         for (name, dir, st) in self.stats() {
             let _ = writeln!(
                 s,
-                "{dir} {name}: sent {} received {} dropped {} (length {}, crc {}, counter {}, decode {}) clamped {} send-errors {} late {}",
+                "{dir} {name}: sent {} received {} dropped {} (length {}, checksum {}, repeated {}, wrong-sequence {}, sync {}, decode {}) clamped {} send-errors {} late {}",
                 st.sent,
                 st.received,
                 st.dropped(),
                 st.dropped_length,
                 st.dropped_crc,
-                st.dropped_counter,
+                st.dropped_repeated,
+                st.dropped_sequence,
+                st.dropped_sync,
                 st.dropped_decode,
                 st.clamped,
                 st.encode_errors,

@@ -1,83 +1,209 @@
-//! Where a protected message carries its Counter and CRC, found once per
-//! message from the DBC: a message with an `E2EDataID` attribute has a CRC
-//! signal (an unsigned, byte-aligned byte) and, optionally, a counter
-//! signal, named by the node settings. The rule itself is `crate::e2e`'s.
-//! Pure.
+//! Which E2E profile protects a message, and where its checksum and counter
+//! sit, found once per message from the DBC. A message is protected when it
+//! has an `E2EDataID` attribute or an `E2EProfile` attribute; the profile is
+//! `E2EProfile` (a name from [`crate::e2e::catalogue`]) or, without one, the
+//! settings' default (`P11`). The checksum and counter are the signals the
+//! settings name. The rule itself is `crate::e2e`'s. Pure.
 
-use crate::dbc::{Database, SignalKind};
-use crate::e2e;
+use crate::dbc::bits::bit_positions;
+use crate::dbc::{Database, FrameId, Signal, SignalKind};
+use crate::e2e::{
+    self, CanId, CounterRule, DataId, DataIdKind, E2eError, Field, Mismatch, Protected, catalogue,
+};
 
-/// Counter/CRC layout of one message.
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+/// How protected messages are found and checked (the `[node]` settings).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct E2eSettings {
+    /// Name of the counter signal. Default `"Counter"`.
+    pub counter_signal: String,
+    /// Name of the checksum signal. Default `"CRC"`.
+    pub crc_signal: String,
+    /// Profile of a message with an `E2EDataID` and no `E2EProfile`. Default `"P11"`.
+    pub profile: String,
+    /// The receiver's counter check. Default: step up to 3, 2 frames to resynchronise.
+    pub rule: CounterRule,
+}
+
+impl Default for E2eSettings {
+    fn default() -> Self {
+        Self {
+            counter_signal: "Counter".into(),
+            crc_signal: "CRC".into(),
+            profile: "P11".into(),
+            rule: CounterRule::default(),
+        }
+    }
+}
+
+/// A protected message: the bound profile and the signals it owns.
+#[derive(Copy, Clone, Debug)]
 pub struct Protection {
-    pub data_id: u16,
-    /// Index of the CRC signal in the message.
+    pub guard: Protected,
+    pub id: CanId,
+    /// Index of the checksum signal in the message.
     pub crc_signal: usize,
-    /// Payload byte of the CRC.
-    pub crc_byte: usize,
     /// Index of the counter signal, if the message has one.
     pub counter_signal: Option<usize>,
 }
 
-/// A protected message whose layout does not fit the rule.
+/// A protected message whose layout does not fit its profile.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ProtectionError {
     #[error("message {message}: E2EDataID {value} does not fit 16 bits")]
     DataId { message: String, value: String },
-    #[error("message {message} has an E2EDataID but no CRC signal {signal}")]
+    #[error("message {message} is protected but has no checksum signal {signal}")]
     NoCrc { message: String, signal: String },
-    #[error("message {message}: CRC signal {signal} must be an unsigned byte-aligned 8-bit signal")]
-    CrcShape { message: String, signal: String },
+    #[error(
+        "message {message}: signal {signal} must be an unsigned field of consecutive bits to carry a checksum or counter"
+    )]
+    FieldShape { message: String, signal: String },
+    #[error("message {message}: unknown E2E profile {name:?} (known: {known})")]
+    UnknownProfile {
+        message: String,
+        name: String,
+        known: String,
+    },
+    #[error(
+        "message {message}: profile {profile} needs a Data ID list, which only a skin can give"
+    )]
+    NeedsList {
+        message: String,
+        profile: &'static str,
+    },
+    #[error("message {message}: {source}")]
+    Bind {
+        message: String,
+        #[source]
+        source: E2eError,
+    },
+}
+
+/// The frame ID as the checksum sees it.
+#[must_use]
+pub fn can_id(id: FrameId) -> CanId {
+    CanId {
+        raw: id.raw,
+        extended: id.extended,
+    }
+}
+
+/// The payload field a signal occupies, if its bits are consecutive in
+/// Intel numbering (any Intel signal; a Motorola one within one byte).
+#[must_use]
+pub fn field_of(s: &Signal) -> Option<Field> {
+    if s.kind != (SignalKind::Integer { signed: false }) || s.size == 0 || s.size > 32 {
+        return None;
+    }
+    let bits = bit_positions(s.byte_order, s.start_bit, s.size);
+    let lsb = *bits.last()?;
+    let consecutive = bits
+        .iter()
+        .rev()
+        .enumerate()
+        .all(|(k, b)| usize::from(*b) == usize::from(lsb) + k);
+    consecutive.then(|| Field::new(lsb, s.size as u8))
+}
+
+/// The shipped profile called `name`, or an error listing the known ones.
+pub fn profile_named(message: &str, name: &str) -> Result<&'static e2e::Profile, ProtectionError> {
+    catalogue::named(name).ok_or_else(|| ProtectionError::UnknownProfile {
+        message: message.to_string(),
+        name: name.to_string(),
+        known: catalogue::names().join(", "),
+    })
 }
 
 impl Protection {
-    /// The layout of message `idx`, or `None` where it has no `E2EDataID`.
-    pub fn of(
+    /// The protection of message `idx`, or `None` where it has none.
+    pub fn of(db: &Database, idx: usize, s: &E2eSettings) -> Result<Option<Self>, ProtectionError> {
+        let m = &db.messages[idx];
+        let data_id = m.attribute("E2EDataID").filter(|v| *v > 0.0);
+        let named = m.text_attribute("E2EProfile");
+        if data_id.is_none() && named.is_none() {
+            return Ok(None);
+        }
+        let profile = profile_named(&m.name, named.unwrap_or(&s.profile))?;
+        let data_id = match profile.data_id {
+            DataIdKind::None => DataId::None,
+            DataIdKind::List => {
+                return Err(ProtectionError::NeedsList {
+                    message: m.name.clone(),
+                    profile: profile.name,
+                });
+            }
+            DataIdKind::Fixed => {
+                let v = data_id.unwrap_or(0.0);
+                DataId::Fixed(
+                    u16::try_from(v as i64).map_err(|_| ProtectionError::DataId {
+                        message: m.name.clone(),
+                        value: v.to_string(),
+                    })?,
+                )
+            }
+        };
+        Self::bind(db, idx, profile, data_id, s).map(Some)
+    }
+
+    /// Binds `profile` with `data_id` to message `idx`, on the signals `s` names.
+    pub fn bind(
         db: &Database,
         idx: usize,
-        counter_signal: &str,
-        crc_signal: &str,
-    ) -> Result<Option<Self>, ProtectionError> {
+        profile: &'static e2e::Profile,
+        data_id: DataId,
+        s: &E2eSettings,
+    ) -> Result<Self, ProtectionError> {
         let m = &db.messages[idx];
-        let Some(id) = m.attribute("E2EDataID").filter(|v| *v > 0.0) else {
-            return Ok(None);
-        };
-        let data_id = u16::try_from(id as i64).map_err(|_| ProtectionError::DataId {
-            message: m.name.clone(),
-            value: id.to_string(),
-        })?;
         let crc = m
-            .signal_index(crc_signal)
+            .signal_index(&s.crc_signal)
             .ok_or_else(|| ProtectionError::NoCrc {
                 message: m.name.clone(),
-                signal: crc_signal.to_string(),
+                signal: s.crc_signal.clone(),
             })?;
-        let cs = &m.signals[crc];
-        if cs.size != 8
-            || !cs.start_bit.is_multiple_of(8)
-            || cs.kind != (SignalKind::Integer { signed: false })
-        {
-            return Err(ProtectionError::CrcShape {
+        let field = |i: usize| {
+            field_of(&m.signals[i]).ok_or_else(|| ProtectionError::FieldShape {
                 message: m.name.clone(),
-                signal: cs.name.clone(),
-            });
-        }
-        Ok(Some(Self {
+                signal: m.signals[i].name.clone(),
+            })
+        };
+        let counter = m.signal_index(&s.counter_signal);
+        let guard = Protected::new(
+            profile,
             data_id,
+            field(crc)?,
+            counter.map(field).transpose()?,
+            m.size,
+        )
+        .map_err(|source| ProtectionError::Bind {
+            message: m.name.clone(),
+            source,
+        })?;
+        Ok(Self {
+            guard,
+            id: can_id(m.id),
             crc_signal: crc,
-            crc_byte: usize::from(cs.start_bit / 8),
-            counter_signal: m.signal_index(counter_signal),
-        }))
+            counter_signal: counter,
+        })
     }
 
-    /// The CRC of `payload` (its own byte not covered).
+    /// Writes `counter`, and then the checksum, into `payload`.
+    pub fn seal(&self, payload: &mut [u8], counter: u16) {
+        self.guard.seal(self.id, payload, counter);
+    }
+
+    /// Checks a received payload; returns its counter.
+    pub fn verify(&self, payload: &[u8]) -> Result<u16, Mismatch> {
+        self.guard.verify(self.id, payload)
+    }
+
+    /// The counter after `c`.
     #[must_use]
-    pub fn crc(&self, payload: &[u8]) -> u8 {
-        e2e::crc8(self.data_id, payload, self.crc_byte)
+    pub fn next_counter(&self, c: u16) -> u16 {
+        self.guard.next_counter(c)
     }
 
-    /// Writes the CRC into `payload`.
-    pub fn seal(&self, payload: &mut [u8]) {
-        payload[self.crc_byte] = self.crc(payload);
+    /// The counter's range, `0..modulo` (0 without a counter).
+    #[must_use]
+    pub fn counter_modulo(&self) -> u16 {
+        self.guard.counter_modulo()
     }
 }

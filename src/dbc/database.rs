@@ -196,6 +196,8 @@ pub struct Message {
     /// Numeric message attributes set explicitly with `BA_ ... BO_` (defaults
     /// are not copied here), e.g. `E2EDataID`.
     pub attributes: Vec<(String, f64)>,
+    /// String message attributes set explicitly, e.g. `E2EProfile`.
+    pub text_attributes: Vec<(String, String)>,
     /// Doubtful but decodable (overlapping signals, a multiplexor not marked
     /// `M`): strict loading fails on these too.
     pub warnings: Vec<(usize, String)>,
@@ -206,6 +208,15 @@ impl Message {
     #[must_use]
     pub fn signal_index(&self, name: &str) -> Option<usize> {
         self.signals.iter().position(|s| s.name == name)
+    }
+
+    /// A string attribute set on this message (not the default).
+    #[must_use]
+    pub fn text_attribute(&self, name: &str) -> Option<&str> {
+        self.text_attributes
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
     }
 
     /// A numeric attribute set on this message (not the default).
@@ -596,6 +607,15 @@ fn resolve(path: &Path, dbc: &Dbc, lines: &LineIndex) -> Result<Database, LoadEr
                 .iter()
                 .filter(|a| a.message_id == m.id)
                 .filter_map(|a| attr_number(&a.value).map(|v| (a.name.clone(), v)))
+                .collect(),
+            text_attributes: dbc
+                .attribute_values_message
+                .iter()
+                .filter(|a| a.message_id == m.id)
+                .filter_map(|a| match &a.value {
+                    AttributeValue::String(t) => Some((a.name.clone(), t.clone())),
+                    _ => None,
+                })
                 .collect(),
         });
     }

@@ -7,29 +7,11 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use crate::bus::Frame;
-use crate::can::protection::Protection;
+use crate::can::protection::{E2eSettings, Protection};
 use crate::can::{Level, Note, SignalRef};
 use crate::dbc::{CodecError, Database, EncodeOptions, FrameId, Value};
-use crate::e2e::CounterState;
+use crate::e2e::{CounterCheck, CounterRule};
 use crate::peers::error::PeerError;
-
-/// Signal names of the Counter/CRC rule (the node settings' names).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct ContractNames {
-    /// Default `"Counter"`.
-    pub counter_signal: String,
-    /// Default `"CRC"`.
-    pub crc_signal: String,
-}
-
-impl Default for ContractNames {
-    fn default() -> Self {
-        Self {
-            counter_signal: "Counter".into(),
-            crc_signal: "CRC".into(),
-        }
-    }
-}
 
 /// A message of the contract, located once.
 #[derive(Clone, Debug)]
@@ -39,6 +21,8 @@ pub(crate) struct Port {
     pub name: String,
     pub counter: Option<usize>,
     pub protection: Option<Protection>,
+    /// The receiver's counter check.
+    pub rule: CounterRule,
     /// `GenMsgCycleTime`, s (`None` where the DBC gives none).
     pub period_s: Option<f64>,
     /// `GenMsgSendType` is one of the on-change kinds: also sent at once
@@ -47,14 +31,15 @@ pub(crate) struct Port {
 }
 
 impl Port {
-    pub fn new(db: &Database, index: usize, names: &ContractNames) -> Result<Self, PeerError> {
+    pub fn new(db: &Database, index: usize, names: &E2eSettings) -> Result<Self, PeerError> {
         let m = &db.messages[index];
         Ok(Self {
             index,
             id: m.id,
             name: m.name.clone(),
             counter: m.signal_index(&names.counter_signal),
-            protection: Protection::of(db, index, &names.counter_signal, &names.crc_signal)?,
+            protection: Protection::of(db, index, names)?,
+            rule: names.rule,
             period_s: m.cycle_time_ms.map(|c| f64::from(c) * 1e-3),
             on_change: m
                 .send_type
@@ -83,7 +68,7 @@ pub(crate) type Ports<T> = Vec<(Port, Vec<(usize, T)>)>;
 /// each one's fields.
 fn ports_of<T: Copy>(
     db: &Database,
-    names: &ContractNames,
+    names: &E2eSettings,
     refs: &[(SignalRef, T)],
 ) -> Result<Ports<T>, PeerError> {
     let mut out: Ports<T> = Vec::new();
@@ -101,13 +86,13 @@ fn ports_of<T: Copy>(
 pub(crate) struct RxPort<T> {
     pub port: Port,
     pub fields: Vec<(usize, T)>,
-    counter: CounterState,
+    counter: CounterCheck,
 }
 
 /// The receive ports of the messages that carry `refs`.
 pub(crate) fn rx_ports<T: Copy>(
     db: &Database,
-    names: &ContractNames,
+    names: &E2eSettings,
     refs: &[(SignalRef, T)],
 ) -> Result<Vec<RxPort<T>>, PeerError> {
     Ok(ports_of(db, names, refs)?
@@ -115,7 +100,7 @@ pub(crate) fn rx_ports<T: Copy>(
         .map(|(port, fields)| RxPort {
             port,
             fields,
-            counter: CounterState::default(),
+            counter: CounterCheck::default(),
         })
         .collect())
 }
@@ -142,10 +127,9 @@ impl<T> RxPort<T> {
         &mut self,
         db: &Database,
         data: &[u8],
-        max_delta_counter: u8,
         (counts, now_s): (&mut Counts, f64),
     ) -> Result<Vec<(usize, f64)>, Option<Note>> {
-        match decode_checked(db, &self.port, data, &mut self.counter, max_delta_counter) {
+        match decode_checked(db, &self.port, data, &mut self.counter) {
             Ok(v) => {
                 counts.received(&self.port.name);
                 Ok(v)
@@ -161,14 +145,14 @@ pub(crate) struct TxPort<T> {
     pub fields: Vec<(usize, T)>,
     period_s: f64,
     next_s: f64,
-    counter: u8,
+    counter: u16,
     last: Option<Vec<f64>>,
 }
 
 /// The transmit ports of the messages that carry `refs`; each needs a cycle.
 pub(crate) fn tx_ports<T: Copy>(
     db: &Database,
-    names: &ContractNames,
+    names: &E2eSettings,
     refs: &[(SignalRef, T)],
 ) -> Result<Vec<TxPort<T>>, PeerError> {
     let mut out = Vec::new();
@@ -220,7 +204,10 @@ impl<T> TxPort<T> {
         match encode(db, &self.port, &indexed, self.counter) {
             Ok(f) => {
                 out.push(f);
-                self.counter = (self.counter + 1) & 0x0F;
+                self.counter = match self.port.protection {
+                    Some(p) => p.next_counter(self.counter),
+                    None => (self.counter + 1) & 0x0F,
+                };
                 counts.sent(&self.port.name);
             }
             Err(e) => notes.push(Note::new(
@@ -237,7 +224,7 @@ fn encode(
     db: &Database,
     port: &Port,
     values: &[(usize, f64)],
-    counter: u8,
+    counter: u16,
 ) -> Result<Frame, CodecError> {
     let m = &db.messages[port.index];
     let mut indexed: Vec<Option<Value>> = vec![None; m.signals.len()];
@@ -261,7 +248,7 @@ fn encode(
         },
     )?;
     if let Some(p) = port.protection {
-        p.seal(&mut data);
+        p.seal(&mut data, counter);
     }
     Ok(Frame {
         id: m.id,
@@ -279,34 +266,25 @@ pub(crate) enum DropKind {
     Decode,
 }
 
-/// Decodes a received frame, checking length, CRC and counter where the
-/// message is protected.
+/// Decodes a received frame, checking length, checksum and counter where
+/// the message is protected.
 fn decode_checked(
     db: &Database,
     port: &Port,
     data: &[u8],
-    counter: &mut CounterState,
-    max_delta_counter: u8,
+    counter: &mut CounterCheck,
 ) -> Result<Vec<(usize, f64)>, DropKind> {
     let m = &db.messages[port.index];
     if let Some(p) = port.protection {
         if data.len() != m.size {
             return Err(DropKind::Length);
         }
-        if data[p.crc_byte] != p.crc(data) {
-            return Err(DropKind::Crc);
-        }
-    }
-    let values = m.decode(data).map_err(|_| DropKind::Decode)?;
-    if let (Some(_), Some(c)) = (port.protection, port.counter) {
-        let raw = values
-            .iter()
-            .find(|(i, _)| *i == c)
-            .map_or(0.0, |(_, v)| v.as_f64());
-        if !counter.check(raw as u8, max_delta_counter).accepted() {
+        let c = p.verify(data).map_err(|_| DropKind::Crc)?;
+        if !counter.check(c, p.counter_modulo(), port.rule).accepted() {
             return Err(DropKind::Counter);
         }
     }
+    let values = m.decode(data).map_err(|_| DropKind::Decode)?;
     Ok(values.into_iter().map(|(i, v)| (i, v.as_f64())).collect())
 }
 

@@ -6,18 +6,15 @@
 use std::sync::Arc;
 
 use crate::bus::Frame;
+use crate::can::protection::E2eSettings;
 use crate::can::{Bench, Mapping, Note, Peer, SignalRef};
 use crate::dbc::{Database, FrameId};
-use crate::peers::contract::{
-    ContractNames, Counts, RxPort, TxPort, ids, port_for, rx_ports, tx_ports,
-};
+use crate::peers::contract::{Counts, RxPort, TxPort, ids, port_for, rx_ports, tx_ports};
 use crate::peers::cycle::{Cycle, Driver};
 use crate::peers::error::PeerError;
 use crate::tcu::core::{Input, Output};
 use crate::tcu::types::Selector;
 
-/// Largest accepted counter step of the TCU's status frames.
-const MAX_DELTA_COUNTER: u8 = 3;
 /// The driver tool keeps running this long after its cycle, s.
 const LINGER_S: f64 = 0.2;
 
@@ -72,7 +69,7 @@ impl DriverPeer {
     pub fn new(
         db: Arc<Database>,
         map: &Mapping,
-        names: &ContractNames,
+        names: &E2eSettings,
         cycle: Cycle,
     ) -> Result<Self, PeerError> {
         let sent: Vec<(SignalRef, Tx)> = [
@@ -119,12 +116,7 @@ impl Peer for DriverPeer {
 
     fn on_frame(&mut self, now_s: f64, frame: &Frame) -> Option<Note> {
         let rx = port_for(&mut self.rx, frame.id)?;
-        let values = match rx.receive(
-            &self.db,
-            &frame.data,
-            MAX_DELTA_COUNTER,
-            (&mut self.counts, now_s),
-        ) {
+        let values = match rx.receive(&self.db, &frame.data, (&mut self.counts, now_s)) {
             Ok(v) => v,
             Err(note) => return note,
         };

@@ -6,11 +6,10 @@
 use std::sync::Arc;
 
 use crate::bus::Frame;
+use crate::can::protection::E2eSettings;
 use crate::can::{Bench, Mapping, Note, Peer};
 use crate::dbc::{Database, FrameId};
-use crate::peers::contract::{
-    ContractNames, Counts, RxPort, TxPort, ids, port_for, required, rx_ports, tx_ports,
-};
+use crate::peers::contract::{Counts, RxPort, TxPort, ids, port_for, required, rx_ports, tx_ports};
 use crate::peers::engine::{Engine, EngineParams, EngineReport};
 use crate::peers::error::PeerError;
 use crate::tcu::core::{Input, Output};
@@ -34,8 +33,6 @@ const SENDS: [Input; 9] = [
 const COOLANT_DEGC: f64 = 90.0;
 /// A TCU request older than this no longer limits the engine, s.
 const REQUEST_TIMEOUT_S: f64 = 0.05;
-/// Largest accepted counter step of the TCU's request.
-const MAX_DELTA_COUNTER: u8 = 3;
 
 /// What a received field sets.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -84,7 +81,7 @@ impl EcmPeer {
     pub fn new(
         db: Arc<Database>,
         map: &Mapping,
-        names: &ContractNames,
+        names: &E2eSettings,
         params: EngineParams,
     ) -> Result<Self, PeerError> {
         params.validate()?;
@@ -151,12 +148,7 @@ impl Peer for EcmPeer {
             // A TCU back after silence starts a new counter sequence.
             rx.resync();
         }
-        let values = match rx.receive(
-            &self.db,
-            &frame.data,
-            MAX_DELTA_COUNTER,
-            (&mut self.counts, now_s),
-        ) {
+        let values = match rx.receive(&self.db, &frame.data, (&mut self.counts, now_s)) {
             Ok(v) => v,
             Err(note) => return note,
         };

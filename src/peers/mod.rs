@@ -12,7 +12,6 @@ pub mod ecm;
 pub mod engine;
 pub mod error;
 
-pub use contract::ContractNames;
 pub use driver::DriverPeer;
 pub use ecm::EcmPeer;
 pub use error::PeerError;

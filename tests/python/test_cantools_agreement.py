@@ -5,12 +5,21 @@ import subprocess
 import cantools
 import pytest
 
-from tcu_ref import BIN, CORPUS, DBC, crc8_j1850
+from tcu_ref import BIN, CORPUS, DBC, p11_ok
 
 
-def test_crc_reference_check_value():
-    # The catalogue check value of CRC-8 SAE J1850 over "123456789".
-    assert crc8_j1850(b"123456789") == 0x4B
+def test_encoded_protected_frames_pass_autosar_e2e():
+    # `tcu-emu dbc encode` seals a protected message; autosar-e2e's P11 check
+    # must accept it for every counter value.
+    db = cantools.database.load_file(str(DBC))
+    for name in ("ECM_Torque", "DRV_Controls", "TCU_Status"):
+        m = db.get_message_by_name(name)
+        for c in range(15):
+            out = subprocess.run([str(BIN), "dbc", "encode", str(DBC), name, f"Counter={c}"],
+                                 capture_output=True, text=True, check=True).stdout.strip()
+            data = bytes.fromhex(out.split("#")[1])
+            assert data[1] & 0x0F == c
+            assert p11_ok(m, data), f"{name} counter {c}: {out}"
 
 
 def test_contract_loads_strictly_in_cantools():
@@ -135,9 +144,13 @@ def test_malformed_dbc_exit_2_with_file_and_line(tmp_path):
 def test_encode_prints_cansend_syntax():
     r = subprocess.run([BIN, "dbc", "encode", DBC, "DRV_Controls", "SelectorRequest=D", "BrakePressed=1"],
                        capture_output=True, text=True, check=True)
-    assert r.stdout.strip() == "200#2300000000000000"
+    ident, _, data = r.stdout.strip().partition("#")
+    assert ident == "200"
     db = cantools.database.load_file(str(DBC))
-    assert db.decode_message(0x200, bytes.fromhex("2300000000000000"))["SelectorRequest"] == "D"
+    m = db.get_message_by_name("DRV_Controls")
+    decoded = db.decode_message(0x200, bytes.fromhex(data))
+    assert decoded["SelectorRequest"] == "D" and decoded["BrakePressed"] == "Pressed" and decoded["Counter"] == 0
+    assert p11_ok(m, bytes.fromhex(data)), "sealed with the P11 CRC"
 
 
 def test_default_candump_form_decodes_like_log_form():

@@ -11,7 +11,7 @@ import cantools
 import pytest
 
 from conftest import IFACE, OUT
-from tcu_ref import BIN, DBC, data_id, e2e_crc, protect
+from tcu_ref import BIN, COUNTER_MODULO, DBC, data_id, p11_ok, protect
 
 DB = cantools.database.load_file(str(DBC))
 TX_BY_TCU = [m for m in DB.messages if m.senders and m.senders[0] in ("TCU", "PLANT") and m.cycle_time]
@@ -28,7 +28,7 @@ def parse_log(lines):
 
 class EcmSim(threading.Thread):
     """An ECM built from the DBC with cantools, sending ECM_Torque (10 ms) and
-    ECM_Limits (100 ms) with Counter and CRC from the reference rule."""
+    ECM_Limits (100 ms), Counter and CRC by autosar-e2e's Profile 11."""
 
     def __init__(self, bus, corrupt_crc_every=0):
         super().__init__(daemon=True)
@@ -43,10 +43,10 @@ class EcmSim(threading.Thread):
             msgs = [torque] + ([limits] if k % 10 == 0 else [])
             for m in msgs:
                 if m is torque:
-                    vals = dict(CRC=0, Counter=k % 16, EngineRunning=1, Kickdown=0, EngineTorqueActual=50.0,
+                    vals = dict(CRC=0, Counter=k % COUNTER_MODULO, EngineRunning=1, Kickdown=0, EngineTorqueActual=50.0,
                                 EngineTorqueDriverDemand=55.0, EngineTorqueLoss=12.5, AcceleratorPedal=20.0)
                 else:
-                    vals = dict(CRC=0, Counter=(k // 10) % 16, EngineTorqueMax=250.0, IdleSpeedTarget=800.0,
+                    vals = dict(CRC=0, Counter=(k // 10) % COUNTER_MODULO, EngineTorqueMax=250.0, IdleSpeedTarget=800.0,
                                 CoolantTemp=85)
                 payload = protect(m, bytearray(m.encode(vals)))
                 if self.corrupt and m is torque and k % self.corrupt == self.corrupt - 1:
@@ -92,7 +92,7 @@ def test_cycle_times_from_candump(daemon_factory, candump, tmp_path):
 
 def test_black_box_counter_crc_and_limp_home(daemon_factory):
     """python-can sends ECM frames built by cantools; the daemon's frames are
-    decoded by cantools and their Counter/CRC checked by the reference rule."""
+    decoded by cantools and their Counter/CRC checked by autosar-e2e (P11)."""
     d = daemon_factory()
     with can.Bus(interface="socketcan", channel=IFACE) as bus:
         ecm = EcmSim(bus, corrupt_crc_every=25)
@@ -103,9 +103,9 @@ def test_black_box_counter_crc_and_limp_home(daemon_factory):
         sent_drv = False
         while time.monotonic() < deadline:
             if not sent_drv and time.monotonic() > deadline - 2.5:
-                bus.send(can.Message(arbitration_id=drv.frame_id, is_extended_id=False,
-                                     data=drv.encode(dict(SelectorRequest="D", PaddleUp=0, PaddleDown=0,
-                                                          BrakePressed=1, Counter=0))))
+                data = protect(drv, bytearray(drv.encode(dict(CRC=0, Counter=0, SelectorRequest="D", PaddleUp=0,
+                                                              PaddleDown=0, BrakePressed=1))))
+                bus.send(can.Message(arbitration_id=drv.frame_id, is_extended_id=False, data=data))
                 sent_drv = True
             msg = bus.recv(timeout=0.1)
             if msg is None or msg.arbitration_id not in {m.frame_id for m in TX_BY_TCU}:
@@ -126,9 +126,9 @@ def test_black_box_counter_crc_and_limp_home(daemon_factory):
                 continue
             counters = []
             for f in frames:
-                assert f[0] == e2e_crc(did, f), f"{m.name}: bad CRC in {f.hex()}"
+                assert p11_ok(m, f), f"{m.name}: autosar-e2e P11 check fails on {f.hex()}"
                 counters.append(DB.decode_message(m.frame_id, f)["Counter"])
-            steps = {(b - a) % 16 for a, b in zip(counters, counters[1:])}
+            steps = {(b - a) % COUNTER_MODULO for a, b in zip(counters, counters[1:])}
             assert steps == {1}, f"{m.name}: counter steps {steps}"
         # Engine gone: limp-home within the timeout (5 cycles of 10 ms). Wait
         # 0.3 s, discard the frames queued meanwhile, then read fresh ones.
@@ -144,9 +144,9 @@ def test_black_box_counter_crc_and_limp_home(daemon_factory):
         assert limp == 1, "missing engine ECU not diagnosed within 0.3 s"
     code, err = d.stop()
     assert code == 0
-    summary = [l for l in err.splitlines() if "rx ECM_Torque" in l]
+    summary = [l for l in err.splitlines() if "rx ECM_Torque" in l and "received" in l]
     assert summary, err
-    crc_drops = int(summary[0].split("crc ")[1].split(",")[0])
+    crc_drops = int(summary[0].split("checksum ")[1].split(",")[0])
     assert crc_drops == ecm.sent_bad, (summary[0], ecm.sent_bad)
     print(f"\n{summary[0].split('summary: ')[-1]}")
 
