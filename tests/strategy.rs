@@ -452,3 +452,69 @@ fn creeps_at_idle_with_the_brake_released_and_never_stalls() {
         last.vehicle_kmh, last.engine_rpm
     );
 }
+
+/// Found by an independent engine ECU: 4->3->2->1 under braking showed
+/// `ShiftActive = 0`, no `ShiftPhase`, and 4->3 passed through N. Every
+/// gear change must be a reported shift: while the box is out of gear
+/// between two drive gears, a target and a phase are set, and every change
+/// of the drive gear has a `ShiftStarted`/`ShiftDone` pair.
+#[test]
+fn braking_downshifts_are_reported_shifts() {
+    let (samples, events) = run(StrategyParams::default(), 45.0, |t, _| Driver {
+        pedal_pct: if (0.5..20.0).contains(&t) { 60.0 } else { 0.0 },
+        brake: !(0.5..20.0).contains(&t),
+        selector: if t < 0.2 { Selector::N } else { Selector::D },
+        paddle_up: false,
+        paddle_down: false,
+    });
+    let top = samples
+        .iter()
+        .map(|s| s.strategy.gear_actual.code())
+        .filter(|c| *c <= 6)
+        .max()
+        .unwrap_or(0);
+    assert!(top >= 4, "reached gear {top} only");
+    let last = samples.last().expect("samples");
+    assert!(
+        last.vehicle_kmh < 1.0,
+        "did not stop: {} km/h",
+        last.vehicle_kmh
+    );
+    let mut drive_gear = 0u8;
+    let mut seen_changes = Vec::new();
+    for s in samples.iter().filter(|s| s.t_s > 2.0) {
+        let st = &s.strategy;
+        let g = st.gear_actual.code();
+        if (1..=6).contains(&g) {
+            if drive_gear != 0 && g != drive_gear {
+                seen_changes.push((drive_gear, g));
+            }
+            drive_gear = g;
+        } else if g == 0 && drive_gear != 0 && st.selector == Selector::D {
+            assert_ne!(
+                st.phase,
+                Phase::None,
+                "t={:.3}: out of gear after {drive_gear} with no shift phase",
+                s.t_s
+            );
+            assert_ne!(st.gear_target, Gear::Neutral, "t={:.3}: no target", s.t_s);
+        }
+    }
+    let reported: Vec<(u8, u8)> = shifts(&events)
+        .iter()
+        .map(|(f, t, ..)| (f.code(), t.code()))
+        .collect();
+    let downs: Vec<(u8, u8)> = seen_changes
+        .iter()
+        .copied()
+        .filter(|(a, b)| b < a)
+        .collect();
+    assert!(downs.len() >= 3, "downshifts seen: {downs:?}");
+    for d in &seen_changes {
+        assert!(
+            reported.contains(d),
+            "gear change {d:?} not reported; reported {reported:?}"
+        );
+    }
+    println!("braking: gear changes {seen_changes:?}, reported {reported:?}");
+}

@@ -328,7 +328,11 @@ impl Tcu {
         self.set(Output::ShiftPhase, f64::from(s.phase as u8));
         self.set(Output::SelectorPosition, f64::from(s.selector as u8));
         self.set(Output::SelectorRefused, f64::from(u8::from(s.refused)));
+        // Released by the actuator is open, whatever the plant's stick/slip
+        // state: with no capacity, engine and input shaft may turn together
+        // (in neutral, nothing loads the input shaft) without being coupled.
         let clutch = match o.clutch {
+            _ if s.clutch_command <= 0.0 => 0.0,
             ClutchState::Open => 0.0,
             ClutchState::Slipping => 1.0,
             ClutchState::Stuck => 2.0,

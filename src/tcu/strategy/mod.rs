@@ -104,8 +104,14 @@ pub enum StrategyEvent {
 enum Mode {
     /// Clutch open, every synchronizer released.
     Neutral,
-    /// Clutch open, bringing the target gear's synchronizer to zero slip.
-    Engaging { gear: Gear, since: f64 },
+    /// Clutch open, bringing the target gear's synchronizer to zero slip;
+    /// `from` is the gear left when this is a coasting downshift (reported
+    /// as a shift in phase II), `None` for an engagement out of neutral.
+    Engaging {
+        gear: Gear,
+        since: f64,
+        from: Option<Gear>,
+    },
     /// In gear; `launching` while the clutch slips under launch control.
     Drive { gear: Gear, launching: bool },
     Shifting {
@@ -234,6 +240,7 @@ impl Strategy {
                 self.mode = Mode::Engaging {
                     gear: Gear::Reverse,
                     since: t,
+                    from: None,
                 }
             }
             Selector::D | Selector::M => {
@@ -248,6 +255,7 @@ impl Strategy {
                     self.mode = Mode::Engaging {
                         gear: Gear::Forward(g),
                         since: t,
+                        from: None,
                     };
                 }
             }
@@ -349,10 +357,13 @@ impl Strategy {
         let mode = self.mode;
         let (gear_actual, gear_target, phase) = match mode {
             Mode::Neutral => (Gear::Neutral, Gear::Neutral, Phase::None),
-            Mode::Engaging { gear, since } => {
+            Mode::Engaging { gear, since, from } => {
                 let i = self.index(gear).unwrap_or(0);
                 sync[i] = SyncCommand::Synchronizing;
                 let w_target = self.ratio(gear) * u.secondary_speed_rad_s;
+                if from.is_some() {
+                    w_oby = w_target;
+                }
                 if (u.primary_speed_rad_s - w_target).abs() < p.sync_tolerance_rad_s
                     || t - since > p.phase_timeout_s[1]
                 {
@@ -361,8 +372,21 @@ impl Strategy {
                         gear,
                         launching: true,
                     };
+                    if let Some(from) = from {
+                        self.last_shift_end = t;
+                        events.push(StrategyEvent::ShiftDone {
+                            from,
+                            to: gear,
+                            duration_s: t - since,
+                        });
+                    }
                 }
-                (Gear::Neutral, gear, Phase::None)
+                let phase = if from.is_some() {
+                    Phase::Synchronize
+                } else {
+                    Phase::None
+                };
+                (Gear::Neutral, gear, phase)
             }
             Mode::Drive { gear, launching } => {
                 let i = self.index(gear).unwrap_or(0);
@@ -399,11 +423,23 @@ impl Strategy {
                             && t - self.last_shift_end
                                 > p.min_time_between_shifts_s * p.coast_downshift_dwell_fraction
                         {
+                            // With the clutch open there is no torque to take
+                            // off: the shift is phase II alone, and says so.
                             self.mode = Mode::Engaging {
                                 gear: Gear::Forward(k - 1),
                                 since: t,
+                                from: Some(gear),
                             };
                             self.last_shift_end = t;
+                            events.push(StrategyEvent::ShiftStarted {
+                                from: gear,
+                                to: Gear::Forward(k - 1),
+                                t_s: t,
+                            });
+                            events.push(StrategyEvent::PhaseEntered {
+                                phase: Phase::Synchronize,
+                                t_s: t,
+                            });
                         }
                     }
                     if slip_e.abs() < p.lock_slip_rad_s
