@@ -546,6 +546,10 @@ fn note(e: Event) -> Note {
                 Level::Warn,
                 format!("shift phase {phase:?} hit its time limit"),
             ),
+            StrategyEvent::SpeedControlIgnored { .. } => Note::new(
+                Level::Warn,
+                "the engine ECU did not follow a speed request on an upshift: shifting with torque limits only from now on",
+            ),
             other => Note::new(Level::Debug, format!("{other:?}")),
         },
     }

@@ -31,10 +31,20 @@ use super::params::{GearboxParams, ParamError};
 pub struct DrivelineParams {
     /// Crankshaft and flywheel, kg m^2. Default 0.15.
     pub engine_inertia_kg_m2: f64,
-    /// Engine friction at zero speed, N m; at rest the crank is held up to
-    /// this torque (breakaway). Default 8.
+    /// Engine drag (friction and pumping) at zero speed, N m; at rest the
+    /// crank is held up to this torque (breakaway). The plant's crank gets
+    /// the indicated torque (`EngineTorqueActual`) minus this drag. Default
+    /// 13.4: with `engine_friction_nm_s_rad`, the least-squares line over
+    /// 800..6500 rpm through the friction mean effective pressure of
+    /// four-cylinder spark-ignition engines of 0.85..2.0 L (Heywood,
+    /// *Internal Combustion Engine Fundamentals*, 1988, eq. 13.15:
+    /// fmep = 0.97 + 0.15 N + 0.05 N^2 bar, N in 1000 rpm) plus an assumed
+    /// 0.4 bar of pumping at closed throttle, for 2.0 L
+    /// (`T = mep V_d / (4 pi)`: 24 N m at 800 rpm, 36 at 3000, 65 at 6000).
     pub engine_friction_nm: f64,
-    /// Engine friction growth with speed, N m s/rad. Default 0.02.
+    /// Engine drag growth with speed, N m s/rad. Default 0.078 (see
+    /// `engine_friction_nm`): a fuel cut at 3000 rpm decelerates the bare
+    /// crank (0.15 kg m^2) by about 2400 rpm/s.
     pub engine_friction_nm_s_rad: f64,
     /// Clutch disc and damper input side, kg m^2. Default 0.012.
     pub clutch_disc_inertia_kg_m2: f64,
@@ -71,8 +81,8 @@ impl Default for DrivelineParams {
     fn default() -> Self {
         Self {
             engine_inertia_kg_m2: 0.15,
-            engine_friction_nm: 8.0,
-            engine_friction_nm_s_rad: 0.02,
+            engine_friction_nm: 13.4,
+            engine_friction_nm_s_rad: 0.078,
             clutch_disc_inertia_kg_m2: 0.012,
             clutch_capacity_table: vec![
                 (0.0, 0.0),

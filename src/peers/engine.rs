@@ -21,7 +21,10 @@ pub struct EngineError {
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EngineParams {
-    /// Full-load curve: (engine speed rpm, maximum torque N m), increasing speeds.
+    /// Full-load curve: (engine speed rpm, maximum brake torque at the
+    /// flywheel N m), increasing speeds. The engine's indicated torque (what
+    /// it reports as `EngineTorqueActual`) is this plus its losses.
+    /// Default: a 250 N m 2.0 L engine.
     pub full_load: Vec<(f64, f64)>,
     /// Idle speed target, rpm. Default 800.
     pub idle_rpm: f64,
@@ -37,12 +40,19 @@ pub struct EngineParams {
     pub intervention_time_constant_s: f64,
     /// Below this speed a running engine stalls, rpm. Default 450.
     pub stall_rpm: f64,
-    /// Friction model reported as `EngineTorqueLoss` (`b_c)`: at zero speed, N m. Default 8.
+    /// Friction and pumping losses reported as `EngineTorqueLoss` (the
+    /// paper's `b_c`): at zero speed, N m. Default 13.4, as the plant's
+    /// `engine_friction_nm` (see `DrivelineParams` for the origin).
     pub friction_nm: f64,
-    /// Friction growth with speed, N m per rad/s. Default 0.02.
+    /// Growth of the losses with speed, N m per rad/s. Default 0.078.
     pub friction_nm_s_rad: f64,
     /// Pedal position above which kickdown is reported, %. Default 95.
     pub kickdown_pct: f64,
+    /// Follows the TCU's engine speed requests (`TorqueRequestMode` 2).
+    /// `false`: an engine that honours torque limits only, as J1939 engines
+    /// may refuse TSC1 speed control: a speed request is ignored and the
+    /// engine delivers the driver's demand. Default true.
+    pub speed_control: bool,
 }
 
 impl Default for EngineParams {
@@ -64,15 +74,16 @@ impl Default for EngineParams {
             torque_time_constant_s: 0.07,
             intervention_time_constant_s: 0.02,
             stall_rpm: 450.0,
-            friction_nm: 8.0,
-            friction_nm_s_rad: 0.02,
+            friction_nm: 13.4,
+            friction_nm_s_rad: 0.078,
             kickdown_pct: 95.0,
+            speed_control: true,
         }
     }
 }
 
 impl EngineParams {
-    /// Maximum combustion torque at `rpm`, N m.
+    /// Maximum brake (flywheel) torque at `rpm`, N m.
     #[must_use]
     pub fn max_torque_nm(&self, rpm: f64) -> f64 {
         let t = &self.full_load;
@@ -181,8 +192,16 @@ impl Engine {
         let p = &self.params;
         let rpm = w_rad_s * RPM_PER_RAD_S;
         let pedal = pedal_pct.clamp(0.0, 100.0);
-        let max = p.max_torque_nm(rpm.max(0.0));
-        let demand = pedal / 100.0 * max;
+        // Torques here are indicated: the pedal asks for a share of the
+        // full-load brake torque, and the engine adds its own losses. A
+        // released pedal is a fuel cut (the idle controller aside).
+        let loss = p.friction_at(w_rad_s);
+        let max = p.max_torque_nm(rpm.max(0.0)) + loss;
+        let demand = if pedal > 0.0 {
+            pedal / 100.0 * p.max_torque_nm(rpm.max(0.0)) + loss
+        } else {
+            0.0
+        };
         if self.running && rpm < p.stall_rpm {
             self.running = false;
         }
@@ -206,6 +225,8 @@ impl Engine {
                     }
                     target = target.min(l.max(0.0));
                 }
+                // Refused: the driver's demand, as without a request.
+                TorqueRequest::Speed(_) if !p.speed_control => {}
                 TorqueRequest::Speed(s) => {
                     let friction = p.friction_at(w_rad_s);
                     target = (friction + p.speed_kp_nm_per_rpm * (s - rpm)).clamp(0.0, max);
@@ -245,9 +266,12 @@ mod tests {
         for _ in 0..70 {
             r = e.step(0.001, w, 100.0, TorqueRequest::None);
         }
-        // After one time constant, ~63 % of 250 N m.
+        // After one time constant, ~63 % of the indicated full load: 250 N m
+        // at the flywheel plus the losses.
+        let full = 250.0 + r.torque_loss_nm;
+        assert!((r.torque_loss_nm - (13.4 + 0.078 * w)).abs() < 1e-9);
         assert!(
-            (r.torque_actual_nm / 250.0 - 0.63).abs() < 0.03,
+            (r.torque_actual_nm / full - 0.63).abs() < 0.03,
             "{}",
             r.torque_actual_nm
         );
@@ -255,7 +279,12 @@ mod tests {
             r = e.step(0.001, w, 100.0, TorqueRequest::Limit(50.0));
         }
         assert!((r.torque_actual_nm - 50.0).abs() < 0.5);
-        assert!(r.torque_driver_demand_nm > 240.0);
+        assert!((r.torque_driver_demand_nm - full).abs() < 1e-9);
+        // A released pedal above idle is a fuel cut: no indicated torque.
+        for _ in 0..1500 {
+            r = e.step(0.001, w, 0.0, TorqueRequest::None);
+        }
+        assert!(r.torque_actual_nm < 1e-3, "{}", r.torque_actual_nm);
     }
 
     #[test]

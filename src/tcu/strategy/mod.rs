@@ -9,7 +9,7 @@
 
 pub mod params;
 
-pub use params::StrategyParams;
+pub use params::{EngineSpeedControl, StrategyParams};
 
 use crate::model::DrivelineParams;
 use crate::model::driveline::SyncCommand;
@@ -98,6 +98,11 @@ pub enum StrategyEvent {
         to: Selector,
         t_s: f64,
     },
+    /// The engine did not follow a speed request on an upshift: from now on
+    /// the TCU limits its torque instead.
+    SpeedControlIgnored {
+        t_s: f64,
+    },
 }
 
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -141,6 +146,9 @@ pub struct Strategy {
     paddle_up_was: bool,
     paddle_down_was: bool,
     kickdown_was: bool,
+    /// When the engine was seen ignoring a speed request (torque limits
+    /// only from then on), s.
+    speed_ignored_at_s: Option<f64>,
 }
 
 impl Strategy {
@@ -178,6 +186,7 @@ impl Strategy {
             paddle_up_was: false,
             paddle_down_was: false,
             kickdown_was: false,
+            speed_ignored_at_s: None,
         })
     }
 
@@ -271,6 +280,20 @@ impl Strategy {
             g += 1;
         }
         g
+    }
+
+    /// The engine is controlled by torque limits alone (configured, or seen
+    /// ignoring a speed request).
+    fn torque_limits_only(&self) -> bool {
+        self.speed_ignored_at_s.is_some()
+            || self.params.engine_speed_control == EngineSpeedControl::Limit
+    }
+
+    /// A torque limit that brings the engine from `w_e` to `w_target` with
+    /// the time constant `slip_time_constant_s`, on top of `base_nm`, N m.
+    fn approach_limit(&self, base_nm: f64, w_target: f64, w_e: f64) -> f64 {
+        let j = self.clutch.engine_inertia_kg_m2;
+        (base_nm + j * (w_target - w_e) / self.params.slip_time_constant_s).max(0.0)
     }
 
     fn engine_rpm_in(&self, g: usize, u: &StrategyInputs) -> f64 {
@@ -525,7 +548,28 @@ impl Strategy {
                         }
                     }
                     Phase::Synchronize => {
-                        request = TorqueRequest::Speed(w_oby / RAD_S_PER_RPM);
+                        // An upshift under speed control cuts the torque; an
+                        // engine still above its losses after a moment does
+                        // not follow speed requests.
+                        if self.speed_ignored_at_s.is_none()
+                            && p.engine_speed_control == EngineSpeedControl::Speed
+                            && w_oby < u.engine_speed_rad_s - p.sync_tolerance_rad_s
+                            && dt > p.speed_ignored_after_s
+                            && u.driver.engine_torque_nm
+                                > u.driver.engine_loss_nm + p.torque_zero_nm
+                        {
+                            self.speed_ignored_at_s = Some(t);
+                            events.push(StrategyEvent::SpeedControlIgnored { t_s: t });
+                        }
+                        request = if self.torque_limits_only() {
+                            TorqueRequest::Limit(self.approach_limit(
+                                u.driver.engine_loss_nm,
+                                w_oby,
+                                u.engine_speed_rad_s,
+                            ))
+                        } else {
+                            TorqueRequest::Speed(w_oby / RAD_S_PER_RPM)
+                        };
                         sync[ti] = SyncCommand::Synchronizing;
                         if (u.primary_speed_rad_s - w_oby).abs() < p.sync_tolerance_rad_s || timeout
                         {
@@ -538,7 +582,15 @@ impl Strategy {
                         // C_r ramps back to the driver's demand; the paper's law.
                         let c_r =
                             u.driver.driver_demand_nm.max(0.0) * (dt / p.torque_ramp_up_s).min(1.0);
-                        request = TorqueRequest::Limit(c_r.max(u.driver.engine_loss_nm));
+                        // The engine is limited to C_r. Without speed control
+                        // the engine may arrive with slip left from phase II:
+                        // the limit then also brings it to the primary shaft.
+                        let base = c_r.max(u.driver.engine_loss_nm);
+                        request = TorqueRequest::Limit(if self.torque_limits_only() {
+                            self.approach_limit(base, u.primary_speed_rad_s, u.engine_speed_rad_s)
+                        } else {
+                            base
+                        });
                         let b_c = u.driver.engine_loss_nm;
                         let c_x = c_r + p.slip_gain_nm_s_rad * slip_e.max(0.0);
                         let f_t = 1.0 - self.engagement_for(c_x - b_c);

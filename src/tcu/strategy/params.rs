@@ -54,6 +54,22 @@ pub struct StrategyParams {
     /// meets the primary shaft (the paper's `C_r` becomes `C_r + K_s slip` in
     /// the clutch law; the engine is still limited to `C_r`), N m s/rad. Default 0.25.
     pub slip_gain_nm_s_rad: f64,
+    /// How phases II and III control the engine speed: `Speed` asks the
+    /// engine ECU for speed control to `w_oby` in phase II; `Limit` only ever
+    /// limits torque (for engines without speed control, as J1939 engines
+    /// may be). With `Speed`, an engine seen ignoring a speed request on an
+    /// upshift (its torque above its losses) switches the TCU to `Limit`
+    /// for good, with a warning. `"speed"` or `"limit"`. Default `"speed"`.
+    pub engine_speed_control: EngineSpeedControl,
+    /// Time constant of the engine speed approach by torque limit alone
+    /// (phase II in `Limit`, and the slip left at phase III), s: the limit
+    /// is the engine's losses (phase II) or `C_r` (phase III) plus
+    /// `J_e (w_target - w_e) / tau`. Default 0.1.
+    pub slip_time_constant_s: f64,
+    /// Phase II: an upshift's engine torque above its losses by more than
+    /// `torque_zero_nm` for this long means the engine ignores speed
+    /// requests, s. Default 0.01.
+    pub speed_ignored_after_s: f64,
     /// Phase I: clutch capacity kept at this multiple of the transmitted
     /// torque (plus `clutch_margin_nm`). Default 1.2.
     pub clutch_capacity_factor: f64,
@@ -118,6 +134,9 @@ impl Default for StrategyParams {
             torque_ramp_up_s: 0.25,
             clutch_kp_per_nm: 0.002,
             slip_gain_nm_s_rad: 0.25,
+            engine_speed_control: EngineSpeedControl::Speed,
+            slip_time_constant_s: 0.1,
+            speed_ignored_after_s: 0.01,
             clutch_capacity_factor: 1.2,
             clutch_open_nm: 0.5,
             min_clutch_close_s: 0.02,
@@ -202,6 +221,8 @@ impl StrategyParams {
                 self.clutch_capacity_factor,
             ),
             ("strategy.refused_hold_s", self.refused_hold_s),
+            ("strategy.slip_time_constant_s", self.slip_time_constant_s),
+            ("strategy.speed_ignored_after_s", self.speed_ignored_after_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(TcuError::strategy(name, format!("{v}: must be positive")));
@@ -242,6 +263,16 @@ impl StrategyParams {
         }
         Ok(())
     }
+}
+
+/// How the TCU controls the engine speed during a shift.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EngineSpeedControl {
+    /// Speed requests to `w_oby` in phase II (`TorqueRequestMode` 2).
+    Speed,
+    /// Torque limits only.
+    Limit,
 }
 
 #[cfg(test)]
