@@ -34,7 +34,8 @@ ALLOWED = {
     "peers": {"can", "tcu", "dbc", "e2e", "bus", "units"},
     "sim": {"peers", "tcu", "model", "solver", "units"},
     "tools": {"dbc", "can"},
-    "config": {"can", "peers", "sim", "tcu", "model", "solver", "dbc", "e2e", "units"},
+    "skin": {"can", "dbc", "e2e"},
+    "config": {"can", "peers", "sim", "tcu", "model", "solver", "dbc", "e2e", "skin", "units"},
     "daemon": {"config", "can", "peers", "tcu", "dbc", "bus", "units"},
 }
 

@@ -30,6 +30,11 @@ TCU_FIXTURE_VECTORS="$vectors" cargo test -j 2 --test dbc_golden -- --ignored fi
 echo "== E2E profiles against autosar-e2e and opendbc" >&2
 .venv/bin/python tests/python/e2e_vectors.py "$PWD/target/e2e-vectors.json"
 TCU_E2E_VECTORS="$PWD/target/e2e-vectors.json" cargo test -j 2 --test e2e_reference -- --ignored --nocapture
+echo "== skins on production DBCs (opendbc's, from the installed package), in memory" >&2
+TCU_DBC_PATH="$(.venv/bin/python -c 'import opendbc, os; print(os.path.join(os.path.dirname(opendbc.__file__), "dbc"))')"
+export TCU_DBC_PATH
+export TCU_SKIN_LOG="$PWD/target/vw_mqb_skin.log"
+cargo test -j 2 --test skin_vw_mqb -- --ignored --nocapture
 corpus="${TCU_DBC_CORPUS:-$PWD/../shared/dbc-corpus}"
 not_run=()
 if [ -d "$corpus" ]; then

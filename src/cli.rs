@@ -28,6 +28,11 @@ pub struct Common {
     /// TOML configuration file (README, "Configuration").
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// A skin (skins/*.toml): the contract of a production DBC, with its
+    /// signal table, E2E profiles and cycle times; replaces `--dbc` and the
+    /// config's signal table.
+    #[arg(long, value_name = "FILE", conflicts_with = "dbc")]
+    pub skin: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

@@ -38,8 +38,11 @@ use serde::Deserialize;
 
 use crate::can::node::NodeSettings;
 use crate::can::protection::E2eSettings;
+use crate::dbc::Database;
 use crate::peers::engine::EngineParams;
+use crate::skin::Skin;
 use crate::solver::SolverParams;
+use std::sync::Arc;
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -112,6 +115,23 @@ pub struct Settings {
     pub timer: TimerKind,
     /// The simulated engine ECU (`ecm`, `simulate --drive`).
     pub engine: EngineParams,
+    /// The contract database a skin built (with its cycle times and bench
+    /// messages); `None`: load `dbc`.
+    pub contract: Option<Arc<Database>>,
+}
+
+/// Applies a skin to resolved settings: its DBC, signal table, transmitting
+/// nodes and per-message protection replace the configuration's.
+#[must_use]
+pub fn with_skin(mut s: Settings, skin: Skin) -> Settings {
+    s.dbc.clone_from(&skin.db.path);
+    s.signals = skin.signals;
+    if let Some(t) = skin.tx_nodes {
+        s.node.tx_nodes = t;
+    }
+    s.node.e2e.messages = skin.e2e;
+    s.contract = Some(Arc::new(skin.db));
+    s
 }
 
 /// A configuration problem, naming the file and, for syntax, the line.
@@ -245,6 +265,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         control_period_s: control_period_ms * 1e-3,
         timer,
         engine,
+        contract: None,
     })
 }
 

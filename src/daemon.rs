@@ -81,7 +81,10 @@ fn log(note: &Note) {
 
 /// The DBC and the signal table of the settings (no I/O but reading the DBC).
 fn contract(settings: &Settings, scope: Scope) -> Result<(Arc<Database>, Mapping), DaemonError> {
-    let db = Arc::new(Database::load_strict(&settings.dbc)?);
+    let db = match &settings.contract {
+        Some(db) => Arc::clone(db),
+        None => Arc::new(Database::load_strict(&settings.dbc)?),
+    };
     let map = mapping::resolve(&db, &settings.signals, scope)?;
     Ok((db, map))
 }

@@ -27,6 +27,8 @@
 //!   driver tool as CAN nodes, and driving cycles. Pure.
 //! - [`sim`]: offline runs on simulated time: the closed loop, its trace,
 //!   the model rigs.
+//! - [`skin`]: a production contract (DBC, signal table, E2E profiles,
+//!   cycle times) in one TOML file, read and checked.
 //! - [`config`]: the TOML file (raw) resolved into validated settings for
 //!   every subcommand.
 //! - [`daemon`]: the only owner of the clock and of I/O; drives any peer.
@@ -43,6 +45,7 @@ pub mod e2e;
 pub mod model;
 pub mod peers;
 pub mod sim;
+pub mod skin;
 pub mod solver;
 pub mod tcu;
 pub mod tools;

@@ -15,6 +15,7 @@ use tcu_emu::daemon::{self, DaemonError};
 use tcu_emu::dbc::Database;
 use tcu_emu::peers::cycle::Cycle;
 use tcu_emu::sim::closed_loop::ClosedLoop;
+use tcu_emu::skin::{self, Skin};
 use tcu_emu::{sim, tools};
 
 /// Bad input: reported, exit code 2.
@@ -38,13 +39,17 @@ fn init_logging() {
 }
 
 fn settings(common: &Common) -> Result<Settings, BadInput> {
-    Ok(config::load(
+    let s = config::load(
         common.config.as_deref(),
         &Overrides {
             interface: common.can.clone(),
             dbc: common.dbc.clone(),
         },
-    )?)
+    )?;
+    Ok(match &common.skin {
+        Some(path) => config::with_skin(s, Skin::load(path, &skin::search_path())?),
+        None => s,
+    })
 }
 
 /// Loads a DBC for the tools (lenient: problems are warned about, not fatal).

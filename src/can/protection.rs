@@ -22,7 +22,32 @@ pub struct E2eSettings {
     pub profile: String,
     /// The receiver's counter check. Default: step up to 3, 2 frames to resynchronise.
     pub rule: CounterRule,
+    /// Per-message protection that a skin declares, by message name; it
+    /// takes precedence over the DBC's attributes. Default none.
+    pub messages: std::collections::BTreeMap<String, MessageE2e>,
 }
+
+/// One message's protection as a skin declares it.
+#[derive(Clone, Debug)]
+pub struct MessageE2e {
+    pub profile: &'static e2e::Profile,
+    pub data_id: DataId,
+    /// The checksum signal.
+    pub checksum_signal: String,
+    /// The counter signal, if any.
+    pub counter_signal: Option<String>,
+}
+
+impl PartialEq for MessageE2e {
+    fn eq(&self, o: &Self) -> bool {
+        self.profile.name == o.profile.name
+            && self.data_id == o.data_id
+            && self.checksum_signal == o.checksum_signal
+            && self.counter_signal == o.counter_signal
+    }
+}
+
+impl Eq for MessageE2e {}
 
 impl Default for E2eSettings {
     fn default() -> Self {
@@ -31,6 +56,7 @@ impl Default for E2eSettings {
             crc_signal: "CRC".into(),
             profile: "P11".into(),
             rule: CounterRule::default(),
+            messages: std::collections::BTreeMap::new(),
         }
     }
 }
@@ -117,6 +143,14 @@ impl Protection {
     /// The protection of message `idx`, or `None` where it has none.
     pub fn of(db: &Database, idx: usize, s: &E2eSettings) -> Result<Option<Self>, ProtectionError> {
         let m = &db.messages[idx];
+        if let Some(x) = s.messages.get(&m.name) {
+            let names = E2eSettings {
+                counter_signal: x.counter_signal.clone().unwrap_or_default(),
+                crc_signal: x.checksum_signal.clone(),
+                ..E2eSettings::default()
+            };
+            return Self::bind(db, idx, x.profile, x.data_id, &names).map(Some);
+        }
         let data_id = m.attribute("E2EDataID").filter(|v| *v > 0.0);
         let named = m.text_attribute("E2EProfile");
         if data_id.is_none() && named.is_none() {

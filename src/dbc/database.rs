@@ -313,6 +313,18 @@ impl Database {
         })
     }
 
+    /// Adds a message of another database (a skin's bench messages beside
+    /// a production DBC). Refused, returning the message, when its ID or
+    /// name is taken.
+    pub fn add_message(&mut self, m: Message) -> Result<(), Box<Message>> {
+        if self.by_id.contains_key(&m.id) || self.messages.iter().any(|x| x.name == m.name) {
+            return Err(Box::new(m));
+        }
+        self.by_id.insert(m.id, self.messages.len());
+        self.messages.push(m);
+        Ok(())
+    }
+
     #[must_use]
     pub fn message_by_id(&self, id: FrameId) -> Option<&Message> {
         self.by_id.get(&id).map(|&i| &self.messages[i])
