@@ -34,7 +34,7 @@ echo "== skins on production DBCs (opendbc's, from the installed package), in me
 TCU_DBC_PATH="$(.venv/bin/python -c 'import opendbc, os; print(os.path.join(os.path.dirname(opendbc.__file__), "dbc"))')"
 export TCU_DBC_PATH
 export TCU_SKIN_LOG="$PWD/target/vw_mqb_skin.log"
-cargo test -j 2 --test skin_vw_mqb -- --ignored --nocapture
+cargo test -j 2 --test skins -- --ignored --nocapture
 corpus="${TCU_DBC_CORPUS:-$PWD/../shared/dbc-corpus}"
 not_run=()
 if [ -d "$corpus" ]; then

@@ -36,6 +36,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use crate::can::mapping::Conversion;
 use crate::can::node::NodeSettings;
 use crate::can::protection::E2eSettings;
 use crate::dbc::Database;
@@ -118,6 +119,8 @@ pub struct Settings {
     /// The contract database a skin built (with its cycle times and bench
     /// messages); `None`: load `dbc`.
     pub contract: Option<Arc<Database>>,
+    /// A skin's conversions by logical name (none without a skin).
+    pub conversions: BTreeMap<String, Conversion>,
 }
 
 /// Applies a skin to resolved settings: its DBC, signal table, transmitting
@@ -130,6 +133,8 @@ pub fn with_skin(mut s: Settings, skin: Skin) -> Settings {
         s.node.tx_nodes = t;
     }
     s.node.e2e.messages = skin.e2e;
+    s.node.j1939 = skin.j1939;
+    s.conversions = skin.conversions;
     s.contract = Some(Arc::new(skin.db));
     s
 }
@@ -259,6 +264,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
             e2e,
             e2e_window: defaults.e2e_window,
             timeout_cycles,
+            j1939: None,
             core,
         },
         signals: raw.signals,
@@ -266,6 +272,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         timer,
         engine,
         contract: None,
+        conversions: BTreeMap::new(),
     })
 }
 

@@ -23,8 +23,9 @@ use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use tokio::sync::watch;
 use tracing::{debug, error, info, warn};
 
-use crate::bus::socketcan::{SocketTx, convert, explain_open_error, open_rx};
+use crate::bus::socketcan::{ExtMask, SocketTx, convert, explain_open_error, open_rx};
 use crate::bus::{Frame, FrameSink};
+use crate::can::j1939;
 use crate::can::{Level, Mapping, MappingError, Node, NodeError, Note, Peer, Scope, mapping};
 use crate::config::{Settings, TimerKind};
 use crate::dbc::{Database, FrameId, LoadError};
@@ -85,7 +86,7 @@ fn contract(settings: &Settings, scope: Scope) -> Result<(Arc<Database>, Mapping
         Some(db) => Arc::clone(db),
         None => Arc::new(Database::load_strict(&settings.dbc)?),
     };
-    let map = mapping::resolve(&db, &settings.signals, scope)?;
+    let map = mapping::resolve_with(&db, &settings.signals, &settings.conversions, scope)?;
     Ok((db, map))
 }
 
@@ -157,9 +158,14 @@ pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonE
             source,
         })?;
     let rx_ids = peer.rx_ids();
+    // A J1939 contract matches extended IDs by PGN.
+    let masks: Option<fn(u32) -> u32> = settings
+        .node
+        .j1939
+        .map(|_| j1939::pgn_mask as fn(u32) -> u32);
     let rx_socket = {
         let _guard = rt.enter();
-        open_rx(&iface, &rx_ids).map_err(|e| interface(&e))?
+        open_rx(&iface, &rx_ids, masks).map_err(|e| interface(&e))?
     };
     info!(
         "receiving {} message IDs on {iface}; timer {timer:?}, control period {:.3} ms",
@@ -174,7 +180,7 @@ pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonE
         let rx_task = tokio::spawn(receive_loop(
             rx_socket,
             iface.clone(),
-            rx_ids,
+            (rx_ids, masks),
             Arc::clone(&node),
             origin,
             stop_rx.clone(),
@@ -282,7 +288,7 @@ fn since(origin: Instant) -> f64 {
 async fn receive_loop<P: Peer>(
     mut socket: socketcan::tokio::CanFdSocket,
     iface: String,
-    ids: Vec<FrameId>,
+    (ids, masks): (Vec<FrameId>, Option<ExtMask>),
     node: Arc<Mutex<P>>,
     origin: Instant,
     mut stop: watch::Receiver<bool>,
@@ -313,7 +319,7 @@ async fn receive_loop<P: Peer>(
                 }
                 if first.elapsed() > Duration::from_millis(500) {
                     // The interface may have been removed and re-created: reopen.
-                    if let Ok(s) = open_rx(&iface, &ids) {
+                    if let Ok(s) = open_rx(&iface, &ids, masks) {
                         info!("receive socket on {iface} reopened");
                         socket = s;
                         failing_since = None;

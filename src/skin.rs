@@ -21,6 +21,16 @@
 //! engine_speed_rpm = "PLANT_Engine.EngineSpeed"
 //! ```
 //!
+//! ```toml
+//! [convert]                 # bus physical value -> the TCU's units, by logical name:
+//! engine_torque_actual_nm = { scale = 3.0 }              # logical = phys * scale + offset
+//! torque_request_mode = { table = [[0, 0], [1, 3], [2, 1]] }   # [logical, bus] codes
+//!
+//! [j1939]                   # a J1939 contract: PGN matching and address claim
+//! source_address = 3
+//! name = 0x8000_0300_0000_0001
+//! ```
+//!
 //! A name the DBC lacks, an unknown profile or a bad list is an error with
 //! the skin's path, the line and the name.
 
@@ -30,6 +40,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::can::j1939::J1939Settings;
+use crate::can::mapping::{Conversion, MAX_TABLE};
 use crate::can::protection::{MessageE2e, profile_named};
 use crate::dbc::{Database, LoadError};
 use crate::e2e::{DataId, DataIdKind};
@@ -48,6 +60,18 @@ struct RawSkin {
     e2e: BTreeMap<String, Spanned<RawE2e>>,
     #[serde(default)]
     signals: BTreeMap<String, Spanned<String>>,
+    #[serde(default)]
+    convert: BTreeMap<String, Spanned<RawConv>>,
+    j1939: Option<J1939Settings>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConv {
+    scale: Option<f64>,
+    offset: Option<f64>,
+    #[serde(default)]
+    table: Vec<(f64, f64)>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -73,6 +97,10 @@ pub struct Skin {
     pub e2e: BTreeMap<String, MessageE2e>,
     /// The signal table (logical name -> `MESSAGE.SIGNAL`).
     pub signals: BTreeMap<String, String>,
+    /// Unit and code conversions by logical name.
+    pub conversions: BTreeMap<String, Conversion>,
+    /// J1939 network management, for a J1939 contract.
+    pub j1939: Option<J1939Settings>,
 }
 
 /// A skin that cannot be used.
@@ -309,12 +337,34 @@ impl Skin {
             e2e.insert(name.clone(), cx.e2e(name, x, &db)?);
         }
         let signals = cx.signals(&raw, &db)?;
+        let mut conversions = BTreeMap::new();
+        for (key, c) in &raw.convert {
+            let x = c.get_ref();
+            let conv = Conversion::new(x.scale.unwrap_or(1.0), x.offset.unwrap_or(0.0), &x.table)
+                .ok_or_else(|| {
+                cx.invalid(
+                    c.span().start,
+                    format!(
+                        "convert.{key}: scale must be finite and not 0, at most {MAX_TABLE} codes"
+                    ),
+                )
+            })?;
+            if !signals.contains_key(key) {
+                return Err(cx.invalid(
+                    c.span().start,
+                    format!("convert.{key}: not a signal of the skin's [signals] table"),
+                ));
+            }
+            conversions.insert(key.clone(), conv);
+        }
         Ok(Self {
             path: path.to_path_buf(),
             db,
             tx_nodes: raw.tx_nodes,
             e2e,
             signals,
+            conversions,
+            j1939: raw.j1939,
         })
     }
 }

@@ -99,17 +99,29 @@ impl FrameSink for SocketTx {
     }
 }
 
+/// The mask of an extended ID's receive filter, within `CAN_EFF_MASK`.
+pub type ExtMask = fn(u32) -> u32;
+
 /// Receive side: a tokio CAN FD socket that the kernel filters to `ids`
-/// (exact match on ID and format), so foreign traffic never wakes us.
-pub fn open_rx(iface: &str, ids: &[FrameId]) -> io::Result<socketcan::tokio::CanFdSocket> {
+/// (match on ID and format), so foreign traffic never wakes us.
+///
+/// `ext_masks` gives an extended ID's mask within `CAN_EFF_MASK` (J1939
+/// matches by PGN: priority, source and destination left out); `None`:
+/// exact.
+pub fn open_rx(
+    iface: &str,
+    ids: &[FrameId],
+    ext_masks: Option<ExtMask>,
+) -> io::Result<socketcan::tokio::CanFdSocket> {
     let socket = socketcan::tokio::CanFdSocket::open(iface)?;
     let filters: Vec<CanFilter> = ids
         .iter()
         .map(|id| {
             if id.extended {
+                let mask = ext_masks.map_or(libc::CAN_EFF_MASK, |m| m(id.raw));
                 CanFilter::new(
                     id.raw | libc::CAN_EFF_FLAG,
-                    libc::CAN_EFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG,
+                    mask | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG,
                 )
             } else {
                 CanFilter::new(

@@ -85,11 +85,75 @@ pub const DEFAULT_OUTPUTS: &[(Output, &str)] = &[
     (Output::EngineSpeedRpm, "PLANT_Engine.EngineSpeed"),
 ];
 
-/// A signal located in the database: indices into `messages` and `signals`.
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+/// A signal located in the database: indices into `messages` and `signals`,
+/// and how its physical value converts to the logical one.
+#[derive(Copy, Clone, Debug, PartialEq)]
 pub struct SignalRef {
     pub message: usize,
     pub signal: usize,
+    pub conv: Conversion,
+}
+
+/// Most entries of a conversion's code table.
+pub const MAX_TABLE: usize = 8;
+
+/// From the bus's physical value to the TCU's logical one and back:
+/// `logical = physical * scale + offset`, except where a code table pairs
+/// them (`(logical, physical)`, matched exactly; for gear codes, modes).
+/// A skin declares it (`[convert]`); the identity otherwise.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct Conversion {
+    pub scale: f64,
+    pub offset: f64,
+    table: [(f64, f64); MAX_TABLE],
+    entries: usize,
+}
+
+impl Conversion {
+    pub const IDENTITY: Self = Self {
+        scale: 1.0,
+        offset: 0.0,
+        table: [(0.0, 0.0); MAX_TABLE],
+        entries: 0,
+    };
+
+    /// `None` for a zero or non-finite scale, or more than [`MAX_TABLE`] codes.
+    #[must_use]
+    pub fn new(scale: f64, offset: f64, table: &[(f64, f64)]) -> Option<Self> {
+        if !(scale.is_finite() && scale != 0.0 && offset.is_finite()) || table.len() > MAX_TABLE {
+            return None;
+        }
+        let mut t = [(0.0, 0.0); MAX_TABLE];
+        t[..table.len()].copy_from_slice(table);
+        Some(Self {
+            scale,
+            offset,
+            table: t,
+            entries: table.len(),
+        })
+    }
+
+    fn codes(&self) -> &[(f64, f64)] {
+        &self.table[..self.entries]
+    }
+
+    /// The logical value of a physical bus value.
+    #[must_use]
+    pub fn from_bus(&self, physical: f64) -> f64 {
+        self.codes()
+            .iter()
+            .find(|(_, p)| (p - physical).abs() < 1e-9)
+            .map_or(physical * self.scale + self.offset, |(l, _)| *l)
+    }
+
+    /// The physical bus value of a logical value.
+    #[must_use]
+    pub fn to_bus(&self, logical: f64) -> f64 {
+        self.codes()
+            .iter()
+            .find(|(l, _)| (l - logical).abs() < 1e-9)
+            .map_or((logical - self.offset) / self.scale, |(_, p)| *p)
+    }
 }
 
 /// The table, resolved against one database.
@@ -170,6 +234,16 @@ pub fn resolve(
     overrides: &BTreeMap<String, String>,
     scope: Scope,
 ) -> Result<Mapping, MappingError> {
+    resolve_with(db, overrides, &BTreeMap::new(), scope)
+}
+
+/// [`resolve`], with the conversions of a skin (logical key -> conversion).
+pub fn resolve_with(
+    db: &Database,
+    overrides: &BTreeMap<String, String>,
+    conversions: &BTreeMap<String, Conversion>,
+    scope: Scope,
+) -> Result<Mapping, MappingError> {
     let known = || {
         Input::ALL
             .iter()
@@ -179,7 +253,7 @@ pub fn resolve(
             .collect::<Vec<_>>()
             .join(", ")
     };
-    for key in overrides.keys() {
+    for key in overrides.keys().chain(conversions.keys()) {
         let ok = Input::ALL.iter().any(|i| i.key() == key)
             || Output::ALL.iter().any(|o| o.key() == key)
             || Bench::ALL.iter().any(|b| b.key() == key);
@@ -217,7 +291,14 @@ pub fn resolve(
                     message: m.to_string(),
                     signal: s.to_string(),
                 })?;
-        Ok(Some(SignalRef { message, signal }))
+        Ok(Some(SignalRef {
+            message,
+            signal,
+            conv: conversions
+                .get(key)
+                .copied()
+                .unwrap_or(Conversion::IDENTITY),
+        }))
     };
     let mut inputs = Vec::new();
     for (input, default) in DEFAULT_INPUTS {
@@ -267,6 +348,21 @@ mod tests {
 
     fn resolve_bench(db: &Database, o: &BTreeMap<String, String>) -> Result<Mapping, MappingError> {
         resolve(db, o, Scope::Bench)
+    }
+
+    #[test]
+    fn conversions_scale_and_map_codes_both_ways() {
+        let c = Conversion::new(3.0, 0.0, &[(7.0, -1.0)]).expect("valid");
+        assert!((c.from_bus(50.0) - 150.0).abs() < 1e-12, "50 % of 300 N m");
+        assert!((c.to_bus(150.0) - 50.0).abs() < 1e-12);
+        assert!(
+            (c.from_bus(-1.0) - 7.0).abs() < 1e-12,
+            "reverse: J1939 -1 is our 7"
+        );
+        assert!((c.to_bus(7.0) + 1.0).abs() < 1e-12);
+        assert!(Conversion::new(0.0, 0.0, &[]).is_none());
+        let i = Conversion::IDENTITY;
+        assert!((i.to_bus(i.from_bus(12.5)) - 12.5).abs() < 1e-12);
     }
 
     #[test]

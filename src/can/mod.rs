@@ -2,9 +2,11 @@
 //! signals and `MESSAGE.SIGNAL` names ([`mapping`]), the Counter/CRC layout
 //! of a protected message ([`protection`]), the TCU's node ([`node`]: frames
 //! in, checked and decoded; the core stepped; frames out on their cycle),
-//! and the [`Peer`] interface the daemon drives. Pure: handed the time and
+//! J1939's PGN matching and address claim ([`j1939`]), and the [`Peer`]
+//! interface the daemon drives. Pure: handed the time and
 //! the frames.
 
+pub mod j1939;
 pub mod mapping;
 pub mod node;
 pub mod peer;

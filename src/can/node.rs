@@ -9,7 +9,8 @@ use std::fmt::Write as _;
 use std::sync::Arc;
 
 use crate::bus::Frame;
-use crate::can::mapping::Mapping;
+use crate::can::j1939::{self, AddressClaim, J1939Settings};
+use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
 use crate::dbc::{Database, EncodeOptions, FrameId, Value};
@@ -30,6 +31,9 @@ pub struct NodeSettings {
     pub e2e_window: SmConfig,
     /// A received message is missing after this many of its cycle times. Default 5.
     pub timeout_cycles: f64,
+    /// A J1939 contract: extended IDs matched by PGN, and the address claim.
+    /// Default none.
+    pub j1939: Option<J1939Settings>,
     pub core: CoreParams,
 }
 
@@ -40,6 +44,7 @@ impl Default for NodeSettings {
             e2e: E2eSettings::default(),
             e2e_window: SmConfig::default(),
             timeout_cycles: 5.0,
+            j1939: None,
             core: CoreParams::default(),
         }
     }
@@ -84,7 +89,7 @@ struct RxMessage {
     e2e: Option<Protection>,
     counter: CounterCheck,
     sm: StateMachine,
-    inputs: Vec<(usize, Input)>,
+    inputs: Vec<(usize, Input, Conversion)>,
     last_rx_s: Option<f64>,
     timeout_s: Option<f64>,
     last_log_s: f64,
@@ -97,7 +102,7 @@ struct TxMessage {
     next_due_s: f64,
     counter: u16,
     e2e: Option<Protection>,
-    outputs: Vec<(usize, Output)>,
+    outputs: Vec<(usize, Output, Conversion)>,
     stats: MessageStats,
 }
 
@@ -153,6 +158,8 @@ pub struct Node {
     core: Tcu,
     e2e: E2eSettings,
     window: SmConfig,
+    /// J1939 address claim (a J1939 contract only).
+    claim: Option<AddressClaim>,
     /// Receive slots of the engine ECU's torque message and the driver controls.
     engine_slot: Option<usize>,
     driver_slot: Option<usize>,
@@ -190,8 +197,15 @@ impl Node {
     ) -> Result<Self, NodeError> {
         let mut rx: Vec<RxMessage> = Vec::new();
         let mut rx_by_id = HashMap::new();
+        let key = |id: FrameId| {
+            if settings.j1939.is_some() {
+                j1939::key(id)
+            } else {
+                id
+            }
+        };
         for (input, r) in &mapping.inputs {
-            let slot = if let Some(&i) = rx_by_id.get(&db.messages[r.message].id) {
+            let slot = if let Some(&i) = rx_by_id.get(&key(db.messages[r.message].id)) {
                 i
             } else {
                 let m = &db.messages[r.message];
@@ -208,10 +222,10 @@ impl Node {
                     last_log_s: f64::NEG_INFINITY,
                     stats: MessageStats::default(),
                 });
-                rx_by_id.insert(m.id, rx.len() - 1);
+                rx_by_id.insert(key(m.id), rx.len() - 1);
                 rx.len() - 1
             };
-            rx[slot].inputs.push((r.signal, *input));
+            rx[slot].inputs.push((r.signal, *input, r.conv));
         }
         let mut tx = Vec::new();
         for (idx, m) in db.messages.iter().enumerate() {
@@ -222,7 +236,7 @@ impl Node {
             let Some(cycle) = m.cycle_time_ms.filter(|_| ours) else {
                 continue;
             };
-            if rx_by_id.contains_key(&m.id) {
+            if rx_by_id.contains_key(&key(m.id)) {
                 return Err(NodeError::BothWays {
                     message: m.name.clone(),
                     transmitter: m.transmitter.clone().unwrap_or_default(),
@@ -238,7 +252,7 @@ impl Node {
                     .outputs
                     .iter()
                     .filter(|(_, r)| r.message == idx)
-                    .map(|(o, r)| (r.signal, *o))
+                    .map(|(o, r)| (r.signal, *o, r.conv))
                     .collect(),
                 stats: MessageStats::default(),
             });
@@ -249,6 +263,7 @@ impl Node {
             tx,
             inputs: InputSet::default(),
             core: Tcu::new(settings.core.clone())?,
+            claim: settings.j1939.map(AddressClaim::new),
             e2e: settings.e2e.clone(),
             window: settings.e2e_window,
             engine_slot: Self::slot_of(&rx, Input::EngineTorqueActualNm),
@@ -261,6 +276,9 @@ impl Node {
     #[must_use]
     pub fn rx_ids(&self) -> Vec<FrameId> {
         let mut ids: Vec<FrameId> = self.rx_by_id.keys().copied().collect();
+        if let Some(c) = &self.claim {
+            ids.extend(c.rx_ids());
+        }
         ids.sort();
         ids
     }
@@ -280,6 +298,15 @@ impl Node {
 
     /// Processes one received frame at time `now_s`.
     pub fn on_frame(&mut self, now_s: f64, id: FrameId, data: &[u8]) -> RxOutcome {
+        let id = match &mut self.claim {
+            Some(c) => {
+                if c.on_frame(id, data) {
+                    return RxOutcome::Accepted;
+                }
+                j1939::key(id)
+            }
+            None => id,
+        };
         let Some(&slot) = self.rx_by_id.get(&id) else {
             return RxOutcome::Ignored;
         };
@@ -329,9 +356,9 @@ impl Node {
                 Ok(values) => {
                     rx.stats.received += 1;
                     rx.last_rx_s = Some(now_s);
-                    for (sig, input) in &rx.inputs {
+                    for (sig, input, conv) in &rx.inputs {
                         if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
-                            let x = v.as_f64();
+                            let x = conv.from_bus(v.as_f64());
                             if !x.is_finite() {
                                 rx.stats.clamped += 1;
                                 continue;
@@ -361,7 +388,7 @@ impl Node {
     /// The receive slot that carries `input`, found once at construction.
     fn slot_of(rx: &[RxMessage], input: Input) -> Option<usize> {
         rx.iter()
-            .position(|r| r.inputs.iter().any(|(_, i)| *i == input))
+            .position(|r| r.inputs.iter().any(|(_, i, _)| *i == input))
     }
 
     fn missing(&self, now_s: f64, slot: Option<usize>) -> bool {
@@ -391,6 +418,12 @@ impl Node {
     /// Appends the frames due at `now_s` (absolute deadlines, no drift; a
     /// deadline missed by a whole period is skipped and counted as late).
     pub fn due_frames(&mut self, now_s: f64, out: &mut Vec<Frame>) {
+        if let Some(c) = &mut self.claim {
+            c.due(out);
+            if !c.may_transmit() {
+                return;
+            }
+        }
         for t in &mut self.tx {
             if now_s + 1e-9 < t.next_due_s {
                 continue;
@@ -402,9 +435,9 @@ impl Node {
             t.next_due_s += t.period_s;
             let msg = &self.db.messages[t.message];
             let mut values: Vec<Option<Value>> = vec![None; msg.signals.len()];
-            for (sig, output) in &t.outputs {
+            for (sig, output, conv) in &t.outputs {
                 let s = &msg.signals[*sig];
-                let mut x = self.core.output(*output);
+                let mut x = conv.to_bus(self.core.output(*output));
                 if s.has_phys_range() && (x < s.minimum || x > s.maximum) {
                     x = x.clamp(s.minimum, s.maximum);
                     t.stats.clamped += 1;
@@ -443,6 +476,9 @@ impl Node {
     pub fn start_schedule(&mut self, now_s: f64) {
         for t in &mut self.tx {
             t.next_due_s = now_s;
+        }
+        if let Some(c) = &mut self.claim {
+            c.start();
         }
     }
 
@@ -490,6 +526,15 @@ impl Node {
         let mut s = String::new();
         for (name, state) in self.e2e_states() {
             let _ = writeln!(s, "rx {name}: E2E state {}", state.name());
+        }
+        if let Some(c) = &self.claim {
+            let _ = writeln!(
+                s,
+                "J1939 address 0x{:02X}: {:?}, {} claims sent",
+                c.settings.source_address,
+                c.state(),
+                c.claims_sent
+            );
         }
         for (name, dir, st) in self.stats() {
             let _ = writeln!(

@@ -15,6 +15,7 @@
 //! | `HYUNDAI_CANFD` | CRC-16/XMODEM (poly 0x1021, init 0), then XOR by length (8: 0x5F29, 16: 0x041D, 24: 0x819D, 32: 0x9F5B) | payload, CAN ID low, high | field width |
 //! | `TOYOTA` | byte sum | length, CAN ID (4 bytes), payload | none |
 //! | `HONDA` | `(8 - nibble sum) & 0xF`, +3 for an extended ID | CAN ID (4 bytes), payload | field width |
+//! | `J1939` | byte sum `s`, `((s >> 4) + s) & 0xF` (J1939-71, TSC1's SPN 4207) | payload (the counter nibble of byte 7 included), CAN ID (4 bytes) | field width (SPN 4206) |
 //!
 //! "Payload" is every byte of the frame without the checksum's bits.
 
@@ -122,6 +123,16 @@ pub static PROFILES: &[Profile] = &[
         data_id_nibble: None,
         counter: CounterRule::FieldWidth,
         needs_counter: false,
+    },
+    Profile {
+        name: "J1939",
+        checksum: Checksum::SumFold4,
+        covers: &[Item::Payload, Item::CanId(4)],
+        final_xor: FinalXor::None,
+        data_id: DataIdKind::None,
+        data_id_nibble: None,
+        counter: CounterRule::FieldWidth,
+        needs_counter: true,
     },
 ];
 

@@ -96,6 +96,9 @@ pub enum Checksum {
     /// 4 bits: `(base - sum of all nibbles + extended_add if the ID is
     /// extended) & 0xF` (Honda).
     NibbleSum { base: u8, extended_add: u8 },
+    /// 4 bits: the byte sum `s` folded, `((s >> 4) + s) & 0xF` (J1939-71's
+    /// message checksum of TSC1, XBR and their kind).
+    SumFold4,
 }
 
 impl std::fmt::Debug for Checksum {
@@ -116,6 +119,7 @@ impl std::fmt::Debug for Checksum {
             Self::NibbleSum { base, extended_add } => {
                 write!(f, "nibble sum from {base} (+{extended_add} extended)")
             }
+            Self::SumFold4 => f.write_str("byte sum folded to 4 bits"),
         }
     }
 }
@@ -127,7 +131,7 @@ impl Checksum {
         match self {
             Self::Crc8(_) | Self::Sum8 | Self::Xor8 => 8,
             Self::Crc16(_) => 16,
-            Self::NibbleSum { .. } => 4,
+            Self::NibbleSum { .. } | Self::SumFold4 => 4,
         }
     }
 
@@ -383,6 +387,10 @@ impl Protected {
             Checksum::Crc16(c) => u32::from(c.checksum(seq)),
             Checksum::Sum8 => seq.iter().fold(0u32, |s, b| s + u32::from(*b)) & 0xFF,
             Checksum::Xor8 => u32::from(seq.iter().fold(0u8, |s, b| s ^ b)),
+            Checksum::SumFold4 => {
+                let s = seq.iter().fold(0u32, |s, b| s + u32::from(*b));
+                ((s >> 4) + s) & 0x0F
+            }
             Checksum::NibbleSum { base, extended_add } => {
                 let s = seq
                     .iter()

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use crate::bus::Frame;
+use crate::can::mapping::Conversion;
 use crate::can::protection::{E2eSettings, Protection};
 use crate::can::{Level, Note, SignalRef};
 use crate::dbc::{CodecError, Database, EncodeOptions, FrameId, Value};
@@ -23,6 +24,8 @@ pub(crate) struct Port {
     pub protection: Option<Protection>,
     /// The receiver's counter check.
     pub rule: CounterRule,
+    /// Conversions of the fields (signal index), logical <-> physical.
+    pub convs: Vec<(usize, Conversion)>,
     /// `GenMsgCycleTime`, s (`None` where the DBC gives none).
     pub period_s: Option<f64>,
     /// `GenMsgSendType` is one of the on-change kinds: also sent at once
@@ -40,12 +43,21 @@ impl Port {
             counter: m.signal_index(&names.counter_signal),
             protection: Protection::of(db, index, names)?,
             rule: names.rule,
+            convs: Vec::new(),
             period_s: m.cycle_time_ms.map(|c| f64::from(c) * 1e-3),
             on_change: m
                 .send_type
                 .as_deref()
                 .is_some_and(|t| t.contains("OnChange")),
         })
+    }
+
+    /// The conversion of signal `i` (the identity where none is declared).
+    pub fn conv(&self, i: usize) -> Conversion {
+        self.convs
+            .iter()
+            .find(|(s, _)| *s == i)
+            .map_or(Conversion::IDENTITY, |(_, c)| *c)
     }
 
     /// The cycle, or an error naming the message.
@@ -73,10 +85,13 @@ fn ports_of<T: Copy>(
 ) -> Result<Ports<T>, PeerError> {
     let mut out: Ports<T> = Vec::new();
     for (r, tag) in refs {
-        if let Some((_, fields)) = out.iter_mut().find(|(p, _)| p.index == r.message) {
+        if let Some((port, fields)) = out.iter_mut().find(|(p, _)| p.index == r.message) {
             fields.push((r.signal, *tag));
+            port.convs.push((r.signal, r.conv));
         } else {
-            out.push((Port::new(db, r.message, names)?, vec![(r.signal, *tag)]));
+            let mut port = Port::new(db, r.message, names)?;
+            port.convs.push((r.signal, r.conv));
+            out.push((port, vec![(r.signal, *tag)]));
         }
     }
     Ok(out)
@@ -230,6 +245,7 @@ fn encode(
     let mut indexed: Vec<Option<Value>> = vec![None; m.signals.len()];
     for (i, v) in values {
         let s = &m.signals[*i];
+        let v = &port.conv(*i).to_bus(*v);
         let v = if s.has_phys_range() {
             v.clamp(s.minimum, s.maximum)
         } else {
@@ -285,7 +301,10 @@ fn decode_checked(
         }
     }
     let values = m.decode(data).map_err(|_| DropKind::Decode)?;
-    Ok(values.into_iter().map(|(i, v)| (i, v.as_f64())).collect())
+    Ok(values
+        .into_iter()
+        .map(|(i, v)| (i, port.conv(i).from_bus(v.as_f64())))
+        .collect())
 }
 
 /// Per-message counts of one peer.

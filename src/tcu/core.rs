@@ -17,6 +17,8 @@ use crate::tcu::transmission::{Readings, Transmission};
 use crate::tcu::types::{Phase, Selector, TorqueRequest};
 use crate::units::{KMH_PER_M_S, RPM_PER_RAD_S};
 
+/// `EngineSpeedRequest` with a torque limit: no speed limit, rpm.
+pub const NO_SPEED_LIMIT_RPM: f64 = 8000.0;
 /// Logical inputs, named after what they mean, not after a DBC signal.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Input {
@@ -279,7 +281,8 @@ impl Tcu {
             engine_torque_nm: engine_torque,
             driver_demand_nm: get(Input::EngineTorqueDriverDemandNm, 0.0),
             engine_loss_nm: get(Input::EngineTorqueLossNm, 0.0),
-            engine_running: !limp && flag(Input::EngineRunning),
+            // A contract without the signal: running while the engine ECU is present.
+            engine_running: !limp && inputs.get(Input::EngineRunning).is_none_or(|v| v > 0.5),
         };
         let mut sev = Vec::new();
         let s = self.box_.decide(now_s, &r, &mut sev);
@@ -313,7 +316,8 @@ impl Tcu {
         let o = self.box_.outputs();
         let (mode, limit, speed) = match s.torque_request {
             TorqueRequest::None => (0.0, 0.0, 0.0),
-            TorqueRequest::Limit(l) => (1.0, l, 0.0),
+            // A torque limit says no speed limit (J1939's TSC1 mode 3 carries both).
+            TorqueRequest::Limit(l) => (1.0, l, NO_SPEED_LIMIT_RPM),
             TorqueRequest::Speed(r) => (2.0, 0.0, r),
         };
         self.set(Output::TorqueRequestMode, mode);

@@ -163,3 +163,20 @@ def test_default_candump_form_decodes_like_log_form():
     ra, rb = run(a), run(b)
     assert len(ra) == len(rb) == 200
     assert ra == rb
+
+
+def test_j1939_contract_loads_strictly_with_the_public_pgns():
+    db = cantools.database.load_file(str(DBC.parent / "j1939_amt.dbc"), strict=True)
+    pgns = {m.name: (m.frame_id >> 8) & 0x3FFFF for m in db.messages}
+    pgns = {n: (p & 0x3FF00 if (p >> 8) & 0xFF < 240 else p) for n, p in pgns.items()}
+    assert pgns == {"ETC1": 61442, "ETC2": 61445, "TSC1": 0, "EEC1": 61444, "EEC2": 61443,
+                    "EEC3": 65247, "TC1": 256, "AddressClaimed": 60928}
+    for m in db.messages:
+        assert m.is_extended_frame and m.protocol == "j1939", m.name
+        for s in m.signals:
+            assert s.comment, f"{m.name}.{s.name} has no comment"
+    # Our own loader agrees: strict, and the same messages.
+    out = subprocess.run([BIN, "dbc", "show", DBC.parent / "j1939_amt.dbc"], capture_output=True, text=True,
+                         check=True).stdout
+    for name in pgns:
+        assert name in out

@@ -5,7 +5,7 @@ sends (all of them, from candump, after the run). The TCU (`run --skin`)
 and the driver tool (`drive --skin`) are tcu-emu; the engine is the small
 Python model below, on python-can, at the skin's 20 ms cycle (a Python
 engine at 10 ms does not keep up under QEMU/TCG). The closed loop drives
-the demo cycle: GE_Zielgang must go 1..6 and back to 1, with zero checksum
+tests/cycles/skin.toml (the automatic schedule alone): GE_Zielgang must go 1..6 and back to 1, with zero checksum
 errors in opendbc's parser."""
 import os
 import pathlib
@@ -56,6 +56,7 @@ class VwEngine(threading.Thread):
         self.mode, self.limit, self.speed_req = 0, 0.0, 0.0
         self.sent = 0
         self.send_errors = 0
+        self.worst_gap_s, self.prev_s = 0.0, None
         self.error = None
 
     def receive(self):
@@ -72,7 +73,8 @@ class VwEngine(threading.Thread):
             z = int(v["GE_Zielgang"])
             if not self.targets or self.targets[-1] != z:
                 self.targets.append(z)
-        if (m := latest.get(0xAE)) is not None and self.g12.parse(int(m.timestamp * 1e9), bytes(m.data)):
+        if self.mode == 2 and (m := latest.get(0xAE)) is not None \
+                and self.g12.parse(int(m.timestamp * 1e9), bytes(m.data)):
             v = dict(zip((s.name for s in self.g12.signals), self.g12.vals))
             self.speed_req = v["GE_Synchro_Wunschdrehz"]
         if (m := latest.get(PLANT.frame_id)) is not None:
@@ -108,6 +110,13 @@ class VwEngine(threading.Thread):
             self.send_errors += 1
 
     def run(self):
+        # The engine is the bench's peer, light and periodic: under QEMU/TCG
+        # it would otherwise wait seconds behind the TCU's busy ticks (a
+        # 2.4 s gap was measured). SCHED_FIFO for this thread where allowed.
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(20))
+        except (AttributeError, PermissionError, OSError):
+            pass
         try:
             self.loop()
         except Exception as e:  # reported by the test, not lost with the thread
@@ -129,6 +138,8 @@ class VwEngine(threading.Thread):
                 self.send("Motor_12", {"MO_Mom_Begr_stat": round(full), "MO_Drehzahl_01": self.rpm})
                 self.send("Motor_14", {"MO_Motor_laeuft": 1, "MO_Kickdown": int(self.pedal > 95)})
             k += 1
+            self.worst_gap_s = max(self.worst_gap_s, now - self.prev_s) if self.prev_s else 0.0
+            self.prev_s = now
             nxt += 0.020
             time.sleep(max(0.0, nxt - time.monotonic()))
 
@@ -140,9 +151,13 @@ def validate(frames):
     return ok, len(frames) - ok
 
 
-def test_vw_mqb_skin_closed_loop_with_opendbc_engine(candump):
-    cycle = ROOT / "tests" / "cycles" / "demo.toml"
-    cfg = ROOT / "scripts" / "vm-plant.toml"
+def test_vw_mqb_skin_closed_loop_with_opendbc_engine(candump, tmp_path):
+    cycle = ROOT / "tests" / "cycles" / "skin.toml"
+    # The Python engine's cycle jitters under QEMU/TCG (a pause of 100 ms
+    # is 5 of its 20 ms cycles): the TCU waits 10 cycles before it calls
+    # the engine missing. The jitter is measured and printed.
+    cfg = tmp_path / "tcu.toml"
+    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() + "\n[node]\ntimeout_cycles = 10\n")
     dump = candump("vw_mqb.log")
     tcu = sp.Popen([BIN, "run", "--can", IFACE, "--skin", SKIN, "--config", cfg], stderr=sp.PIPE, text=True,
                    env=ENV)
@@ -174,7 +189,8 @@ def test_vw_mqb_skin_closed_loop_with_opendbc_engine(candump):
     ok, bad = validate(on_bus)
     print(f"\nvw_mqb: GE_Zielgang {seq}; opendbc parsed {ok} Getriebe_11 of candump, refused {bad}"
           f" (the engine itself received {len(eng.g11_frames)});"
-          f" engine sent {eng.sent} frames packed by opendbc ({eng.send_errors} refused by the interface)")
+          f" engine sent {eng.sent} frames packed by opendbc ({eng.send_errors} refused by the interface),"
+          f" its longest cycle {eng.worst_gap_s * 1e3:.0f} ms")
     summary = [l for l in tcu_err.splitlines() if " rx Motor_" in l or " tx Getriebe_" in l]
     print("\n".join(summary))
     assert bad == 0, "opendbc refused Getriebe_11 frames"

@@ -161,7 +161,7 @@ def test_wrong_length_and_foreign_frames_are_counted_or_filtered(daemon_factory)
             bus.send(can.Message(arbitration_id=0x321, data=bytes(8), is_extended_id=False))
         time.sleep(0.3)
     code, err = d.stop()
-    lines = [l for l in err.splitlines() if "rx ECM_Torque" in l]
+    lines = [l for l in err.splitlines() if "rx ECM_Torque" in l and "received" in l]
     assert lines, err
     line = lines[0]
     assert "length 5" in line, line

@@ -1,0 +1,284 @@
+//! The skins in memory (no CAN): the TCU, the simulated engine ECU and the
+//! driver tool built from a skin drive the demo cycle through its messages.
+//!
+//! - `vw_mqb` on opendbc's `vw_mqb.dbc`: every frame is written to
+//!   `TCU_SKIN_LOG` (candump format) for the host-side check with opendbc's
+//!   own parser and packer (`tests/python/test_skin_opendbc.py`). Ignored by
+//!   a bare `cargo test`: the DBC comes from the installed opendbc package
+//!   (`TCU_DBC_PATH`), which `scripts/test.sh` sets up.
+//! - `j1939` on `dbc/j1939_amt.dbc`: address claim, TSC1's checksum and
+//!   counter checked by a second computation, the TSC1 modes.
+//! - bad skins: file, line and name.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use tcu_emu::bus::Frame;
+use tcu_emu::can::node::RxOutcome;
+use tcu_emu::can::{Note, Peer};
+use tcu_emu::config::{self, Overrides};
+use tcu_emu::daemon::{build_driver, build_ecm, build_node};
+use tcu_emu::peers::cycle::Cycle;
+use tcu_emu::skin::{Skin, SkinError, search_path};
+use tcu_emu::tcu::Output;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn deliver(frames: &[Frame], to: &mut [&mut dyn Peer], now_s: f64) {
+    for f in frames {
+        for p in to.iter_mut() {
+            let _ = p.on_frame(now_s, f);
+        }
+    }
+}
+
+/// What a drive through a skin showed.
+struct Drive {
+    node: tcu_emu::can::Node,
+    /// Distinct consecutive values of `output` (neutral left out).
+    seq: Vec<u8>,
+    limp_periods: usize,
+    /// Every frame the TCU and the peers sent, candump format.
+    log: String,
+    frames: Vec<Frame>,
+}
+
+/// The demo cycle through `skin`, the TCU, the simulated engine ECU and
+/// the driver tool in memory at 1 ms.
+fn drive_demo(skin: &str, output: Output) -> Drive {
+    let skin = Skin::load(&root().join(skin), &search_path()).unwrap_or_else(|e| panic!("{e}"));
+    let settings = config::with_skin(
+        config::load(None, &Overrides::default()).expect("defaults"),
+        skin,
+    );
+    let cycle = Cycle::load(&root().join("tests/cycles/demo.toml")).expect("cycle");
+    let duration_s = cycle.duration_s;
+    let mut node = build_node(&settings).expect("node");
+    let mut ecm = build_ecm(&settings).expect("ecm");
+    let mut driver = build_driver(&settings, cycle).expect("driver");
+    node.start_schedule(0.0);
+    let (mut out, mut notes) = (Vec::new(), Vec::<Note>::new());
+    let mut d = Drive {
+        node: build_node(&settings).expect("node"),
+        seq: Vec::new(),
+        limp_periods: 0,
+        log: String::new(),
+        frames: Vec::new(),
+    };
+    let steps = (duration_s / 1e-3) as usize;
+    for k in 0..steps {
+        let now_s = k as f64 * 1e-3;
+        out.clear();
+        if k % 10 == 0 {
+            driver.tick(now_s, &mut out, &mut notes);
+            ecm.tick(now_s, &mut out, &mut notes);
+        }
+        node.tick(now_s, &mut out, &mut notes);
+        for f in &out {
+            let width = if f.id.extended { 8 } else { 3 };
+            let _ = write!(d.log, "({now_s:.6}) vcan0 {:0width$X}#", f.id.raw);
+            for b in &f.data {
+                let _ = write!(d.log, "{b:02X}");
+            }
+            d.log.push('\n');
+        }
+        d.frames.extend(out.iter().cloned());
+        deliver(&out, &mut [&mut node, &mut ecm, &mut driver], now_s);
+        notes.clear();
+        let g = node.core().output(output) as u8;
+        if g != 0 && d.seq.last() != Some(&g) {
+            d.seq.push(g);
+        }
+        if node.core().output(Output::LimpHome) > 0.5 && now_s > 0.5 {
+            d.limp_periods += 1;
+        }
+    }
+    d.node = node;
+    d
+}
+
+/// 1..6 and back to 1, no limp-home, nothing dropped.
+fn check_drive(d: &Drive) {
+    print!("{}", d.node.summary());
+    assert_eq!(d.seq[..6], [1, 2, 3, 4, 5, 6], "{:?}", d.seq);
+    assert_eq!(d.seq.last(), Some(&1), "back to 1st: {:?}", d.seq);
+    assert_eq!(d.limp_periods, 0, "periods in limp-home on a healthy drive");
+    for (name, dir, st) in d.node.stats() {
+        if dir == "rx" {
+            assert!(st.received > 0, "{name}: nothing received");
+            assert_eq!(st.dropped(), 0, "{name}: {st:?}");
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs opendbc's vw_mqb.dbc in TCU_DBC_PATH (scripts/test.sh)"]
+fn vw_mqb_skin_drives_the_demo_cycle_in_memory() {
+    let d = drive_demo("skins/vw_mqb.toml", Output::GearTarget);
+    println!("vw_mqb skin, demo cycle: GE_Zielgang sequence {:?}", d.seq);
+    let names: Vec<&str> = d.node.tx_messages().map(|(n, _)| n).collect();
+    for want in [
+        "Getriebe_11",
+        "Getriebe_12",
+        "Getriebe_13",
+        "Getriebe_14",
+        "PLANT_Engine",
+    ] {
+        assert!(names.contains(&want), "the TCU sends {want}: {names:?}");
+    }
+    check_drive(&d);
+    if let Some(p) = std::env::var_os("TCU_SKIN_LOG") {
+        std::fs::write(&p, &d.log).expect("log");
+    }
+}
+
+/// J1939-71's message checksum, written here from its definition (not the
+/// profile's code): bytes 1..7, the counter nibble, the four ID bytes.
+fn j1939_checksum(id: u32, d: &[u8]) -> u8 {
+    let s: u32 = d[..7].iter().map(|b| u32::from(*b)).sum::<u32>()
+        + u32::from(d[7] & 0x0F)
+        + id.to_le_bytes().iter().map(|b| u32::from(*b)).sum::<u32>();
+    (((s >> 4) + s) & 0x0F) as u8
+}
+
+#[test]
+fn j1939_skin_drives_the_demo_cycle_in_memory() {
+    let d = drive_demo("skins/j1939.toml", Output::GearActual);
+    println!("j1939 skin, demo cycle: CurrentGear sequence {:?}", d.seq);
+    check_drive(&d);
+    // The address claim came before the TCU's first J1939 message, from
+    // 0x03, with the skin's NAME.
+    let first = d
+        .frames
+        .iter()
+        .find(|f| f.id.extended && f.id.raw & 0xFF == 0x03)
+        .expect("J1939 frames from 0x03");
+    assert_eq!(first.id.raw, 0x18EE_FF03);
+    assert_eq!(first.data, 0x1000_0300_0000_1234_u64.to_le_bytes().to_vec());
+    // Every TSC1: checksum by an independent computation, counter +1 mod 16,
+    // speed control (mode 1) in the shifts' phase II, torque limit (mode 3).
+    let tsc1: Vec<&Frame> = d
+        .frames
+        .iter()
+        .filter(|f| f.id.raw == 0x0C00_0003)
+        .collect();
+    assert!(tsc1.len() > 3000, "{} TSC1", tsc1.len());
+    for (k, f) in tsc1.iter().enumerate() {
+        assert_eq!(
+            f.data[7] >> 4,
+            j1939_checksum(f.id.raw, &f.data),
+            "TSC1 {k}"
+        );
+        assert_eq!(usize::from(f.data[7] & 0x0F), k % 16, "TSC1 counter {k}");
+    }
+    let modes: std::collections::BTreeSet<u8> = tsc1.iter().map(|f| f.data[0] & 0x03).collect();
+    assert_eq!(
+        modes,
+        [0, 1, 3].into_iter().collect(),
+        "none, speed control, torque limit"
+    );
+}
+#[test]
+fn a_skin_naming_what_its_dbc_lacks_is_refused_with_file_and_line() {
+    let dir = std::env::temp_dir().join(format!("tcu-skin-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    std::fs::copy(root().join("dbc/tcu.dbc"), dir.join("c.dbc")).expect("copy");
+    let cases = [
+        (
+            "[signals]\ngear_actual = \"TCU_Status.Gear\"\n",
+            3,
+            "has no signal Gear",
+        ),
+        (
+            "[signals]\ngear_actual = \"Nope.Gear\"\n",
+            3,
+            "no message Nope",
+        ),
+        ("[cycle_ms]\nNope = 10\n", 3, "no message Nope"),
+        (
+            "[e2e.TCU_Status]\nprofile = \"P99\"\nchecksum = \"CRC\"\n",
+            2,
+            "unknown E2E profile \"P99\"",
+        ),
+        (
+            "[e2e.TCU_Status]\nprofile = \"P02\"\nchecksum = \"CRC\"\ndata_id = 5\n",
+            2,
+            "takes data_id_list",
+        ),
+        (
+            "[e2e.TCU_Status]\nprofile = \"P11\"\nchecksum = \"Checksum\"\ndata_id = 5\n",
+            2,
+            "no signal Checksum",
+        ),
+        ("bench_messages = [\"X\"]\n", 2, "without bench_dbc"),
+        ("colour = 1\n", 2, "unknown field"),
+    ];
+    for (body, line, what) in cases {
+        let path = dir.join("s.toml");
+        std::fs::write(&path, format!("dbc = \"c.dbc\"\n{body}")).expect("write");
+        let e = Skin::load(&path, &[]).expect_err(body);
+        let text = e.to_string();
+        assert!(matches!(e, SkinError::Invalid { .. }), "{text}");
+        assert!(
+            text.starts_with(&format!("{}:{line}:", path.display())),
+            "{body}: {text}"
+        );
+        assert!(text.contains(what), "{body}: {text}");
+    }
+    std::fs::write(dir.join("s.toml"), "dbc = \"none.dbc\"\n").expect("write");
+    let e = Skin::load(&dir.join("s.toml"), &[]).expect_err("no dbc");
+    assert!(
+        e.to_string().contains("none.dbc") && e.to_string().contains(":1:"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// J1939 receive matching by PGN, whatever the priority and the sender, and
+/// the address claim lost to a NAME of higher priority: the TCU then falls
+/// silent but for Cannot Claim.
+#[test]
+fn j1939_node_matches_by_pgn_and_yields_its_address() {
+    let skin = Skin::load(&root().join("skins/j1939.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+    let settings = config::with_skin(
+        config::load(None, &Overrides::default()).expect("defaults"),
+        skin,
+    );
+    let mut node = build_node(&settings).expect("node");
+    let ext = |raw| tcu_emu::dbc::FrameId {
+        raw,
+        extended: true,
+    };
+    // EEC1 from 0x00 at priority 3 (the DBC's), from 0x01 at priority 6.
+    for raw in [0x0CF0_0400, 0x18F0_0401] {
+        assert_eq!(
+            node.on_frame(0.0, ext(raw), &[0, 125, 150, 0, 0x19, 0, 0, 125]),
+            RxOutcome::Accepted,
+            "{raw:#x}"
+        );
+    }
+    assert_eq!(
+        node.on_frame(0.0, ext(0x18FE_EE00), &[0; 8]),
+        RxOutcome::Ignored
+    );
+    node.start_schedule(0.0);
+    let mut out = Vec::new();
+    node.due_frames(0.0, &mut out);
+    assert!(out.iter().any(|f| f.id.raw == 0x18EE_FF03), "claimed");
+    assert!(out.iter().any(|f| f.id.raw == 0x0C00_0003), "TSC1 sent");
+    // A contender for 0x03 with a NAME of higher priority.
+    let theirs = (0x1000_0300_0000_1234_u64 - 1).to_le_bytes();
+    assert_eq!(
+        node.on_frame(0.01, ext(0x18EE_FF03), &theirs),
+        RxOutcome::Accepted
+    );
+    out.clear();
+    node.due_frames(0.01, &mut out);
+    assert_eq!(out.len(), 1, "only Cannot Claim: {out:?}");
+    assert_eq!(out[0].id.raw, 0x18EE_FFFE);
+    out.clear();
+    node.due_frames(0.02, &mut out);
+    assert!(out.is_empty(), "silent after losing the address");
+}

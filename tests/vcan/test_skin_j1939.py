@@ -1,0 +1,225 @@
+"""The j1939 skin against a J1939 engine ECU written here on python-can and
+cantools, not from tcu-emu's code: it sends EEC1, EEC2 (at another priority
+than the DBC's, to prove PGN matching) and EEC3 from source address 0x00,
+obeys TSC1 (mode 3 torque limit, mode 1 speed control) and checks every
+TSC1's message checksum and counter with its own code (J1939-71). It also
+asks for address claims. The closed loop drives tests/cycles/skin.toml
+(the automatic schedule alone): ETC2's
+CurrentGear goes 1..6 and back to 1, with speed control seen in phase II."""
+import os
+import subprocess as sp
+import threading
+import time
+
+import can
+import cantools
+
+from conftest import IFACE, OUT
+from tcu_ref import BIN, DBC, ROOT
+
+SKIN = ROOT / "skins" / "j1939.toml"
+J = cantools.database.load_file(str(ROOT / "dbc" / "j1939_amt.dbc"))
+BENCH = cantools.database.load_file(str(DBC))
+PLANT = BENCH.get_message_by_name("PLANT_Engine")
+PEDAL = BENCH.get_message_by_name("DRV_Pedal")
+TSC1, EEC1, EEC2, EEC3 = (J.get_message_by_name(n) for n in ("TSC1", "EEC1", "EEC2", "EEC3"))
+ETC2 = J.get_message_by_name("ETC2")
+REF_NM = 300.0  # engine reference torque: percent torques are of this
+FULL_LOAD = [(0, 100), (1000, 150), (1500, 200), (2500, 250), (4500, 250), (6000, 210), (6500, 0)]
+
+
+def pgn(can_id):
+    p = (can_id >> 8) & 0x3FFFF
+    return p & 0x3FF00 if (p >> 8) & 0xFF < 240 else p
+
+
+def j1939_checksum(can_id, d):
+    """J1939-71's message checksum: bytes 1..7, the counter nibble of byte 8
+    and the four identifier bytes, summed and folded to 4 bits."""
+    s = sum(d[:7]) + (d[7] & 0x0F) + sum((can_id >> (8 * i)) & 0xFF for i in range(4))
+    return ((s >> 4) + s) & 0x0F
+
+
+def max_brake_nm(rpm):
+    for (r0, t0), (r1, t1) in zip(FULL_LOAD, FULL_LOAD[1:]):
+        if rpm <= r1:
+            return t0 + (t1 - t0) * (max(rpm, r0) - r0) / (r1 - r0)
+    return 0.0
+
+
+class J1939Engine(threading.Thread):
+    def __init__(self, bus):
+        super().__init__(daemon=True)
+        self.bus, self.stop_flag = bus, threading.Event()
+        self.rpm, self.pedal, self.torque, self.integral = 800.0, 0.0, 0.0, 0.0
+        self.mode, self.limit_nm, self.speed_req = 0, 0.0, 0.0
+        self.tsc1_ok = self.tsc1_bad_sum = self.tsc1_bad_counter = 0
+        self.last_counter = None
+        self.episodes, self.current = [], []  # speed-control runs: [(rpm, requested)]
+        self.claims = []  # (time, source address) of Address Claimed frames
+        self.request_t = float("inf")
+        self.error = None
+        self.worst_gap_s, self.prev_s = 0.0, None
+
+    def receive(self):
+        latest = {}
+        while (m := self.bus.recv(timeout=0)) is not None:
+            if m.is_extended_id and pgn(m.arbitration_id) == 0:
+                self.check_tsc1(m)
+                latest["tsc1"] = m
+            elif m.is_extended_id and pgn(m.arbitration_id) == 0xEE00:
+                self.claims.append((m.timestamp, m.arbitration_id & 0xFF))
+            else:
+                latest[m.arbitration_id] = m
+        if (m := latest.get("tsc1")) is not None:
+            # The latest request, decoded by hand (SPNs 695, 898, 518).
+            d = m.data
+            self.mode = d[0] & 0x03
+            self.speed_req = (d[1] | d[2] << 8) * 0.125
+            self.limit_nm = (d[3] - 125) * REF_NM / 100.0
+            if self.mode == 1:
+                self.current.append((self.rpm, self.speed_req))
+            elif self.current:
+                self.episodes.append(self.current)
+                self.current = []
+        if (m := latest.get(PLANT.frame_id)) is not None:
+            self.rpm = PLANT.decode(m.data)["EngineSpeed"]
+        if (m := latest.get(PEDAL.frame_id)) is not None:
+            self.pedal = PEDAL.decode(m.data)["PedalPosition"]
+
+    def check_tsc1(self, m):
+        d = bytes(m.data)
+        if (d[7] >> 4) != j1939_checksum(m.arbitration_id, d):
+            self.tsc1_bad_sum += 1
+            return
+        c = d[7] & 0x0F
+        if self.last_counter is not None and c != (self.last_counter + 1) % 16:
+            self.tsc1_bad_counter += 1
+        self.last_counter = c
+        self.tsc1_ok += 1
+
+    def step(self, dt):
+        w = self.rpm * 2 * 3.141592653589793 / 60
+        loss = 13.4 + 0.078 * w
+        full = max_brake_nm(self.rpm)
+        demand = self.pedal / 100 * full + loss if self.pedal > 0 else 0.0
+        err = 800.0 - self.rpm
+        self.integral = min(max(self.integral + 0.6 * err * dt, 0.0), 60.0)
+        target, tau = max(demand, 0.15 * err + self.integral), 0.07
+        if self.mode == 3:
+            if self.limit_nm < self.torque:
+                tau = 0.02
+            target = min(target, max(self.limit_nm, 0.0))
+        elif self.mode == 1:
+            target, tau = min(max(loss + 0.3 * (self.speed_req - self.rpm), 0.0), full + loss), 0.02
+        self.torque += (target - self.torque) * min(dt / tau, 1.0)
+        return demand, loss
+
+    def send(self, msg, values, can_id=None):
+        data = msg.encode(values, strict=False)
+        self.bus.send(can.Message(arbitration_id=can_id or msg.frame_id, data=data, is_extended_id=True))
+
+    def run(self):
+        # The engine is the bench's peer, light and periodic: under QEMU/TCG
+        # it would otherwise wait seconds behind the TCU's busy ticks (a
+        # 2.4 s gap was measured). SCHED_FIFO for this thread where allowed.
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(20))
+        except (AttributeError, PermissionError, OSError):
+            pass
+        try:
+            self.loop()
+        except Exception as e:  # reported by the test
+            self.error = repr(e)
+            raise
+
+    def loop(self):
+        pct = lambda nm: max(-125.0, min(125.0, nm * 100.0 / REF_NM))  # noqa: E731
+        # Our own address claim (engine #1 at 0x00), then a global request for claims.
+        self.bus.send(can.Message(arbitration_id=0x18EEFF00, data=(0x1000_0000_0000_0001).to_bytes(8, "little"),
+                                  is_extended_id=True))
+        k, nxt, last = 0, time.monotonic(), time.monotonic()
+        while not self.stop_flag.is_set():
+            self.receive()
+            now = time.monotonic()
+            demand, loss = self.step(min(now - last, 0.1))
+            last = now
+            self.send(EEC1, {"EngineTorqueMode": 0, "DriversDemandEnginePercentTorque": pct(demand),
+                             "ActualEnginePercentTorque": pct(self.torque), "EngineSpeed": self.rpm,
+                             "SourceAddressOfControllingDevice": 3 if self.mode else 0, "EngineStarterMode": 0,
+                             "EngineDemandPercentTorque": pct(self.torque)})
+            if k % 3 == 0:
+                # EEC2 at priority 6 (the DBC says 3): the TCU matches by PGN.
+                self.send(EEC2, {"AcceleratorPedal1LowIdleSwitch": 0,
+                                 "AcceleratorPedalKickdownSwitch": int(self.pedal > 95),
+                                 "AcceleratorPedalPosition1": self.pedal, "PercentLoadAtCurrentSpeed": 0,
+                                 "ActualMaximumAvailableEnginePercentTorque": 100}, can_id=0x18F00300)
+            if k % 12 == 0:
+                self.send(EEC3, {"NominalFrictionPercentTorque": pct(loss), "EngineDesiredOperatingSpeed": 800})
+            if k == 250:  # 5 s in: the TCU is up
+                self.bus.send(can.Message(arbitration_id=0x18EAFF00, data=bytes([0x00, 0xEE, 0x00]),
+                                          is_extended_id=True))
+                self.request_t = time.time()
+            k += 1
+            self.worst_gap_s = max(self.worst_gap_s, now - self.prev_s) if self.prev_s else 0.0
+            self.prev_s = now
+            nxt += 0.020
+            time.sleep(max(0.0, nxt - time.monotonic()))
+
+
+def test_j1939_skin_closed_loop_with_a_j1939_engine(candump, tmp_path):
+    cycle = ROOT / "tests" / "cycles" / "skin.toml"
+    # The Python engine's cycle jitters under QEMU/TCG (a pause of 100 ms
+    # is 5 of its 20 ms cycles): the TCU waits 10 cycles before it calls
+    # the engine missing. The jitter is measured and printed.
+    cfg = tmp_path / "tcu.toml"
+    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() + "\n[node]\ntimeout_cycles = 10\n")
+    dump = candump("j1939.log")
+    filters = [{"can_id": 0x0000_0000, "can_mask": 0x03FF_FF00, "extended": True},  # TSC1 to 0x00
+               {"can_id": 0x00EE_0000, "can_mask": 0x03FF_0000, "extended": True},  # address claims
+               {"can_id": PLANT.frame_id, "can_mask": 0x7FF, "extended": False},
+               {"can_id": PEDAL.frame_id, "can_mask": 0x7FF, "extended": False}]
+    with can.Bus(interface="socketcan", channel=IFACE, can_filters=filters) as bus:
+        eng = J1939Engine(bus)
+        eng.start()
+        tcu = sp.Popen([BIN, "run", "--can", IFACE, "--skin", SKIN, "--config", cfg], stderr=sp.PIPE, text=True)
+        time.sleep(1.0)
+        drv = sp.run([BIN, "drive", "--can", IFACE, "--skin", SKIN, "--cycle", cycle], capture_output=True,
+                     text=True, timeout=300)
+        eng.stop_flag.set()
+        eng.join()
+    tcu.send_signal(2)
+    tcu_err = tcu.communicate(timeout=20)[1]
+    lines = dump.stop()
+    (OUT / "j1939.log").write_text("\n".join(lines) + "\n")
+    assert eng.error is None, eng.error
+    assert drv.returncode == 0, drv.stderr[-2000:]
+    gears = []
+    for line in lines:
+        _, _, frame = line.split(" ")
+        ident, _, data = frame.partition("#")
+        if len(ident) == 8 and pgn(int(ident, 16)) == 61445:
+            g = ETC2.decode(bytes.fromhex(data), decode_choices=False)["CurrentGear"]
+            if g > 0 and (not gears or gears[-1] != g):
+                gears.append(g)
+    # Speed control in phase II: the engine moves toward the requested w_oby
+    # (phase II ends when the synchronizer is done; phase III closes the rest).
+    toward = [e for e in eng.episodes if len(e) >= 2 and abs(e[-1][0] - e[-1][1]) < abs(e[0][0] - e[0][1])]
+    summary = [l for l in tcu_err.splitlines() if "summary" in l and (" rx EEC" in l or "TSC1" in l or "J1939" in l)]
+    print(f"\nj1939: CurrentGear {gears}; TSC1 {eng.tsc1_ok} good, {eng.tsc1_bad_sum} bad checksums, "
+          f"{eng.tsc1_bad_counter} counter jumps; speed control in {len(eng.episodes)} phases II, the engine"
+          f" approaching w_oby in {len(toward)}; "
+          f"address claims seen from {sorted({sa for _, sa in eng.claims})} ({len(eng.claims)}); "
+          f"the engine's longest cycle {eng.worst_gap_s * 1e3:.0f} ms")
+    print("\n".join(summary))
+    assert eng.tsc1_ok > 1000 and eng.tsc1_bad_sum == 0, "TSC1 checksums"
+    assert eng.tsc1_bad_counter <= 5, "TSC1 message counter +1 per frame (a few lost under QEMU)"
+    assert gears[:6] == [1, 2, 3, 4, 5, 6], (gears, tcu_err[-3000:])
+    assert gears[-1] == 1, gears
+    assert len(toward) >= 5, ("speed control to w_oby visible in phase II", eng.episodes)
+    tcu_claims = [t for t, sa in eng.claims if sa == 3]
+    assert len(tcu_claims) >= 1, "the TCU claimed 0x03"
+    assert any(t > eng.request_t for t in tcu_claims), "and answered the request for address claims"
+    eec2 = [l for l in summary if "rx EEC2" in l and "received" in l]
+    assert eec2 and " received 0 " not in eec2[0], ("EEC2 at priority 6 matched by PGN", eec2)
+
