@@ -578,7 +578,7 @@ fn shifts_complete_with_an_engine_that_only_limits_torque() {
         .count();
     assert_eq!(
         seen, 1,
-        "the refusal is detected once, on the first upshift"
+        "the refusal is declared once, on the third upshift"
     );
     for (f, t, a, b, _) in &sh {
         assert!(

@@ -129,6 +129,19 @@ enum Mode {
     },
 }
 
+/// What the TCU has seen of the engine's speed control.
+#[derive(Clone, Debug, Default)]
+struct SpeedWatch {
+    /// When the engine was declared to ignore speed requests (torque
+    /// limits only from then on), s.
+    declared_at_s: Option<f64>,
+    /// It ignored the speed request in this shift: limits for the rest of it.
+    this_shift: bool,
+    /// Consecutive upshifts in which it ignored the speed request; at 3 it
+    /// is declared (a late frame is not a refusal).
+    streak: u8,
+}
+
 /// The strategy's state.
 #[derive(Clone, Debug)]
 pub struct Strategy {
@@ -146,9 +159,8 @@ pub struct Strategy {
     paddle_up_was: bool,
     paddle_down_was: bool,
     kickdown_was: bool,
-    /// When the engine was seen ignoring a speed request (torque limits
-    /// only from then on), s.
-    speed_ignored_at_s: Option<f64>,
+    /// Whether the engine follows speed requests.
+    speed_watch: SpeedWatch,
 }
 
 impl Strategy {
@@ -186,7 +198,7 @@ impl Strategy {
             paddle_up_was: false,
             paddle_down_was: false,
             kickdown_was: false,
-            speed_ignored_at_s: None,
+            speed_watch: SpeedWatch::default(),
         })
     }
 
@@ -285,7 +297,8 @@ impl Strategy {
     /// The engine is controlled by torque limits alone (configured, or seen
     /// ignoring a speed request).
     fn torque_limits_only(&self) -> bool {
-        self.speed_ignored_at_s.is_some()
+        self.speed_watch.declared_at_s.is_some()
+            || self.speed_watch.this_shift
             || self.params.engine_speed_control == EngineSpeedControl::Limit
     }
 
@@ -550,16 +563,20 @@ impl Strategy {
                     Phase::Synchronize => {
                         // An upshift under speed control cuts the torque; an
                         // engine still above its losses after a moment does
-                        // not follow speed requests.
-                        if self.speed_ignored_at_s.is_none()
-                            && p.engine_speed_control == EngineSpeedControl::Speed
+                        // not follow speed requests: this shift goes on with
+                        // limits, and after three such upshifts in a row, all.
+                        if !self.torque_limits_only()
                             && w_oby < u.engine_speed_rad_s - p.sync_tolerance_rad_s
                             && dt > p.speed_ignored_after_s
                             && u.driver.engine_torque_nm
                                 > u.driver.engine_loss_nm + p.torque_zero_nm
                         {
-                            self.speed_ignored_at_s = Some(t);
-                            events.push(StrategyEvent::SpeedControlIgnored { t_s: t });
+                            self.speed_watch.this_shift = true;
+                            self.speed_watch.streak += 1;
+                            if self.speed_watch.streak >= 3 {
+                                self.speed_watch.declared_at_s = Some(t);
+                                events.push(StrategyEvent::SpeedControlIgnored { t_s: t });
+                            }
                         }
                         request = if self.torque_limits_only() {
                             TorqueRequest::Limit(self.approach_limit(
@@ -612,6 +629,11 @@ impl Strategy {
                             gear: to,
                             launching: false,
                         };
+                        // An upshift the engine followed breaks the streak.
+                        if to.code() > from.code() && !self.speed_watch.this_shift {
+                            self.speed_watch.streak = 0;
+                        }
+                        self.speed_watch.this_shift = false;
                         self.last_shift_end = t;
                         events.push(StrategyEvent::ShiftDone {
                             from,

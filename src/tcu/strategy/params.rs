@@ -58,8 +58,9 @@ pub struct StrategyParams {
     /// engine ECU for speed control to `w_oby` in phase II; `Limit` only ever
     /// limits torque (for engines without speed control, as J1939 engines
     /// may be). With `Speed`, an engine seen ignoring a speed request on an
-    /// upshift (its torque above its losses) switches the TCU to `Limit`
-    /// for good, with a warning. `"speed"` or `"limit"`. Default `"speed"`.
+    /// upshift (its torque above its losses) is shifted with limits for the
+    /// rest of that shift; after three such upshifts in a row, for good, with
+    /// a warning. `"speed"` or `"limit"`. Default `"speed"`.
     pub engine_speed_control: EngineSpeedControl,
     /// Time constant of the engine speed approach by torque limit alone
     /// (phase II in `Limit`, and the slip left at phase III), s: the limit
