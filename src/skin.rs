@@ -84,6 +84,9 @@ struct RawE2e {
     counter: Option<String>,
 }
 
+/// A signal table: logical name -> `MESSAGE.SIGNAL`.
+pub type SignalTable = BTreeMap<String, String>;
+
 /// A skin, read and checked against its DBC.
 #[derive(Debug)]
 pub struct Skin {
@@ -95,8 +98,8 @@ pub struct Skin {
     pub tx_nodes: Option<Vec<String>>,
     /// Protection per message name.
     pub e2e: BTreeMap<String, MessageE2e>,
-    /// The signal table (logical name -> `MESSAGE.SIGNAL`).
-    pub signals: BTreeMap<String, String>,
+    /// The signal table.
+    pub signals: SignalTable,
     /// Unit and code conversions by logical name.
     pub conversions: BTreeMap<String, Conversion>,
     /// J1939 network management, for a J1939 contract.
@@ -296,7 +299,7 @@ impl Ctx<'_> {
         })
     }
 
-    fn signals(&self, raw: &RawSkin, db: &Database) -> Result<BTreeMap<String, String>, SkinError> {
+    fn signals(&self, raw: &RawSkin, db: &Database) -> Result<SignalTable, SkinError> {
         let mut signals = BTreeMap::new();
         for (key, value) in &raw.signals {
             let v = value.get_ref();

@@ -20,22 +20,23 @@ fn run(
     duration_s: f64,
     driver: impl Fn(f64, &Sample) -> Driver,
 ) -> (Vec<Sample>, Vec<StrategyEvent>) {
-    run_with(&DrivelineParams::default(), params, duration_s, driver)
+    run_with(
+        &DrivelineParams::default(),
+        EngineParams::default(),
+        params,
+        duration_s,
+        driver,
+    )
 }
 
 fn run_with(
     plant: &DrivelineParams,
+    engine: EngineParams,
     params: StrategyParams,
     duration_s: f64,
     driver: impl Fn(f64, &Sample) -> Driver,
 ) -> (Vec<Sample>, Vec<StrategyEvent>) {
-    let mut cl = ClosedLoop::new(
-        plant,
-        &SolverParams::default(),
-        EngineParams::default(),
-        params,
-    )
-    .expect("valid");
+    let mut cl = ClosedLoop::new(plant, &SolverParams::default(), engine, params).expect("valid");
     let mut events = Vec::new();
     let mut samples: Vec<Sample> = Vec::new();
     let idle = Driver {
@@ -89,6 +90,14 @@ fn shifts(events: &[StrategyEvent]) -> Vec<(Gear, Gear, f64, f64, Vec<Phase>)> {
     out
 }
 
+/// The target gears of the upshifts among `sh`, in order.
+fn upshifts(sh: &[(Gear, Gear, f64, f64, Vec<Phase>)]) -> Vec<u8> {
+    sh.iter()
+        .filter(|s| s.1.code() > s.0.code())
+        .map(|s| s.1.code())
+        .collect()
+}
+
 #[test]
 fn full_throttle_launch_and_upshifts_to_sixth() {
     let (samples, events) = run(StrategyParams::default(), 60.0, drive(100.0));
@@ -119,12 +128,7 @@ fn full_throttle_launch_and_upshifts_to_sixth() {
         );
     }
     println!("shift times:{report}");
-    let ups: Vec<u8> = sh
-        .iter()
-        .filter(|s| s.1.code() > s.0.code())
-        .map(|s| s.1.code())
-        .collect();
-    assert_eq!(ups, vec![2, 3, 4, 5, 6], "upshift sequence");
+    assert_eq!(upshifts(&sh), vec![2, 3, 4, 5, 6], "upshift sequence");
     assert!(
         !events
             .iter()
@@ -368,7 +372,7 @@ fn phase3_quality_with(kp: f64, grip: f64, slip_gain: f64) -> (f64, f64, f64) {
     for pt in &mut plant.clutch_capacity_table {
         pt.1 *= grip;
     }
-    let (samples, _) = run_with(&plant, p, 20.0, drive(60.0));
+    let (samples, _) = run_with(&plant, EngineParams::default(), p, 20.0, drive(60.0));
     let (mut jerk_rms, mut n, mut overshoot, mut peak_jerk) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for w in samples.windows(2) {
         if w[1].strategy.phase == Phase::ClutchClose {
@@ -529,44 +533,21 @@ fn shifts_complete_with_an_engine_that_only_limits_torque() {
         speed_control: false,
         ..EngineParams::default()
     };
-    let mut cl = ClosedLoop::new(
+    let (samples, events) = run_with(
         &DrivelineParams::default(),
-        &SolverParams::default(),
         engine,
         StrategyParams::default(),
-    )
-    .expect("valid");
-    let mut events = Vec::new();
-    let d = drive(100.0);
-    let mut last: Option<Sample> = None;
-    let mut max_rpm: f64 = 0.0;
-    for _ in 0..40_000 {
-        let drv = last.as_ref().map_or(
-            Driver {
-                pedal_pct: 0.0,
-                brake: true,
-                selector: Selector::N,
-                paddle_up: false,
-                paddle_down: false,
-            },
-            |s| d(cl.t_s, s),
-        );
-        let s = cl.step(&drv, DT, &mut events);
-        max_rpm = max_rpm.max(s.engine_rpm);
-        last = Some(s);
-    }
+        40.0,
+        drive(100.0),
+    );
+    let max_rpm = samples.iter().map(|s| s.engine_rpm).fold(0.0, f64::max);
     let sh = shifts(&events);
     let report: Vec<String> = sh
         .iter()
         .map(|(f, t, a, b, _)| format!("{}->{} {:.0} ms", f.code(), t.code(), (b - a) * 1e3))
         .collect();
     println!("torque-only engine: {}", report.join(", "));
-    let ups: Vec<u8> = sh
-        .iter()
-        .filter(|s| s.1.code() > s.0.code())
-        .map(|s| s.1.code())
-        .collect();
-    assert_eq!(ups, vec![2, 3, 4, 5, 6], "upshift sequence");
+    assert_eq!(upshifts(&sh), vec![2, 3, 4, 5, 6], "upshift sequence");
     let timeouts: Vec<_> = events
         .iter()
         .filter(|e| matches!(e, StrategyEvent::PhaseTimeout { .. }))

@@ -60,6 +60,25 @@ const fn p02(name: &'static str) -> Profile {
     }
 }
 
+/// A scheme without a Data ID or final XOR (the OEM checksums, J1939's).
+const fn oem(
+    name: &'static str,
+    checksum: Checksum,
+    covers: &'static [Item],
+    counter: CounterRule,
+) -> Profile {
+    Profile {
+        name,
+        checksum,
+        covers,
+        final_xor: FinalXor::None,
+        data_id: DataIdKind::None,
+        data_id_nibble: None,
+        counter,
+        needs_counter: false,
+    }
+}
+
 /// Every shipped profile.
 pub static PROFILES: &[Profile] = &[
     p01("P01", BOTH, false),
@@ -81,58 +100,44 @@ pub static PROFILES: &[Profile] = &[
         counter: CounterRule::Modulo(256),
         needs_counter: true,
     },
+    oem(
+        "VW_PQ",
+        Checksum::Xor8,
+        &[Item::Payload],
+        CounterRule::FieldWidth,
+    ),
     Profile {
-        name: "VW_PQ",
-        checksum: Checksum::Xor8,
-        covers: &[Item::Payload],
-        final_xor: FinalXor::None,
-        data_id: DataIdKind::None,
-        data_id_nibble: None,
-        counter: CounterRule::FieldWidth,
-        needs_counter: false,
-    },
-    Profile {
-        name: "HYUNDAI_CANFD",
-        checksum: Checksum::Crc16(&CRC16_XMODEM),
-        covers: &[Item::Payload, Item::CanId(2)],
         final_xor: FinalXor::ByLength(&[(8, 0x5F29), (16, 0x041D), (24, 0x819D), (32, 0x9F5B)]),
-        data_id: DataIdKind::None,
-        data_id_nibble: None,
-        counter: CounterRule::FieldWidth,
-        needs_counter: false,
+        ..oem(
+            "HYUNDAI_CANFD",
+            Checksum::Crc16(&CRC16_XMODEM),
+            &[Item::Payload, Item::CanId(2)],
+            CounterRule::FieldWidth,
+        )
     },
-    Profile {
-        name: "TOYOTA",
-        checksum: Checksum::Sum8,
-        covers: &[Item::Length, Item::CanId(4), Item::Payload],
-        final_xor: FinalXor::None,
-        data_id: DataIdKind::None,
-        data_id_nibble: None,
-        counter: CounterRule::None,
-        needs_counter: false,
-    },
-    Profile {
-        name: "HONDA",
-        checksum: Checksum::NibbleSum {
+    oem(
+        "TOYOTA",
+        Checksum::Sum8,
+        &[Item::Length, Item::CanId(4), Item::Payload],
+        CounterRule::None,
+    ),
+    oem(
+        "HONDA",
+        Checksum::NibbleSum {
             base: 8,
             extended_add: 3,
         },
-        covers: &[Item::CanId(4), Item::Payload],
-        final_xor: FinalXor::None,
-        data_id: DataIdKind::None,
-        data_id_nibble: None,
-        counter: CounterRule::FieldWidth,
-        needs_counter: false,
-    },
+        &[Item::CanId(4), Item::Payload],
+        CounterRule::FieldWidth,
+    ),
     Profile {
-        name: "J1939",
-        checksum: Checksum::SumFold4,
-        covers: &[Item::Payload, Item::CanId(4)],
-        final_xor: FinalXor::None,
-        data_id: DataIdKind::None,
-        data_id_nibble: None,
-        counter: CounterRule::FieldWidth,
         needs_counter: true,
+        ..oem(
+            "J1939",
+            Checksum::SumFold4,
+            &[Item::Payload, Item::CanId(4)],
+            CounterRule::FieldWidth,
+        )
     },
 ];
 

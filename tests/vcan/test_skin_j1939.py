@@ -6,14 +6,13 @@ TSC1's message checksum and counter with its own code (J1939-71). It also
 asks for address claims. The closed loop drives tests/cycles/skin.toml
 (the automatic schedule alone): ETC2's
 CurrentGear goes 1..6 and back to 1, with speed control seen in phase II."""
-import os
 import subprocess as sp
-import threading
 import time
 
 import can
 import cantools
 
+from bench_engine import EngineLaw, PeriodicPeer
 from conftest import IFACE, OUT
 from tcu_ref import BIN, DBC, ROOT
 
@@ -25,7 +24,6 @@ PEDAL = BENCH.get_message_by_name("DRV_Pedal")
 TSC1, EEC1, EEC2, EEC3 = (J.get_message_by_name(n) for n in ("TSC1", "EEC1", "EEC2", "EEC3"))
 ETC2 = J.get_message_by_name("ETC2")
 REF_NM = 300.0  # engine reference torque: percent torques are of this
-FULL_LOAD = [(0, 100), (1000, 150), (1500, 200), (2500, 250), (4500, 250), (6000, 210), (6500, 0)]
 
 
 def pgn(can_id):
@@ -40,26 +38,17 @@ def j1939_checksum(can_id, d):
     return ((s >> 4) + s) & 0x0F
 
 
-def max_brake_nm(rpm):
-    for (r0, t0), (r1, t1) in zip(FULL_LOAD, FULL_LOAD[1:]):
-        if rpm <= r1:
-            return t0 + (t1 - t0) * (max(rpm, r0) - r0) / (r1 - r0)
-    return 0.0
-
-
-class J1939Engine(threading.Thread):
+class J1939Engine(PeriodicPeer):
     def __init__(self, bus):
-        super().__init__(daemon=True)
-        self.bus, self.stop_flag = bus, threading.Event()
-        self.rpm, self.pedal, self.torque, self.integral = 800.0, 0.0, 0.0, 0.0
+        super().__init__()
+        self.bus, self.law = bus, EngineLaw()
+        self.rpm, self.pedal = 800.0, 0.0
         self.mode, self.limit_nm, self.speed_req = 0, 0.0, 0.0
         self.tsc1_ok = self.tsc1_bad_sum = self.tsc1_bad_counter = 0
         self.last_counter = None
         self.episodes, self.current = [], []  # speed-control runs: [(rpm, requested)]
         self.claims = []  # (time, source address) of Address Claimed frames
         self.request_t = float("inf")
-        self.error = None
-        self.worst_gap_s, self.prev_s = 0.0, None
 
     def receive(self):
         latest = {}
@@ -98,73 +87,41 @@ class J1939Engine(threading.Thread):
         self.last_counter = c
         self.tsc1_ok += 1
 
-    def step(self, dt):
-        w = self.rpm * 2 * 3.141592653589793 / 60
-        loss = 13.4 + 0.078 * w
-        full = max_brake_nm(self.rpm)
-        demand = self.pedal / 100 * full + loss if self.pedal > 0 else 0.0
-        err = 800.0 - self.rpm
-        self.integral = min(max(self.integral + 0.6 * err * dt, 0.0), 60.0)
-        target, tau = max(demand, 0.15 * err + self.integral), 0.07
-        if self.mode == 3:
-            if self.limit_nm < self.torque:
-                tau = 0.02
-            target = min(target, max(self.limit_nm, 0.0))
-        elif self.mode == 1:
-            target, tau = min(max(loss + 0.3 * (self.speed_req - self.rpm), 0.0), full + loss), 0.02
-        self.torque += (target - self.torque) * min(dt / tau, 1.0)
-        return demand, loss
-
     def send(self, msg, values, can_id=None):
         data = msg.encode(values, strict=False)
         self.bus.send(can.Message(arbitration_id=can_id or msg.frame_id, data=data, is_extended_id=True))
 
-    def run(self):
-        # The engine is the bench's peer, light and periodic: under QEMU/TCG
-        # it would otherwise wait seconds behind the TCU's busy ticks (a
-        # 2.4 s gap was measured). SCHED_FIFO for this thread where allowed.
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(20))
-        except (AttributeError, PermissionError, OSError):
-            pass
-        try:
-            self.loop()
-        except Exception as e:  # reported by the test
-            self.error = repr(e)
-            raise
+    def cycle(self, k, dt):
+        """EEC1 every 20 ms, EEC2 every 60 ms, EEC3 every 240 ms."""
+        if k == 0:
+            # Our own address claim (engine #1 at 0x00).
+            self.bus.send(can.Message(arbitration_id=0x18EEFF00,
+                                      data=(0x1000_0000_0000_0001).to_bytes(8, "little"), is_extended_id=True))
+        self.receive()
+        request = {3: "limit", 1: "speed"}.get(self.mode)
+        demand, loss, _ = self.law.step(dt, self.rpm, self.pedal, request, self.limit_nm, self.speed_req)
+        torque = self.law.torque
+        self.send(EEC1, {"EngineTorqueMode": 0, "DriversDemandEnginePercentTorque": pct(demand),
+                         "ActualEnginePercentTorque": pct(torque), "EngineSpeed": self.rpm,
+                         "SourceAddressOfControllingDevice": 3 if self.mode else 0, "EngineStarterMode": 0,
+                         "EngineDemandPercentTorque": pct(torque)})
+        if k % 3 == 0:
+            # EEC2 at priority 6 (the DBC says 3): the TCU matches by PGN.
+            self.send(EEC2, {"AcceleratorPedal1LowIdleSwitch": 0,
+                             "AcceleratorPedalKickdownSwitch": int(self.pedal > 95),
+                             "AcceleratorPedalPosition1": self.pedal, "PercentLoadAtCurrentSpeed": 0,
+                             "ActualMaximumAvailableEnginePercentTorque": 100}, can_id=0x18F00300)
+        if k % 12 == 0:
+            self.send(EEC3, {"NominalFrictionPercentTorque": pct(loss), "EngineDesiredOperatingSpeed": 800})
+        if k == 250:  # 5 s in: the TCU is up. A global request for address claims.
+            self.bus.send(can.Message(arbitration_id=0x18EAFF00, data=bytes([0x00, 0xEE, 0x00]),
+                                      is_extended_id=True))
+            self.request_t = time.time()
 
-    def loop(self):
-        pct = lambda nm: max(-125.0, min(125.0, nm * 100.0 / REF_NM))  # noqa: E731
-        # Our own address claim (engine #1 at 0x00), then a global request for claims.
-        self.bus.send(can.Message(arbitration_id=0x18EEFF00, data=(0x1000_0000_0000_0001).to_bytes(8, "little"),
-                                  is_extended_id=True))
-        k, nxt, last = 0, time.monotonic(), time.monotonic()
-        while not self.stop_flag.is_set():
-            self.receive()
-            now = time.monotonic()
-            demand, loss = self.step(min(now - last, 0.1))
-            last = now
-            self.send(EEC1, {"EngineTorqueMode": 0, "DriversDemandEnginePercentTorque": pct(demand),
-                             "ActualEnginePercentTorque": pct(self.torque), "EngineSpeed": self.rpm,
-                             "SourceAddressOfControllingDevice": 3 if self.mode else 0, "EngineStarterMode": 0,
-                             "EngineDemandPercentTorque": pct(self.torque)})
-            if k % 3 == 0:
-                # EEC2 at priority 6 (the DBC says 3): the TCU matches by PGN.
-                self.send(EEC2, {"AcceleratorPedal1LowIdleSwitch": 0,
-                                 "AcceleratorPedalKickdownSwitch": int(self.pedal > 95),
-                                 "AcceleratorPedalPosition1": self.pedal, "PercentLoadAtCurrentSpeed": 0,
-                                 "ActualMaximumAvailableEnginePercentTorque": 100}, can_id=0x18F00300)
-            if k % 12 == 0:
-                self.send(EEC3, {"NominalFrictionPercentTorque": pct(loss), "EngineDesiredOperatingSpeed": 800})
-            if k == 250:  # 5 s in: the TCU is up
-                self.bus.send(can.Message(arbitration_id=0x18EAFF00, data=bytes([0x00, 0xEE, 0x00]),
-                                          is_extended_id=True))
-                self.request_t = time.time()
-            k += 1
-            self.worst_gap_s = max(self.worst_gap_s, now - self.prev_s) if self.prev_s else 0.0
-            self.prev_s = now
-            nxt += 0.020
-            time.sleep(max(0.0, nxt - time.monotonic()))
+
+def pct(nm):
+    """N m as percent of the reference torque, in J1939's range."""
+    return max(-125.0, min(125.0, nm * 100.0 / REF_NM))
 
 
 def test_j1939_skin_closed_loop_with_a_j1939_engine(candump, tmp_path):

@@ -10,7 +10,6 @@ errors in opendbc's parser."""
 import os
 import pathlib
 import subprocess as sp
-import threading
 import time
 
 import can
@@ -19,6 +18,7 @@ import opendbc
 from opendbc.can.packer import CANPacker
 from opendbc.can.parser import CANParser
 
+from bench_engine import EngineLaw, PeriodicPeer
 from conftest import IFACE, OUT
 from tcu_ref import BIN, DBC, ROOT
 
@@ -28,36 +28,26 @@ ENV = dict(os.environ, TCU_DBC_PATH=str(DBC_DIR))
 BENCH = cantools.database.load_file(str(DBC))
 PLANT = BENCH.get_message_by_name("PLANT_Engine")
 PEDAL = BENCH.get_message_by_name("DRV_Pedal")
-FULL_LOAD = [(0, 100), (1000, 150), (1500, 200), (2500, 250), (4500, 250), (6000, 210), (6500, 0)]
 
 
-def max_brake_nm(rpm):
-    for (r0, t0), (r1, t1) in zip(FULL_LOAD, FULL_LOAD[1:]):
-        if rpm <= r1:
-            return t0 + (t1 - t0) * (max(rpm, r0) - r0) / (r1 - r0)
-    return 0.0
-
-
-class VwEngine(threading.Thread):
+class VwEngine(PeriodicPeer):
     """An engine ECU on the skin's messages: indicated torque with a
     first-order lag, an idle PI controller, the TCU's torque limit
     (GE_MMom_Status_02 = 1) and speed request (= 2, GE_Synchro_Wunschdrehz)."""
 
     def __init__(self, bus):
-        super().__init__(daemon=True)
-        self.bus, self.stop_flag = bus, threading.Event()
+        super().__init__()
+        self.bus, self.law = bus, EngineLaw()
         self.packer = CANPacker("vw_mqb")
         self.parser = CANParser("vw_mqb", [("Getriebe_11", 0), ("Getriebe_12", 0)], 0)
         self.g11 = self.parser.message_states[0xAD]
         self.g12 = self.parser.message_states[0xAE]
         self.g11_frames = []
         self.targets = []
-        self.rpm, self.pedal, self.torque, self.integral = 800.0, 0.0, 0.0, 0.0
+        self.rpm, self.pedal = 800.0, 0.0
         self.mode, self.limit, self.speed_req = 0, 0.0, 0.0
         self.sent = 0
         self.send_errors = 0
-        self.worst_gap_s, self.prev_s = 0.0, None
-        self.error = None
 
     def receive(self):
         """Drains the socket; the latest frame of each ID is used (parsed by
@@ -82,25 +72,6 @@ class VwEngine(threading.Thread):
         if (m := latest.get(PEDAL.frame_id)) is not None:
             self.pedal = PEDAL.decode(m.data)["PedalPosition"]
 
-    def step(self, dt):
-        w = self.rpm * 2 * 3.141592653589793 / 60
-        loss = 13.4 + 0.078 * w
-        full = max_brake_nm(self.rpm)
-        demand = self.pedal / 100 * full + loss if self.pedal > 0 else 0.0
-        err = 800.0 - self.rpm
-        self.integral = min(max(self.integral + 0.6 * err * dt, 0.0), 60.0)
-        target = max(demand, 0.15 * err + self.integral)
-        tau = 0.07
-        if self.mode == 1:
-            if self.limit < self.torque:
-                tau = 0.02
-            target = min(target, max(self.limit, 0.0))
-        elif self.mode == 2:
-            target = min(max(loss + 0.3 * (self.speed_req - self.rpm), 0.0), full + loss)
-            tau = 0.02
-        self.torque += (target - self.torque) * min(dt / tau, 1.0)
-        return demand, full + loss
-
     def send(self, name, values):
         addr, data, _ = self.packer.make_can_msg(name, 0, values)
         try:
@@ -109,39 +80,18 @@ class VwEngine(threading.Thread):
         except can.CanError:
             self.send_errors += 1
 
-    def run(self):
-        # The engine is the bench's peer, light and periodic: under QEMU/TCG
-        # it would otherwise wait seconds behind the TCU's busy ticks (a
-        # 2.4 s gap was measured). SCHED_FIFO for this thread where allowed.
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(20))
-        except (AttributeError, PermissionError, OSError):
-            pass
-        try:
-            self.loop()
-        except Exception as e:  # reported by the test, not lost with the thread
-            self.error = repr(e)
-            raise
-
-    def loop(self):
+    def cycle(self, k, dt):
         """Motor_11 and Motor_20 every 20 ms, Motor_12 and Motor_14 every
         100 ms (the skin's cycle times)."""
-        k, nxt, last = 0, time.monotonic(), time.monotonic()
-        while not self.stop_flag.is_set():
-            self.receive()
-            now = time.monotonic()
-            demand, full = self.step(min(now - last, 0.1))
-            last = now
-            self.send("Motor_11", {"MO_Mom_Ist_Summe": round(self.torque), "MO_Mom_Soll_Roh": round(demand)})
-            self.send("Motor_20", {"MO_Fahrpedalrohwert_01": self.pedal, "MO_Solldrehz_Leerlauf": 800})
-            if k % 5 == 0:
-                self.send("Motor_12", {"MO_Mom_Begr_stat": round(full), "MO_Drehzahl_01": self.rpm})
-                self.send("Motor_14", {"MO_Motor_laeuft": 1, "MO_Kickdown": int(self.pedal > 95)})
-            k += 1
-            self.worst_gap_s = max(self.worst_gap_s, now - self.prev_s) if self.prev_s else 0.0
-            self.prev_s = now
-            nxt += 0.020
-            time.sleep(max(0.0, nxt - time.monotonic()))
+        self.receive()
+        request = {1: "limit", 2: "speed"}.get(self.mode)
+        demand, loss, full = self.law.step(dt, self.rpm, self.pedal, request, self.limit, self.speed_req)
+        torque = self.law.torque
+        self.send("Motor_11", {"MO_Mom_Ist_Summe": round(torque), "MO_Mom_Soll_Roh": round(demand)})
+        self.send("Motor_20", {"MO_Fahrpedalrohwert_01": self.pedal, "MO_Solldrehz_Leerlauf": 800})
+        if k % 5 == 0:
+            self.send("Motor_12", {"MO_Mom_Begr_stat": round(full + loss), "MO_Drehzahl_01": self.rpm})
+            self.send("Motor_14", {"MO_Motor_laeuft": 1, "MO_Kickdown": int(self.pedal > 95)})
 
 
 def validate(frames):
