@@ -31,13 +31,14 @@ ALLOWED = {
     "model": {"units"},
     "solver": {"model", "units"},
     "tcu": {"model", "solver", "units"},
-    "can": {"tcu", "solver", "model", "dbc", "e2e", "bus", "units"},
+    "diag": {"units"},
+    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units"},
     "peers": {"can", "tcu", "dbc", "e2e", "bus", "units"},
     "sim": {"peers", "tcu", "model", "solver", "units"},
     "tools": {"dbc", "can"},
     "skin": {"can", "dbc", "e2e"},
-    "config": {"can", "peers", "sim", "tcu", "model", "solver", "dbc", "e2e", "skin", "units"},
-    "daemon": {"config", "can", "peers", "sim", "tcu", "solver", "dbc", "bus", "units", "timing"},
+    "config": {"diag", "can", "peers", "sim", "tcu", "model", "solver", "dbc", "e2e", "skin", "units"},
+    "daemon": {"config", "diag", "can", "peers", "sim", "tcu", "solver", "dbc", "bus", "units", "timing"},
 }
 
 

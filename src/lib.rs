@@ -23,6 +23,8 @@
 //! - [`tcu`]: the TCU's vocabulary (`Selector`, `Gear`, `Phase`,
 //!   `TorqueRequest`), the strategy, strategy + plant, and the core that
 //!   turns logical inputs into logical outputs. Pure: handed the time.
+//! - [`diag`]: receive supervision with debounce, the DTC memory (ISO
+//!   14229 status bits), a UDS server over the node. Pure.
 //! - [`can`]: the TCU as a CAN node: the signal table, Counter/CRC layout,
 //!   frames in and out on their cycles; the `Peer` interface. Pure.
 //! - [`peers`]: the engine ECU's law, the simulated engine ECU and the
@@ -43,6 +45,7 @@ pub mod cli;
 pub mod config;
 pub mod daemon;
 pub mod dbc;
+pub mod diag;
 pub mod e2e;
 pub mod model;
 pub mod peers;
