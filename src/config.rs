@@ -25,6 +25,21 @@
 //! realtime_priority = 50       # SCHED_FIFO priority 1..99 of the scheduler thread (default: none)
 //! warm_up = false              # build the plant's matrices ahead of need from a built-in drive
 //!
+//! [diag]
+//! uds = true                   # UDS over the kernel's ISO-TP (module can-isotp)
+//! physical_rx = 0x7E1          # requests to the TCU; responses go on physical_tx
+//! physical_tx = 0x7E9
+//! functional_rx = 0x7DF        # requests to all ECUs
+//! state_file = "..."           # the DTC memory ("" none); default $XDG_STATE_HOME/tcu-emu/dtcs.json
+//! vin = "TCUEMU00000000001"    # 0xF190, 17 characters
+//! startup_timeout_ms = 1000    # first frame of a supervised message within this
+//! qualify_ms = 100             # a receive fault is confirmed after this long
+//! heal_ms = 500                # and healed after this long of good frames
+//! confirm_cycles = 1           # operation cycles with a failure before confirmedDTC
+//! aging_cycles = 40            # operation cycles without one that age it out
+//! s3_ms = 5000                 # a non-default session ends after this without a request
+//! security_lockout_ms = 10000  # seeds refused after too many wrong keys
+//!
 //! [driveline]                  # the plant's physics, DrivelineParams
 //! [solver]                     # how it is integrated, SolverParams
 //! [strategy]                   # StrategyParams
@@ -59,6 +74,8 @@ struct RawConfig {
     daemon: RawDaemon,
     #[serde(default)]
     signals: BTreeMap<String, String>,
+    #[serde(default)]
+    diag: RawDiag,
     /// The plant (gearbox and driveline), `DrivelineParams`.
     driveline: Option<crate::model::DrivelineParams>,
     /// How the plant is integrated, `SolverParams`.
@@ -99,6 +116,106 @@ struct RawDaemon {
     warm_up: Option<bool>,
 }
 
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDiag {
+    uds: Option<bool>,
+    physical_rx: Option<u32>,
+    physical_tx: Option<u32>,
+    functional_rx: Option<u32>,
+    state_file: Option<PathBuf>,
+    vin: Option<String>,
+    startup_timeout_ms: Option<f64>,
+    qualify_ms: Option<f64>,
+    heal_ms: Option<f64>,
+    confirm_cycles: Option<u8>,
+    aging_cycles: Option<u8>,
+    s3_ms: Option<f64>,
+    security_lockout_ms: Option<f64>,
+}
+
+/// The daemon's diagnostic transport and storage.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DiagSettings {
+    /// ISO-TP IDs (physical request, physical response, functional
+    /// request), standard 11-bit; `None`: no UDS. Default 0x7E1, 0x7E9, 0x7DF.
+    pub uds_ids: Option<(u32, u32, u32)>,
+    /// Where the DTC memory is kept; `None`: not kept. Default
+    /// `$XDG_STATE_HOME/tcu-emu/dtcs.json` (`~/.local/state/...`).
+    pub state_file: Option<PathBuf>,
+}
+
+fn default_state_file() -> Option<PathBuf> {
+    std::env::var_os("XDG_STATE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state")))
+        .map(|d| d.join("tcu-emu/dtcs.json"))
+}
+
+/// The `[diag]` table, checked, into the node's and the daemon's settings.
+fn resolve_diag(
+    d: RawDiag,
+    node: &mut NodeSettings,
+    invalid: &dyn Fn(String) -> ConfigError,
+) -> Result<DiagSettings, ConfigError> {
+    let ms = |key: &str, v: Option<f64>, default_s: f64, max_s: f64| {
+        let x = v.map_or(default_s, |m| m * 1e-3);
+        if x.is_finite() && x > 0.0 && x <= max_s {
+            Ok(x)
+        } else {
+            Err(invalid(format!(
+                "diag.{key} = {}: must be within 0..={} ms",
+                x * 1e3,
+                max_s * 1e3
+            )))
+        }
+    };
+    let sp = &mut node.supervision;
+    sp.startup_timeout_s = ms("startup_timeout_ms", d.startup_timeout_ms, sp.startup_timeout_s, 60.0)?;
+    sp.qualify_s = ms("qualify_ms", d.qualify_ms, sp.qualify_s, 60.0)?;
+    sp.heal_s = ms("heal_ms", d.heal_ms, sp.heal_s, 600.0)?;
+    node.uds.s3_s = ms("s3_ms", d.s3_ms, node.uds.s3_s, 3600.0)?;
+    node.uds.lockout_s = ms("security_lockout_ms", d.security_lockout_ms, node.uds.lockout_s, 3600.0)?;
+    for (key, v, slot) in [
+        ("confirm_cycles", d.confirm_cycles, &mut node.dtc.confirm_cycles),
+        ("aging_cycles", d.aging_cycles, &mut node.dtc.aging_cycles),
+    ] {
+        match v {
+            Some(0) => return Err(invalid(format!("diag.{key} = 0: must be >= 1"))),
+            Some(n) => *slot = n,
+            None => {}
+        }
+    }
+    if let Some(vin) = d.vin {
+        if vin.len() != 17 || !vin.bytes().all(|b| b.is_ascii_graphic()) {
+            return Err(invalid(format!(
+                "diag.vin = {vin:?}: must be 17 printable ASCII characters"
+            )));
+        }
+        node.vin = vin;
+    }
+    let ids = (
+        d.physical_rx.unwrap_or(0x7E1),
+        d.physical_tx.unwrap_or(0x7E9),
+        d.functional_rx.unwrap_or(0x7DF),
+    );
+    for (key, id) in [("physical_rx", ids.0), ("physical_tx", ids.1), ("functional_rx", ids.2)] {
+        if id > 0x7FF {
+            return Err(invalid(format!(
+                "diag.{key} = 0x{id:X}: must be a standard 11-bit ID"
+            )));
+        }
+    }
+    Ok(DiagSettings {
+        uds_ids: d.uds.unwrap_or(true).then_some(ids),
+        state_file: match d.state_file {
+            Some(p) if p.as_os_str().is_empty() => None,
+            Some(p) => Some(p),
+            None => default_state_file(),
+        },
+    })
+}
+
 /// How the scheduler sleeps to its deadlines.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum TimerKind {
@@ -137,6 +254,7 @@ pub struct Settings {
     pub contract: Option<Arc<Database>>,
     /// A skin's conversions by logical name (none without a skin).
     pub conversions: BTreeMap<String, Conversion>,
+    pub diag: DiagSettings,
 }
 
 /// Applies a skin to resolved settings: its DBC, signal table, transmitting
@@ -279,6 +397,19 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         }
         core.oil_temp_degc = t;
     }
+    let mut node = NodeSettings {
+        tx_nodes: raw.node.tx_nodes.unwrap_or(defaults.tx_nodes),
+        e2e,
+        e2e_window: defaults.e2e_window,
+        timeout_cycles,
+        j1939: None,
+        supervision: defaults.supervision,
+        dtc: defaults.dtc,
+        uds: defaults.uds,
+        vin: defaults.vin,
+        core,
+    };
+    let diag = resolve_diag(raw.diag, &mut node, &invalid)?;
     Ok(Settings {
         interface: o
             .interface
@@ -290,14 +421,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
             .clone()
             .or(raw.can.dbc)
             .unwrap_or_else(|| PathBuf::from("dbc/tcu.dbc")),
-        node: NodeSettings {
-            tx_nodes: raw.node.tx_nodes.unwrap_or(defaults.tx_nodes),
-            e2e,
-            e2e_window: defaults.e2e_window,
-            timeout_cycles,
-            j1939: None,
-            core,
-        },
+        node,
         signals: raw.signals,
         control_period_s: control_period_ms * 1e-3,
         timer,
@@ -307,6 +431,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         engine,
         contract: None,
         conversions: BTreeMap::new(),
+        diag,
     })
 }
 

@@ -175,18 +175,35 @@ fn bad_frames_are_counted_and_dropped_and_silence_means_limp_home() {
     );
     node.step(0.04);
     assert!(node.core().output(Output::LimpHome) < 0.5, "engine present");
+    // Last good frame at 0.01: overdue after 0.06 (5 cycles), confirmed
+    // after the 100 ms qualification.
+    node.step(0.15);
+    assert!(
+        node.core().output(Output::LimpHome) < 0.5,
+        "silent for 140 ms: not yet qualified"
+    );
     node.step(0.2);
     assert!(
         node.core().output(Output::LimpHome) > 0.5,
-        "engine silent for 5 cycles: limp-home"
+        "silent for 190 ms: limp-home"
     );
-    // Back: the first frame after the outage is accepted whatever its counter.
-    assert_eq!(
-        node.on_frame(0.21, id, &ecm_torque(&db, 9)),
-        RxOutcome::Accepted
-    );
-    node.step(0.21);
-    assert!(node.core().output(Output::LimpHome) < 0.5);
+    // Back: the first frame after the outage is accepted whatever its counter,
+    // and limp-home ends after 500 ms of good frames.
+    let mut left = None;
+    for k in 0..80u8 {
+        let t = 0.21 + f64::from(k) * 0.01;
+        assert_eq!(
+            node.on_frame(t, id, &ecm_torque(&db, (9 + k) % 15)),
+            RxOutcome::Accepted,
+            "{t}"
+        );
+        node.step(t);
+        if left.is_none() && node.core().output(Output::LimpHome) < 0.5 {
+            left = Some(t);
+        }
+    }
+    let left = left.expect("limp-home left");
+    assert!((left - 0.71).abs() < 0.025, "healed at {left}");
 }
 
 #[test]

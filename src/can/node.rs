@@ -4,6 +4,10 @@
 //! transmitted message when its cycle is due. The daemon feeds it the clock
 //! and the socket; tests feed it numbers.
 
+mod diagnostics;
+
+pub use diagnostics::ROUTINE_SELF_TEST;
+
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::sync::Arc;
@@ -14,6 +18,10 @@ use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
 use crate::dbc::{Database, EncodeOptions, FrameId, Value};
+use crate::diag::dtc::{Snapshot, StoreError};
+use crate::diag::supervision::{Change, Refusal};
+use crate::diag::uds::{Addressing, UdsEvent};
+use crate::diag::{Dtc, DtcMemory, DtcParams, Fault, Server, SupervisionParams, Supervisor, UdsParams};
 use crate::e2e::{CounterCheck, Mismatch, SmConfig, SmState, StateMachine, Status};
 use crate::solver::{BuildJob, Builder, Built, ExactStats};
 use crate::tcu::TcuError;
@@ -35,6 +43,14 @@ pub struct NodeSettings {
     /// A J1939 contract: extended IDs matched by PGN, and the address claim.
     /// Default none.
     pub j1939: Option<J1939Settings>,
+    /// Receive supervision (debounce) of the received messages.
+    pub supervision: SupervisionParams,
+    /// The DTC memory's confirmation and aging.
+    pub dtc: DtcParams,
+    /// The UDS server's timing and security.
+    pub uds: UdsParams,
+    /// ReadDataByIdentifier 0xF190: 17 ASCII characters. Default `TCUEMU00000000001`.
+    pub vin: String,
     pub core: CoreParams,
 }
 
@@ -46,10 +62,17 @@ impl Default for NodeSettings {
             e2e_window: SmConfig::default(),
             timeout_cycles: 5.0,
             j1939: None,
+            supervision: SupervisionParams::default(),
+            dtc: DtcParams::default(),
+            uds: UdsParams::default(),
+            vin: DEFAULT_VIN.into(),
             core: CoreParams::default(),
         }
     }
 }
+
+/// The VIN answered when none is configured.
+pub const DEFAULT_VIN: &str = "TCUEMU00000000001";
 
 /// How often the TCU asks for EC1 until the engine answers, s.
 const EC1_REQUEST_INTERVAL_S: f64 = 5.0;
@@ -98,6 +121,7 @@ struct RxMessage {
     timeout_s: Option<f64>,
     last_log_s: f64,
     stats: MessageStats,
+    sup: Supervisor,
 }
 
 struct TxMessage {
@@ -184,6 +208,18 @@ pub struct Node {
     engine_slot: Option<usize>,
     driver_slot: Option<usize>,
     gear_request_slot: Option<usize>,
+    supervision: SupervisionParams,
+    dtcs: DtcMemory,
+    /// `None` only while a request is being handled.
+    uds: Option<Server>,
+    vin: String,
+    /// CommunicationControl: normal messages received and sent.
+    comm_rx: bool,
+    comm_tx: bool,
+    /// The time of the last step, s.
+    now_s: f64,
+    /// The last self-test's result.
+    self_test: Option<u8>,
 }
 
 /// The engine reference torque the percent conversions use.
@@ -285,6 +321,10 @@ impl Node {
                         .map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
                     last_log_s: f64::NEG_INFINITY,
                     stats: MessageStats::default(),
+                    sup: Supervisor::new(
+                        m.cycle_time_ms
+                            .map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
+                    ),
                 });
                 rx_by_id.insert(key(m.id), rx.len() - 1);
                 rx.len() - 1
@@ -321,6 +361,9 @@ impl Node {
                 stats: MessageStats::default(),
             });
         }
+        for r in &mut rx {
+            r.sup.start(0.0, &settings.supervision);
+        }
         Ok(Self {
             db,
             rx_by_id,
@@ -347,6 +390,14 @@ impl Node {
             driver_slot: Self::slot_of(&rx, Input::SelectorRequest),
             gear_request_slot: Self::slot_of(&rx, Input::RequestedGear),
             rx,
+            supervision: settings.supervision,
+            dtcs: DtcMemory::new(settings.dtc),
+            uds: Some(Server::new(settings.uds, 0x2545_F491)),
+            vin: settings.vin.clone(),
+            comm_rx: true,
+            comm_tx: true,
+            now_s: 0.0,
+            self_test: None,
         })
     }
 
@@ -385,11 +436,15 @@ impl Node {
         let Some(&slot) = self.rx_by_id.get(&id) else {
             return RxOutcome::Ignored;
         };
+        if !self.comm_rx {
+            return RxOutcome::Ignored;
+        }
         let rx = &mut self.rx[slot];
         let msg = &self.db.messages[rx.message];
         let why = 'check: {
             if data.len() != msg.size {
                 rx.stats.dropped_length += 1;
+                rx.sup.refused(Refusal::Length);
                 break 'check Drop::Length {
                     got: data.len(),
                     expected: msg.size,
@@ -406,13 +461,16 @@ impl Node {
                 }
                 let status = match e.verify(data) {
                     Err(m) => {
-                        rx.sm.feed(Status::Error, &self.window);
+                        let st = rx.sm.feed(Status::Error, &self.window);
+                        rx.sup.set_e2e_invalid(st == SmState::Invalid);
+                        rx.sup.refused(Refusal::Checksum);
                         rx.stats.dropped_crc += 1;
                         break 'check Drop::Checksum(m);
                     }
                     Ok(c) => rx.counter.check(c, e.counter_modulo(), self.e2e.rule),
                 };
-                rx.sm.feed(status, &self.window);
+                let st = rx.sm.feed(status, &self.window);
+                rx.sup.set_e2e_invalid(st == SmState::Invalid);
                 match status {
                     Status::Repeated => rx.stats.dropped_repeated += 1,
                     Status::WrongSequence(_) => rx.stats.dropped_sequence += 1,
@@ -420,17 +478,20 @@ impl Node {
                     _ => {}
                 }
                 if !status.accepted() {
+                    rx.sup.refused(Refusal::Counter);
                     break 'check Drop::Counter(status);
                 }
             }
             match msg.decode(data) {
                 Err(e) => {
                     rx.stats.dropped_decode += 1;
+                    rx.sup.refused(Refusal::Decode);
                     Drop::Decode(e.to_string())
                 }
                 Ok(values) => {
                     rx.stats.received += 1;
                     rx.last_rx_s = Some(now_s);
+                    rx.sup.valid(now_s);
                     let mut reference = None;
                     for (sig, input, conv) in &rx.inputs {
                         if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
@@ -561,21 +622,146 @@ impl Node {
         })
     }
 
-    /// Peer health from arrival times: a peer is missing when its first
-    /// cyclic message has not arrived within `timeout_cycles` cycles.
+    fn confirmed(&self, slot: Option<usize>) -> Option<Fault> {
+        slot.and_then(|i| self.rx[i].sup.fault())
+    }
+
+    /// Peer health: the engine ECU and the driver controls are lost when
+    /// supervision has confirmed a fault of their message (timeout or
+    /// refused frames, debounced); the gear request (optional) is missing
+    /// as soon as its frames are overdue.
     #[must_use]
     pub fn health(&self, now_s: f64) -> PeerHealth {
+        let engine = self.confirmed(self.engine_slot);
         PeerHealth {
-            engine_missing: self.missing(now_s, self.engine_slot),
-            driver_missing: self.missing(now_s, self.driver_slot),
+            engine_missing: engine.is_some(),
+            engine_fault: engine.map(Fault::describe),
+            driver_missing: self.confirmed(self.driver_slot).is_some(),
             gear_request_missing: self.missing(now_s, self.gear_request_slot),
+        }
+    }
+
+    /// What the TCU sees now, for a DTC's snapshot.
+    fn snapshot(&self) -> Snapshot {
+        let o = |x| self.core.output(x);
+        Snapshot {
+            gear: o(Output::GearActual) as u8,
+            input_shaft_rpm: o(Output::InputShaftSpeedRpm),
+            output_shaft_rpm: o(Output::OutputShaftSpeedRpm),
+            vehicle_speed_kmh: o(Output::VehicleSpeedKmh),
+            oil_temp_degc: o(Output::OilTempDegc),
+            clutch_temp_degc: o(Output::ClutchTempDegc),
+        }
+    }
+
+    /// Polls every message's supervisor; confirmed and healed faults of
+    /// the engine and driver messages set and clear their DTCs.
+    fn supervise(&mut self, now_s: f64) {
+        let snap = self.snapshot();
+        for (i, rx) in self.rx.iter_mut().enumerate() {
+            let Some(change) = rx.sup.poll(now_s, &self.supervision) else {
+                continue;
+            };
+            let dtcs = if Some(i) == self.engine_slot {
+                Some((Dtc::EngineLost, Dtc::EngineInvalid))
+            } else if Some(i) == self.driver_slot {
+                Some((Dtc::DriverLost, Dtc::DriverInvalid))
+            } else {
+                None
+            };
+            let name = &self.db.messages[rx.message].name;
+            match change {
+                Change::Confirmed(f) => {
+                    self.notes.push(Note::new(
+                        Level::Warn,
+                        format!("rx {name}: {} (fault confirmed)", f.describe()),
+                    ));
+                    if let Some((lost, invalid)) = dtcs {
+                        let d = if f == Fault::Timeout { lost } else { invalid };
+                        self.dtcs.failed(d, snap);
+                    }
+                }
+                Change::Healed | Change::Passed => {
+                    if change == Change::Healed {
+                        self.notes
+                            .push(Note::new(Level::Info, format!("rx {name}: fault healed")));
+                    }
+                    if let Some((lost, invalid)) = dtcs {
+                        self.dtcs.passed(lost);
+                        self.dtcs.passed(invalid);
+                    }
+                }
+            }
         }
     }
 
     /// One control step of the core at `now_s`.
     pub fn step(&mut self, now_s: f64) -> Vec<Event> {
+        self.now_s = now_s;
+        self.supervise(now_s);
         let health = self.health(now_s);
-        self.core.step(now_s, &self.inputs, health)
+        let events = self.core.step(now_s, &self.inputs, health);
+        if events
+            .iter()
+            .any(|e| matches!(e, Event::PlantDiverged { .. }))
+        {
+            let snap = self.snapshot();
+            self.dtcs.failed(Dtc::PlantDiverged, snap);
+        }
+        if let Some(mut server) = self.uds.take() {
+            server.poll(now_s, self);
+            self.take_uds_events(&mut server);
+            self.uds = Some(server);
+        }
+        events
+    }
+
+    fn take_uds_events(&mut self, server: &mut Server) {
+        for e in server.events.drain(..) {
+            let text = match e {
+                UdsEvent::Session(s) => format!("UDS: session 0x{s:02X}"),
+                UdsEvent::Unlocked => "UDS: security level 1 unlocked".into(),
+                UdsEvent::LockedOut => "UDS: too many wrong keys, security locked out".into(),
+                UdsEvent::S3Timeout => "UDS: S3 timeout, back to the default session".into(),
+            };
+            self.notes.push(Note::new(Level::Info, text));
+        }
+    }
+
+    /// A diagnostic request (a whole ISO-TP message); the response to send, if any.
+    pub fn on_diag_request(
+        &mut self,
+        now_s: f64,
+        addressing: Addressing,
+        req: &[u8],
+    ) -> Option<Vec<u8>> {
+        let mut server = self.uds.take()?;
+        let r = server.handle(now_s, req, addressing, self);
+        self.take_uds_events(&mut server);
+        self.uds = Some(server);
+        r
+    }
+
+    /// The DTC memory.
+    #[must_use]
+    pub fn dtcs(&self) -> &DtcMemory {
+        &self.dtcs
+    }
+
+    /// The DTC memory's stored form when it changed since the last call.
+    pub fn take_dtc_state(&mut self) -> Option<String> {
+        self.dtcs.take_changed().then(|| self.dtcs.to_json())
+    }
+
+    /// Replaces the DTC memory with a stored one (at start-up).
+    pub fn restore_dtcs(&mut self, text: &str, params: DtcParams) -> Result<(), StoreError> {
+        self.dtcs = DtcMemory::from_json(params, text)?;
+        Ok(())
+    }
+
+    /// Ends the operation cycle (the daemon stops).
+    pub fn end_operation_cycle(&mut self) {
+        self.dtcs.end_operation_cycle();
     }
 
     /// Appends the frames due at `now_s` (absolute deadlines, no drift; a
@@ -598,6 +784,13 @@ impl Node {
         }
         for t in &mut self.tx {
             if now_s + 1e-9 < t.next_due_s {
+                continue;
+            }
+            if !self.comm_tx {
+                // CommunicationControl: the cycle runs on, nothing is sent.
+                while t.next_due_s <= now_s + 1e-9 {
+                    t.next_due_s += t.period_s;
+                }
                 continue;
             }
             while t.next_due_s + t.period_s <= now_s + 1e-9 {
@@ -648,6 +841,9 @@ impl Node {
     pub fn start_schedule(&mut self, now_s: f64) {
         for t in &mut self.tx {
             t.next_due_s = now_s;
+        }
+        for r in &mut self.rx {
+            r.sup.start(now_s, &self.supervision);
         }
         if let Some(c) = &mut self.claim {
             c.start();

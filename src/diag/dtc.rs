@@ -197,6 +197,7 @@ const FORMAT_VERSION: u32 = 1;
 #[derive(Serialize, Deserialize)]
 struct Stored {
     version: u32,
+    cycle_open: bool,
     dtcs: Vec<(u32, DtcRecord)>,
 }
 
@@ -209,6 +210,9 @@ pub struct DtcMemory {
     pub setting_on: bool,
     /// Changed since the last [`DtcMemory::take_changed`].
     changed: bool,
+    /// An operation cycle is running (stored: a file that says so was left
+    /// by a daemon that did not stop cleanly, and its cycle is ended on load).
+    cycle_open: bool,
 }
 
 impl DtcMemory {
@@ -219,6 +223,7 @@ impl DtcMemory {
             records: vec![DtcRecord::default(); DTCS.len()],
             setting_on: true,
             changed: false,
+            cycle_open: true,
         }
     }
 
@@ -285,10 +290,26 @@ impl DtcMemory {
         self.changed |= r.status != before;
     }
 
-    /// Ends the operation cycle and starts the next: pending and aging
-    /// are judged on the cycle that ended.
+    /// Ends the operation cycle and starts the next.
     pub fn new_operation_cycle(&mut self) {
+        self.end_operation_cycle();
+        self.begin_operation_cycle();
+    }
+
+    /// Starts an operation cycle (the daemon starts).
+    pub fn begin_operation_cycle(&mut self) {
+        self.cycle_open = true;
+        self.changed = true;
+    }
+
+    /// Ends the operation cycle: pending and aging are judged on it, and
+    /// the next starts with its "this operation cycle" bits fresh.
+    pub fn end_operation_cycle(&mut self) {
         use status::*;
+        if !self.cycle_open {
+            return;
+        }
+        self.cycle_open = false;
         let p = self.params;
         for r in &mut self.records {
             let failed = r.status & TEST_FAILED_THIS_OPERATION_CYCLE != 0;
@@ -334,6 +355,7 @@ impl DtcMemory {
     pub fn to_json(&self) -> String {
         let s = Stored {
             version: FORMAT_VERSION,
+            cycle_open: self.cycle_open,
             dtcs: DTCS
                 .iter()
                 .map(|d| d.code)
@@ -354,6 +376,10 @@ impl DtcMemory {
             let dtc = Dtc::from_code(code).ok_or(StoreError::UnknownDtc(code))?;
             m.records[Self::index(dtc)] = r;
         }
+        m.cycle_open = s.cycle_open;
+        // A daemon killed in its cycle: that cycle ends now.
+        m.end_operation_cycle();
+        m.begin_operation_cycle();
         Ok(m)
     }
 }
@@ -470,18 +496,25 @@ mod tests {
         let mut m = DtcMemory::new(DtcParams::default());
         m.failed(Dtc::ClutchOverTemperature, snap(4));
         m.new_operation_cycle();
+        m.end_operation_cycle();
         let text = m.to_json();
         let back = DtcMemory::from_json(DtcParams::default(), &text).expect("round trip");
         assert_eq!(back.records, m.records);
+        // A file left in a running cycle: that cycle is judged on load.
+        m.begin_operation_cycle();
+        m.passed(Dtc::ClutchOverTemperature);
+        let crashed = DtcMemory::from_json(DtcParams::default(), &m.to_json()).expect("load");
+        assert_eq!(crashed.record(Dtc::ClutchOverTemperature).aging, 1);
+        assert_eq!(m.record(Dtc::ClutchOverTemperature).aging, 0);
         assert!(DtcMemory::from_json(DtcParams::default(), &text[..text.len() / 2]).is_err());
         assert!(matches!(
-            DtcMemory::from_json(DtcParams::default(), "{\"version\":9,\"dtcs\":[]}"),
+            DtcMemory::from_json(DtcParams::default(), "{\"version\":9,\"cycle_open\":false,\"dtcs\":[]}"),
             Err(StoreError::Version(9))
         ));
         assert!(matches!(
             DtcMemory::from_json(
                 DtcParams::default(),
-                "{\"version\":1,\"dtcs\":[[1,{\"status\":0,\"occurrences\":0,\"aging\":0,\"failed_cycles\":0,\"snapshot\":null}]]}"
+                "{\"version\":1,\"cycle_open\":false,\"dtcs\":[[1,{\"status\":0,\"occurrences\":0,\"aging\":0,\"failed_cycles\":0,\"snapshot\":null}]]}"
             ),
             Err(StoreError::UnknownDtc(1))
         ));

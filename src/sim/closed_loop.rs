@@ -88,6 +88,7 @@ impl ClosedLoop {
             driver_demand_nm: self.report.torque_driver_demand_nm,
             engine_loss_nm: self.report.torque_loss_nm,
             engine_running: self.report.running,
+            limp: false,
         };
         let s = self.transmission.decide(self.t_s, &r, events);
         self.report = self

@@ -147,8 +147,10 @@ impl InputSet {
 /// Health of the CAN peers, given by the daemon from frame arrival times.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
 pub struct PeerHealth {
-    /// The engine ECU's torque frame has not arrived within its timeout.
+    /// The engine ECU's torque message is lost or refused (a confirmed fault).
     pub engine_missing: bool,
+    /// What is wrong with it, for the log.
+    pub engine_fault: Option<&'static str>,
     /// The driver controls frame has not arrived within its timeout.
     pub driver_missing: bool,
     /// The gear request's frame (TC1) has not arrived within its timeout.
@@ -215,6 +217,8 @@ pub struct Tcu {
     selector: Selector,
     plant_events: Vec<PlantEvent>,
     diverged: bool,
+    /// Friction work done in the clutch since the start, J.
+    clutch_energy_j: f64,
 }
 
 impl Tcu {
@@ -232,6 +236,7 @@ impl Tcu {
             selector: Selector::N,
             plant_events: Vec::new(),
             diverged: false,
+            clutch_energy_j: 0.0,
         };
         tcu.set(Output::OilTempDegc, tcu.params.oil_temp_degc);
         tcu.set(Output::ClutchTempDegc, tcu.params.oil_temp_degc);
@@ -257,7 +262,7 @@ impl Tcu {
             self.limp_home = limp;
             events.push(if limp {
                 Event::LimpHomeEntered {
-                    reason: "engine ECU frames missing",
+                    reason: health.engine_fault.unwrap_or("engine ECU frames missing"),
                 }
             } else {
                 Event::LimpHomeLeft
@@ -307,6 +312,7 @@ impl Tcu {
             engine_loss_nm: get(Input::EngineTorqueLossNm, 0.0),
             // A contract without the signal: running while the engine ECU is present.
             engine_running: !limp && inputs.get(Input::EngineRunning).is_none_or(|v| v > 0.5),
+            limp,
         };
         let mut sev = Vec::new();
         let s = self.box_.decide(now_s, &r, &mut sev);
@@ -338,7 +344,20 @@ impl Tcu {
             self.watch_plant(&mut events);
         }
         let o = self.box_.outputs();
-        let (mode, limit, speed) = match s.torque_request {
+        if pieces > 0.0 && o.clutch == ClutchState::Slipping {
+            self.clutch_energy_j += (o.c_p_nm
+                * (o.engine_speed_rad_s - o.primary_speed_rad_s))
+                .abs()
+                * pieces
+                * piece;
+        }
+        // Limp-home: no torque interventions.
+        let request = if limp {
+            TorqueRequest::None
+        } else {
+            s.torque_request
+        };
+        let (mode, limit, speed) = match request {
             TorqueRequest::None => (0.0, 0.0, 0.0),
             // A torque limit says no speed limit (J1939's TSC1 mode 3 carries both).
             TorqueRequest::Limit(l) => (1.0, l, NO_SPEED_LIMIT_RPM),
@@ -424,6 +443,22 @@ impl Tcu {
     /// Brings built matrices into the plant's cache.
     pub fn insert_built(&mut self, built: Built) {
         self.box_.solver.insert_built(built);
+    }
+
+    /// Friction work done in the clutch since the start, J.
+    #[must_use]
+    pub fn clutch_energy_j(&self) -> f64 {
+        self.clutch_energy_j
+    }
+
+    #[must_use]
+    pub fn strategy_params(&self) -> &StrategyParams {
+        self.box_.strategy_params()
+    }
+
+    /// Replaces the strategy's parameters (a diagnostic write), validated.
+    pub fn set_strategy_params(&mut self, p: StrategyParams) -> Result<(), TcuError> {
+        self.box_.set_strategy_params(p)
     }
 
     /// The plant and its solver (counters, state), for tests and benchmarks.

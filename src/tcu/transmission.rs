@@ -50,6 +50,18 @@ impl Transmission {
     }
 
     #[must_use]
+    pub fn strategy_params(&self) -> &StrategyParams {
+        &self.strategy.params
+    }
+
+    /// Replaces the strategy's parameters, validated against the gearbox.
+    pub fn set_strategy_params(&mut self, p: StrategyParams) -> Result<(), TcuError> {
+        p.validate(self.strategy.forward_gears())?;
+        self.strategy.params = std::sync::Arc::new(p);
+        Ok(())
+    }
+
+    #[must_use]
     pub fn outputs(&self) -> DrivelineOutputs {
         self.plant.outputs(&self.state)
     }

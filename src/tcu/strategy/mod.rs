@@ -38,7 +38,13 @@ pub struct Readings {
     /// `EngineTorqueLoss` (`b_c`), N m.
     pub engine_loss_nm: f64,
     pub engine_running: bool,
+    /// Limp-home: the driver's shift requests are ignored and the box
+    /// steps toward [`LIMP_GEAR`] (1st at standstill).
+    pub limp: bool,
 }
+
+/// The safe gear of limp-home at speed (1-based).
+pub const LIMP_GEAR: usize = 3;
 
 /// What the strategy reads each control period: the readings and the
 /// plant's sensors.
@@ -206,6 +212,12 @@ impl Strategy {
         })
     }
 
+    /// Forward gears of the gearbox.
+    #[must_use]
+    pub fn forward_gears(&self) -> usize {
+        self.forward.len()
+    }
+
     fn index(&self, g: Gear) -> Option<usize> {
         match g {
             Gear::Neutral => None,
@@ -333,8 +345,18 @@ impl Strategy {
             return None;
         }
         let last = self.forward.len() - 1;
-        if let (Selector::M, Some(GearRequest::Forward(n))) = (self.selector, u.driver.gear_request)
+        let toward = if u.driver.limp {
+            // Limp-home: the safe gear, whatever the driver asks.
+            let slow = u.vehicle_speed_kmh.abs() < p.standstill_kmh;
+            Some(if slow { 1 } else { LIMP_GEAR })
+        } else if let (Selector::M, Some(GearRequest::Forward(n))) =
+            (self.selector, u.driver.gear_request)
         {
+            Some(n)
+        } else {
+            None
+        };
+        if let Some(n) = toward {
             // Toward the requested gear; a step the engine speed does not
             // allow yet waits (no refusal: the request stands).
             let target = n.clamp(1, last + 1) - 1;

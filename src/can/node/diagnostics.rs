@@ -1,0 +1,195 @@
+//! What the UDS server reads and changes in the TCU node: the data
+//! identifiers, the DTC memory, resets, communication control and routines.
+
+use automotive_diag::uds::{ResetType, RoutineControlType, UdsError};
+
+use super::Node;
+use crate::diag::dtc::status;
+use crate::diag::uds::{Application, did};
+use crate::diag::{Dtc, DtcMemory};
+use crate::tcu::core::Output;
+
+/// RoutineControl 0x0201: self-test; its result is 0x00 when no DTC is
+/// failed now, 0x01 otherwise.
+pub const ROUTINE_SELF_TEST: u16 = 0x0201;
+
+/// Forward gears whose upshift speeds 0x0201.. expose (1->2 .. 5->6).
+const UPSHIFT_DIDS: u16 = 5;
+
+/// The software version answered to 0xF195: 8 ASCII characters.
+fn software_version() -> Vec<u8> {
+    format!("{:<8.8}", env!("CARGO_PKG_VERSION")).into_bytes()
+}
+
+fn u16_be(x: f64) -> Vec<u8> {
+    (x.round().clamp(0.0, 65_535.0) as u16).to_be_bytes().to_vec()
+}
+
+fn deci_degc(x: f64) -> Vec<u8> {
+    ((x * 10.0).round().clamp(-32_768.0, 32_767.0) as i16)
+        .to_be_bytes()
+        .to_vec()
+}
+
+impl Node {
+    fn supervision_record(&self, slot: Option<usize>) -> [u8; 10] {
+        let mut r = [0u8; 10];
+        if let Some(rx) = slot.map(|i| &self.rx[i]) {
+            let c = rx.sup.counts;
+            let st = &rx.stats;
+            let sat = |x: u64| (x.min(0xFFFF) as u16).to_be_bytes();
+            for (k, v) in [
+                sat(u64::from(c.timeouts)),
+                sat(u64::from(c.confirmed)),
+                sat(st.dropped_crc),
+                sat(st.dropped_repeated + st.dropped_sequence + st.dropped_sync),
+                sat(st.dropped_length),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                r[2 * k..2 * k + 2].copy_from_slice(&v);
+            }
+        }
+        r
+    }
+
+    fn upshift_gear(id: u16) -> Option<usize> {
+        (did::UPSHIFT_BASE + 1..=did::UPSHIFT_BASE + UPSHIFT_DIDS)
+            .contains(&id)
+            .then(|| usize::from(id - did::UPSHIFT_BASE - 1))
+    }
+}
+
+impl Application for Node {
+    fn read_did(&self, id: u16) -> Option<Vec<u8>> {
+        let o = |x| self.core.output(x);
+        Some(match id {
+            did::VIN => format!("{:<17.17}", self.vin).into_bytes(),
+            did::SOFTWARE_VERSION => software_version(),
+            did::GEAR => vec![o(Output::GearActual) as u8],
+            did::INPUT_SHAFT_RPM => u16_be(o(Output::InputShaftSpeedRpm)),
+            did::OUTPUT_SHAFT_RPM => u16_be(o(Output::OutputShaftSpeedRpm)),
+            did::VEHICLE_SPEED => u16_be(o(Output::VehicleSpeedKmh) * 100.0),
+            did::OIL_TEMP => deci_degc(o(Output::OilTempDegc)),
+            did::CLUTCH_TEMP => deci_degc(o(Output::ClutchTempDegc)),
+            did::CLUTCH_WEAR => ((self.core.clutch_energy_j() / 1e3).round().clamp(0.0, 4e9) as u32)
+                .to_be_bytes()
+                .to_vec(),
+            did::ENGINE_RPM => u16_be(o(Output::EngineSpeedRpm)),
+            did::SUPERVISION => {
+                let mut r = self.supervision_record(self.engine_slot).to_vec();
+                r.extend(self.supervision_record(self.driver_slot));
+                r
+            }
+            _ => {
+                let k = Self::upshift_gear(id)?;
+                let row = self.core.strategy_params().upshift_kmh.get(k)?;
+                let mut r = u16_be(row[0] * 10.0);
+                r.extend(u16_be(row[1] * 10.0));
+                r
+            }
+        })
+    }
+
+    fn write_did(&mut self, id: u16, data: &[u8]) -> Result<(), UdsError> {
+        let k = Self::upshift_gear(id).ok_or(UdsError::RequestOutOfRange)?;
+        let [a, b, c, d] = data else {
+            return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
+        };
+        let mut p = self.core.strategy_params().clone();
+        let row = p.upshift_kmh.get_mut(k).ok_or(UdsError::RequestOutOfRange)?;
+        *row = [
+            f64::from(u16::from_be_bytes([*a, *b])) / 10.0,
+            f64::from(u16::from_be_bytes([*c, *d])) / 10.0,
+        ];
+        // A schedule that would hunt or never shift is refused.
+        self.core
+            .set_strategy_params(p)
+            .map_err(|_| UdsError::RequestOutOfRange)?;
+        self.notes.push(crate::can::peer::Note::new(
+            crate::can::peer::Level::Info,
+            format!(
+                "UDS: upshift {} -> {} now at {:.1} / {:.1} km/h",
+                k + 1,
+                k + 2,
+                f64::from(u16::from_be_bytes([*a, *b])) / 10.0,
+                f64::from(u16::from_be_bytes([*c, *d])) / 10.0
+            ),
+        ));
+        Ok(())
+    }
+
+    fn dtcs(&self) -> &DtcMemory {
+        &self.dtcs
+    }
+
+    fn dtcs_mut(&mut self) -> &mut DtcMemory {
+        &mut self.dtcs
+    }
+
+    fn fdc(&self, dtc: Dtc) -> i8 {
+        let slot = match dtc {
+            Dtc::EngineLost | Dtc::EngineInvalid => self.engine_slot,
+            Dtc::DriverLost | Dtc::DriverInvalid => self.driver_slot,
+            _ => None,
+        };
+        slot.map_or(0, |i| self.rx[i].sup.fdc(&self.supervision))
+    }
+
+    fn reset(&mut self, kind: ResetType) {
+        self.dtcs.end_operation_cycle();
+        self.dtcs.begin_operation_cycle();
+        let now = self.now_s;
+        for r in &mut self.rx {
+            r.sup.start(now, &self.supervision);
+        }
+        self.notes.push(crate::can::peer::Note::new(
+            crate::can::peer::Level::Info,
+            format!("UDS: ECUReset ({kind:?}): a new operation cycle"),
+        ));
+    }
+
+    fn at_standstill(&self) -> bool {
+        self.core.output(Output::VehicleSpeedKmh).abs() < 1.0
+    }
+
+    fn set_communication(&mut self, rx: bool, tx: bool) {
+        if rx && !self.comm_rx {
+            // Supervision starts again when reception does.
+            let now = self.now_s;
+            for r in &mut self.rx {
+                r.sup.start(now, &self.supervision);
+            }
+        }
+        self.comm_rx = rx;
+        self.comm_tx = tx;
+    }
+
+    fn routine(
+        &mut self,
+        control: RoutineControlType,
+        id: u16,
+        _data: &[u8],
+    ) -> Result<Vec<u8>, UdsError> {
+        if id != ROUTINE_SELF_TEST {
+            return Err(UdsError::RequestOutOfRange);
+        }
+        match control {
+            RoutineControlType::StartRoutine => {
+                let failed = self
+                    .dtcs
+                    .iter()
+                    .any(|(_, r)| r.status & status::TEST_FAILED != 0);
+                let result = u8::from(failed);
+                self.self_test = Some(result);
+                Ok(vec![result])
+            }
+            RoutineControlType::RequestRoutineResult => self
+                .self_test
+                .map(|r| vec![r])
+                .ok_or(UdsError::RequestSequenceError),
+            RoutineControlType::StopRoutine => Err(UdsError::SubFunctionNotSupported),
+        }
+    }
+}
