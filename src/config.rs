@@ -171,13 +171,27 @@ fn resolve_diag(
         }
     };
     let sp = &mut node.supervision;
-    sp.startup_timeout_s = ms("startup_timeout_ms", d.startup_timeout_ms, sp.startup_timeout_s, 60.0)?;
+    sp.startup_timeout_s = ms(
+        "startup_timeout_ms",
+        d.startup_timeout_ms,
+        sp.startup_timeout_s,
+        60.0,
+    )?;
     sp.qualify_s = ms("qualify_ms", d.qualify_ms, sp.qualify_s, 60.0)?;
     sp.heal_s = ms("heal_ms", d.heal_ms, sp.heal_s, 600.0)?;
     node.uds.s3_s = ms("s3_ms", d.s3_ms, node.uds.s3_s, 3600.0)?;
-    node.uds.lockout_s = ms("security_lockout_ms", d.security_lockout_ms, node.uds.lockout_s, 3600.0)?;
+    node.uds.lockout_s = ms(
+        "security_lockout_ms",
+        d.security_lockout_ms,
+        node.uds.lockout_s,
+        3600.0,
+    )?;
     for (key, v, slot) in [
-        ("confirm_cycles", d.confirm_cycles, &mut node.dtc.confirm_cycles),
+        (
+            "confirm_cycles",
+            d.confirm_cycles,
+            &mut node.dtc.confirm_cycles,
+        ),
         ("aging_cycles", d.aging_cycles, &mut node.dtc.aging_cycles),
     ] {
         match v {
@@ -199,7 +213,11 @@ fn resolve_diag(
         d.physical_tx.unwrap_or(0x7E9),
         d.functional_rx.unwrap_or(0x7DF),
     );
-    for (key, id) in [("physical_rx", ids.0), ("physical_tx", ids.1), ("functional_rx", ids.2)] {
+    for (key, id) in [
+        ("physical_rx", ids.0),
+        ("physical_tx", ids.1),
+        ("functional_rx", ids.2),
+    ] {
         if id > 0x7FF {
             return Err(invalid(format!(
                 "diag.{key} = 0x{id:X}: must be a standard 11-bit ID"

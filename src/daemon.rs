@@ -23,6 +23,7 @@ use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use tokio::sync::watch;
 use tracing::{debug, error, info, warn};
 
+use crate::bus::isotp::IsoTpSocket;
 use crate::bus::socketcan::{
     ExtMask, SocketTx, convert, explain_open_error, open_rx, open_rx_polled,
 };
@@ -31,6 +32,7 @@ use crate::can::j1939;
 use crate::can::{Level, Mapping, MappingError, Node, NodeError, Note, Peer, Scope, mapping};
 use crate::config::{Settings, TimerKind};
 use crate::dbc::{Database, FrameId, LoadError};
+use crate::diag::uds::Addressing;
 use crate::peers::{DriverPeer, EcmPeer, PeerError};
 use crate::sim::warm::{WarmUp, WarmUpError};
 use crate::solver::{BuildJob, Built};
@@ -138,12 +140,149 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         info!("transmitting {name} every {:.0} ms", period * 1e3);
     }
     node.start_schedule(0.0);
-    run_peer(node, settings)
+    if let Some(path) = &settings.diag.state_file {
+        restore_state(&mut node, path);
+    }
+    let services = Services {
+        uds_ids: settings.diag.uds_ids,
+        state_file: settings.diag.state_file.clone(),
+    };
+    run_services(node, settings, services)
+}
+
+/// Reads the DTC memory; a corrupt file is kept aside and replaced.
+fn restore_state<P: Peer>(peer: &mut P, path: &std::path::Path) {
+    match std::fs::read_to_string(path) {
+        Ok(text) => match peer.restore_state(&text) {
+            Ok(()) => info!("DTC memory read from {}", path.display()),
+            Err(e) => {
+                let aside = path.with_extension("json.corrupt");
+                let _ = std::fs::rename(path, &aside);
+                warn!(
+                    "DTC memory {} is unreadable ({e}): kept as {}, starting empty",
+                    path.display(),
+                    aside.display()
+                );
+            }
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            info!("no DTC memory at {}: starting empty", path.display());
+        }
+        Err(e) => warn!(
+            "cannot read the DTC memory {}: {e}; starting empty",
+            path.display()
+        ),
+    }
+}
+
+/// Writes `text` to `path` so that a crash leaves the old file or the new
+/// one, never a mix: a temporary file, fsync, rename, fsync of the folder.
+pub fn write_atomically(path: &std::path::Path, text: &str) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let tmp = path.with_extension("json.tmp");
+    let mut f = std::fs::File::create(&tmp)?;
+    f.write_all(text.as_bytes())?;
+    f.sync_all()?;
+    drop(f);
+    std::fs::rename(&tmp, path)?;
+    std::fs::File::open(dir)?.sync_all()
+}
+
+/// What the daemon serves beside the bus: UDS over ISO-TP and the state file.
+#[derive(Clone, Debug, Default)]
+pub struct Services {
+    /// Physical request, physical response, functional request IDs.
+    pub uds_ids: Option<(u32, u32, u32)>,
+    pub state_file: Option<std::path::PathBuf>,
+}
+
+/// The scheduler's ends of the services' channels.
+#[derive(Default)]
+struct Links {
+    /// Diagnostic requests in, responses out.
+    uds: Option<(
+        std::sync::mpsc::Receiver<(Addressing, Vec<u8>)>,
+        tokio::sync::mpsc::UnboundedSender<Vec<u8>>,
+    )>,
+    /// State to write.
+    state: Option<std::sync::mpsc::Sender<String>>,
+}
+
+/// Requests taken per tick, at most.
+const DIAG_REQUESTS_PER_TICK: usize = 4;
+
+/// Serves UDS: whole requests from the two ISO-TP sockets go to the
+/// scheduler, its responses go out on the physical socket.
+async fn uds_loop(
+    (physical, functional): (IsoTpSocket, IsoTpSocket),
+    requests: std::sync::mpsc::Sender<(Addressing, Vec<u8>)>,
+    mut responses: tokio::sync::mpsc::UnboundedReceiver<Vec<u8>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut throttle = Throttle(None);
+    loop {
+        let got = tokio::select! {
+            r = physical.recv() => r.map(|m| Some((Addressing::Physical, m))),
+            r = functional.recv() => r.map(|m| Some((Addressing::Functional, m))),
+            Some(resp) = responses.recv() => physical.send(&resp).await.map(|()| None),
+            _ = stop.changed() => return,
+        };
+        match got {
+            Ok(Some(req)) => {
+                if requests.send(req).is_err() {
+                    return;
+                }
+            }
+            Ok(None) => {}
+            Err(e) => {
+                if throttle.ready() {
+                    warn!("UDS transport: {e}; continuing");
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+    }
+}
+
+/// Writes each state it is sent, atomically, on its own thread.
+fn spawn_state_writer(
+    path: std::path::PathBuf,
+) -> std::io::Result<(std::sync::mpsc::Sender<String>, std::thread::JoinHandle<()>)> {
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let handle = std::thread::Builder::new()
+        .name("tcu-state".into())
+        .spawn(move || {
+            while let Ok(mut text) = rx.recv() {
+                // Only the latest of a burst matters.
+                while let Ok(newer) = rx.try_recv() {
+                    text = newer;
+                }
+                if let Err(e) = write_atomically(&path, &text) {
+                    warn!("cannot write the DTC memory {}: {e}", path.display());
+                }
+            }
+        })?;
+    Ok((tx, handle))
 }
 
 /// Runs any peer on the settings' interface until SIGINT/SIGTERM or until
 /// it is finished.
-pub fn run_peer<P: Peer>(mut peer: P, settings: &Settings) -> Result<String, DaemonError> {
+pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonError> {
+    run_services(peer, settings, Services::default())
+}
+
+/// [`run_peer`] with the diagnostic services.
+#[allow(clippy::too_many_lines)] // sockets, tasks, threads and their shutdown, in order
+pub fn run_services<P: Peer>(
+    mut peer: P,
+    settings: &Settings,
+    services: Services,
+) -> Result<String, DaemonError> {
     let iface = settings.interface.clone();
     // The bench peers tick at their messages' cycles: on an emulated CPU
     // their wake-ups every control period would take it from the TCU.
@@ -201,8 +340,41 @@ pub fn run_peer<P: Peer>(mut peer: P, settings: &Settings) -> Result<String, Dae
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
     let (stop_tx, stop_rx) = watch::channel(false);
+    let mut links = Links::default();
+    let mut writer = None;
+    if let Some(path) = services.state_file.clone() {
+        match spawn_state_writer(path) {
+            Ok((tx, handle)) => {
+                links.state = Some(tx);
+                writer = Some(handle);
+            }
+            Err(e) => warn!("cannot start the state writer: {e}; DTCs are not kept"),
+        }
+    }
+    let uds_task = services.uds_ids.and_then(|(rx, tx, functional)| {
+        let _guard = rt.enter();
+        let sockets = IsoTpSocket::open(&iface, rx, tx)
+            .and_then(|p| IsoTpSocket::open(&iface, functional, tx).map(|f| (p, f)));
+        match sockets {
+            Ok(sockets) => {
+                let (req_tx, req_rx) = std::sync::mpsc::channel();
+                let (resp_tx, resp_rx) = tokio::sync::mpsc::unbounded_channel();
+                links.uds = Some((req_rx, resp_tx));
+                info!(
+                    "UDS on {iface}: requests on 0x{rx:03X} (functional 0x{functional:03X}), responses on 0x{tx:03X}"
+                );
+                Some(rt.spawn(uds_loop(sockets, req_tx, resp_rx, stop_rx.clone())))
+            }
+            Err(e) => {
+                warn!(
+                    "UDS is off: cannot open an ISO-TP socket on {iface}: {e} (is the kernel module loaded? sudo modprobe can-isotp)"
+                );
+                None
+            }
+        }
+    });
 
-    rt.block_on(async {
+    let result = rt.block_on(async {
         let rx_task = rx_socket.map(|socket| {
             tokio::spawn(receive_loop(
                 socket,
@@ -223,7 +395,13 @@ pub fn run_peer<P: Peer>(mut peer: P, settings: &Settings) -> Result<String, Dae
                         if let Some(p) = priority {
                             realtime(p);
                         }
-                        thread_scheduler(&node, (tx, polled), (period_s, builds), origin, &stop)
+                        thread_scheduler(
+                            &node,
+                            (tx, polled),
+                            (period_s, builds, links),
+                            origin,
+                            &stop,
+                        )
                     })
                     .map_err(|source| DaemonError::Runtime {
                         what: "scheduler thread",
@@ -236,7 +414,7 @@ pub fn run_peer<P: Peer>(mut peer: P, settings: &Settings) -> Result<String, Dae
             TimerKind::Tokio => tokio::spawn(tokio_scheduler(
                 Arc::clone(&node),
                 tx,
-                (period_s, builds),
+                (period_s, builds, links),
                 origin,
                 stop_rx.clone(),
             )),
@@ -251,8 +429,27 @@ pub fn run_peer<P: Peer>(mut peer: P, settings: &Settings) -> Result<String, Dae
         if let Some(t) = rx_task {
             let _ = t.await;
         }
+        if let Some(t) = uds_task {
+            let _ = t.await;
+        }
         Ok::<_, DaemonError>(lock(&node).summary() + &watch.summary())
-    })
+    });
+    // The scheduler's sender is gone: the writer ends after its last write.
+    if let Some(w) = writer {
+        let _ = w.join();
+    }
+    let final_state = {
+        let mut n = lock(&node);
+        n.end_operation_cycle();
+        n.take_state()
+    };
+    if let (Some(path), Some(text)) = (&services.state_file, final_state) {
+        match write_atomically(path, &text) {
+            Ok(()) => info!("DTC memory written to {}", path.display()),
+            Err(e) => error!("cannot write the DTC memory {}: {e}", path.display()),
+        }
+    }
+    result
 }
 
 /// The plant's matrix builds (tens of ms each on an emulated CPU) run on a
@@ -520,6 +717,7 @@ struct Cycle {
     notes: Vec<Note>,
     jobs: Vec<BuildJob>,
     builds: Option<Builds>,
+    links: Links,
     watch: TickWatch,
     overrun_log: Throttle,
     /// The "host too slow" warning was given.
@@ -527,12 +725,13 @@ struct Cycle {
 }
 
 impl Cycle {
-    fn new(period_s: f64, builds: Option<Builds>) -> Self {
+    fn new(period_s: f64, builds: Option<Builds>, links: Links) -> Self {
         Self {
             frames: Vec::new(),
             notes: Vec::new(),
             jobs: Vec::new(),
             builds,
+            links,
             watch: TickWatch::new(period_s),
             overrun_log: Throttle(None),
             told_slow: false,
@@ -635,7 +834,19 @@ fn cycle<P: Peer>(
                 n.insert_built(built);
             }
         }
+        if let Some((requests, responses)) = &buf.links.uds {
+            for (addressing, req) in requests.try_iter().take(DIAG_REQUESTS_PER_TICK) {
+                if let Some(resp) = n.on_diag(now_s, addressing, &req) {
+                    let _ = responses.send(resp);
+                }
+            }
+        }
         n.tick(now_s, &mut buf.frames, &mut buf.notes);
+        if let Some(state) = &buf.links.state
+            && let Some(text) = n.take_state()
+        {
+            let _ = state.send(text);
+        }
         buf.watch.trail_s = n.sim_trail_s();
         n.take_build_jobs(&mut buf.jobs);
     }
@@ -662,7 +873,7 @@ fn cycle<P: Peer>(
 fn thread_scheduler<P: Peer>(
     node: &Mutex<P>,
     (mut sink, mut rx): (SocketTx, Option<PolledRx>),
-    (period_s, builds): (f64, Option<Builds>),
+    (period_s, builds, links): (f64, Option<Builds>, Links),
     origin: Instant,
     stop: &watch::Receiver<bool>,
 ) -> TickWatch {
@@ -674,7 +885,7 @@ fn thread_scheduler<P: Peer>(
     // The node's time 0 is `origin`; the clock_gettime base is taken right after it.
     let offset_s = since(origin);
     let tick_ns = (period_s * 1e9).round() as i64;
-    let mut buf = Cycle::new(period_s, builds);
+    let mut buf = Cycle::new(period_s, builds, links);
     let mut down = Throttle(None);
     let mut k: i64 = 0;
     let secs = |a: TimeSpec, b: TimeSpec| (a - b).num_nanoseconds() as f64 * 1e-9;
@@ -707,14 +918,14 @@ fn thread_scheduler<P: Peer>(
 async fn tokio_scheduler<P: Peer>(
     node: Arc<Mutex<P>>,
     mut sink: SocketTx,
-    (period_s, builds): (f64, Option<Builds>),
+    (period_s, builds, links): (f64, Option<Builds>, Links),
     origin: Instant,
     mut stop: watch::Receiver<bool>,
 ) -> TickWatch {
     let start = tokio::time::Instant::now();
     let offset_s = since(origin);
     let period = Duration::from_secs_f64(period_s);
-    let mut buf = Cycle::new(period_s, builds);
+    let mut buf = Cycle::new(period_s, builds, links);
     let mut down = Throttle(None);
     let mut k: u32 = 0;
     loop {

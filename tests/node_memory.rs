@@ -1,72 +1,18 @@
 //! The node on simulated time and the in-memory bus: no clock, no socket.
 
+mod common;
+
+use common::{ecm_torque, p11_crc, protected, setup};
+
 use std::collections::BTreeMap;
-use std::path::Path;
 use std::sync::Arc;
 
 use tcu_emu::bus::FrameSink;
 use tcu_emu::bus::memory::MemoryBus;
 use tcu_emu::can::mapping;
 use tcu_emu::can::node::{Drop, Node, NodeSettings, RxOutcome};
-use tcu_emu::dbc::{Database, EncodeOptions, Value};
+use tcu_emu::dbc::Value;
 use tcu_emu::tcu::core::Output;
-
-fn setup() -> (Arc<Database>, Node) {
-    let db = Arc::new(
-        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc"))
-            .expect("tcu.dbc"),
-    );
-    let map = mapping::resolve(&db, &BTreeMap::new(), mapping::Scope::Tcu).expect("table");
-    let node = Node::new(Arc::clone(&db), &map, &NodeSettings::default()).expect("node");
-    (db, node)
-}
-
-/// AUTOSAR E2E P11 (Data ID mode BOTH), bit by bit, written here from the
-/// specification so that the node is checked against a second
-/// implementation: CRC-8 poly 0x1D, start 0x00, no final XOR, over the Data
-/// ID low byte, high byte, then payload bytes 1.. (the CRC is byte 0).
-fn p11_crc(data_id: u16, data: &[u8]) -> u8 {
-    let mut crc = 0u8;
-    let bytes = [data_id as u8, (data_id >> 8) as u8];
-    for b in bytes.iter().chain(&data[1..]) {
-        crc ^= b;
-        for _ in 0..8 {
-            crc = if crc & 0x80 != 0 {
-                (crc << 1) ^ 0x1D
-            } else {
-                crc << 1
-            };
-        }
-    }
-    crc
-}
-
-/// A frame of `name` with `values`, its CRC set with `data_id`.
-fn protected(db: &Database, name: &str, data_id: u16, values: &[(&str, Value)]) -> Vec<u8> {
-    let m = db.message_by_name(name).expect("message");
-    let vals = values.iter().map(|(k, v)| ((*k).to_string(), *v)).collect();
-    let opts = EncodeOptions {
-        check_physical_range: true,
-        fill_missing: true,
-    };
-    let mut data = m.encode(&vals, opts).expect("encodes");
-    data[0] = p11_crc(data_id, &data);
-    data
-}
-
-fn ecm_torque(db: &Database, counter: u8) -> Vec<u8> {
-    let c = Value::Int(i128::from(counter));
-    protected(
-        db,
-        "ECM_Torque",
-        0x1110,
-        &[
-            ("Counter", c),
-            ("EngineRunning", Value::Int(1)),
-            ("EngineTorqueActual", Value::Float(80.0)),
-        ],
-    )
-}
 
 #[test]
 fn schedule_counters_and_crc_on_simulated_time() {

@@ -2,6 +2,7 @@
 //! daemon, an in-memory bus ([`memory`]) for tests. A leaf: it knows frames,
 //! not signals (the nodes that speak signals are `crate::can`'s).
 
+pub mod isotp;
 pub mod memory;
 pub mod socketcan;
 

@@ -21,7 +21,9 @@ use crate::dbc::{Database, EncodeOptions, FrameId, Value};
 use crate::diag::dtc::{Snapshot, StoreError};
 use crate::diag::supervision::{Change, Refusal};
 use crate::diag::uds::{Addressing, UdsEvent};
-use crate::diag::{Dtc, DtcMemory, DtcParams, Fault, Server, SupervisionParams, Supervisor, UdsParams};
+use crate::diag::{
+    Dtc, DtcMemory, DtcParams, Fault, Server, SupervisionParams, Supervisor, UdsParams,
+};
 use crate::e2e::{CounterCheck, Mismatch, SmConfig, SmState, StateMachine, Status};
 use crate::solver::{BuildJob, Builder, Built, ExactStats};
 use crate::tcu::TcuError;
@@ -754,8 +756,8 @@ impl Node {
     }
 
     /// Replaces the DTC memory with a stored one (at start-up).
-    pub fn restore_dtcs(&mut self, text: &str, params: DtcParams) -> Result<(), StoreError> {
-        self.dtcs = DtcMemory::from_json(params, text)?;
+    pub fn restore_dtcs(&mut self, text: &str) -> Result<(), StoreError> {
+        self.dtcs = DtcMemory::from_json(self.dtcs.params(), text)?;
         Ok(())
     }
 
@@ -936,6 +938,49 @@ impl Node {
             }
             _ => {}
         }
+        for r in &self.rx {
+            let c = r.sup.counts;
+            if c.timeouts + c.confirmed > 0 {
+                let _ = writeln!(
+                    s,
+                    "rx {}: supervision: {} timeouts, {} faults confirmed, {} healed{}",
+                    self.db.messages[r.message].name,
+                    c.timeouts,
+                    c.confirmed,
+                    c.healed,
+                    r.sup
+                        .fault()
+                        .map_or(String::new(), |f| format!(", now: {}", f.describe()))
+                );
+            }
+        }
+        for (d, r) in self.dtcs.iter() {
+            if r.status != crate::diag::dtc::status::INITIAL {
+                let _ = writeln!(
+                    s,
+                    "DTC {} (0x{:06X}): status 0x{:02X}, {} occurrences, aging {}",
+                    d.name, d.code, r.status, r.occurrences, r.aging
+                );
+            }
+        }
+        if let Some(u) = self
+            .uds
+            .as_ref()
+            .map(|u| u.counts)
+            .filter(|c| c.requests > 0)
+        {
+            let _ = writeln!(
+                s,
+                "UDS: {} requests, {} positive, {} negative, {} without response, {} wrong keys, {} lock-outs, {} S3 timeouts",
+                u.requests,
+                u.positive,
+                u.negative,
+                u.suppressed,
+                u.wrong_keys,
+                u.lockouts,
+                u.s3_timeouts
+            );
+        }
         let w = self.core.transmission().solver.stats();
         let _ = writeln!(
             s,
@@ -1066,6 +1111,22 @@ impl Peer for Node {
 
     fn send_failed(&mut self, id: FrameId) {
         self.count_send_failure(id);
+    }
+
+    fn on_diag(&mut self, now_s: f64, addressing: Addressing, req: &[u8]) -> Option<Vec<u8>> {
+        self.on_diag_request(now_s, addressing, req)
+    }
+
+    fn take_state(&mut self) -> Option<String> {
+        self.take_dtc_state()
+    }
+
+    fn restore_state(&mut self, text: &str) -> Result<(), StoreError> {
+        self.restore_dtcs(text)
+    }
+
+    fn end_operation_cycle(&mut self) {
+        Node::end_operation_cycle(self);
     }
 
     fn summary(&self) -> String {

@@ -5,6 +5,8 @@
 
 use crate::bus::Frame;
 use crate::dbc::FrameId;
+use crate::diag::dtc::StoreError;
+use crate::diag::uds::Addressing;
 use crate::solver::{BuildJob, Builder, Built};
 
 /// How much a note matters.
@@ -77,4 +79,18 @@ pub trait Peer: Send + 'static {
     fn take_build_jobs(&mut self, _out: &mut Vec<BuildJob>) {}
     /// Built matrices back from the worker.
     fn insert_built(&mut self, _built: Built) {}
+    /// A diagnostic request (a whole ISO-TP message); the response, if any.
+    fn on_diag(&mut self, _now_s: f64, _addressing: Addressing, _req: &[u8]) -> Option<Vec<u8>> {
+        None
+    }
+    /// The state to persist, when it changed since the last call.
+    fn take_state(&mut self) -> Option<String> {
+        None
+    }
+    /// Restores persisted state at start-up.
+    fn restore_state(&mut self, _text: &str) -> Result<(), StoreError> {
+        Ok(())
+    }
+    /// The daemon stops: the operation cycle ends.
+    fn end_operation_cycle(&mut self) {}
 }

@@ -227,6 +227,11 @@ impl DtcMemory {
         }
     }
 
+    #[must_use]
+    pub fn params(&self) -> DtcParams {
+        self.params
+    }
+
     fn index(dtc: Dtc) -> usize {
         DTCS.iter().position(|d| d.dtc == dtc).unwrap_or(0)
     }
@@ -508,7 +513,10 @@ mod tests {
         assert_eq!(m.record(Dtc::ClutchOverTemperature).aging, 0);
         assert!(DtcMemory::from_json(DtcParams::default(), &text[..text.len() / 2]).is_err());
         assert!(matches!(
-            DtcMemory::from_json(DtcParams::default(), "{\"version\":9,\"cycle_open\":false,\"dtcs\":[]}"),
+            DtcMemory::from_json(
+                DtcParams::default(),
+                "{\"version\":9,\"cycle_open\":false,\"dtcs\":[]}"
+            ),
             Err(StoreError::Version(9))
         ));
         assert!(matches!(

@@ -345,11 +345,8 @@ impl Tcu {
         }
         let o = self.box_.outputs();
         if pieces > 0.0 && o.clutch == ClutchState::Slipping {
-            self.clutch_energy_j += (o.c_p_nm
-                * (o.engine_speed_rad_s - o.primary_speed_rad_s))
-                .abs()
-                * pieces
-                * piece;
+            self.clutch_energy_j +=
+                (o.c_p_nm * (o.engine_speed_rad_s - o.primary_speed_rad_s)).abs() * pieces * piece;
         }
         // Limp-home: no torque interventions.
         let request = if limp {

@@ -22,7 +22,9 @@ fn software_version() -> Vec<u8> {
 }
 
 fn u16_be(x: f64) -> Vec<u8> {
-    (x.round().clamp(0.0, 65_535.0) as u16).to_be_bytes().to_vec()
+    (x.round().clamp(0.0, 65_535.0) as u16)
+        .to_be_bytes()
+        .to_vec()
 }
 
 fn deci_degc(x: f64) -> Vec<u8> {
@@ -73,7 +75,8 @@ impl Application for Node {
             did::VEHICLE_SPEED => u16_be(o(Output::VehicleSpeedKmh) * 100.0),
             did::OIL_TEMP => deci_degc(o(Output::OilTempDegc)),
             did::CLUTCH_TEMP => deci_degc(o(Output::ClutchTempDegc)),
-            did::CLUTCH_WEAR => ((self.core.clutch_energy_j() / 1e3).round().clamp(0.0, 4e9) as u32)
+            did::CLUTCH_WEAR => ((self.core.clutch_energy_j() / 1e3).round().clamp(0.0, 4e9)
+                as u32)
                 .to_be_bytes()
                 .to_vec(),
             did::ENGINE_RPM => u16_be(o(Output::EngineSpeedRpm)),
@@ -98,7 +101,10 @@ impl Application for Node {
             return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
         };
         let mut p = self.core.strategy_params().clone();
-        let row = p.upshift_kmh.get_mut(k).ok_or(UdsError::RequestOutOfRange)?;
+        let row = p
+            .upshift_kmh
+            .get_mut(k)
+            .ok_or(UdsError::RequestOutOfRange)?;
         *row = [
             f64::from(u16::from_be_bytes([*a, *b])) / 10.0,
             f64::from(u16::from_be_bytes([*c, *d])) / 10.0,

@@ -1,0 +1,296 @@
+//! Receive supervision, DTCs and the UDS server through the TCU node, on
+//! simulated time: no clock, no socket (the ISO-TP transport and the
+//! udsoncan client are `tests/vcan/test_uds.py`).
+
+mod common;
+
+use common::{drv_controls, ecm_torque, setup};
+use tcu_emu::can::node::Node;
+use tcu_emu::dbc::FrameId;
+use tcu_emu::diag::dtc::status;
+use tcu_emu::diag::uds::key_for_seed;
+use tcu_emu::diag::{Addressing, Dtc};
+use tcu_emu::tcu::core::Output;
+
+/// Runs the node from `from` to `to` s, 1 ms steps; the ECM sends every
+/// 10 ms when `ecm`.
+fn run(node: &mut Node, db: &tcu_emu::dbc::Database, from: f64, to: f64, ecm: bool, k: &mut u8) {
+    let id = FrameId::standard(0x110);
+    let mut t = from;
+    while t < to - 1e-9 {
+        let ms = (t * 1000.0).round() as i64;
+        if ecm && ms % 10 == 0 {
+            node.on_frame(t, id, &ecm_torque(db, *k % 15));
+            *k = k.wrapping_add(1);
+        }
+        // The driver controls, every 100 ms, always.
+        if ms % 100 == 0 {
+            node.on_frame(
+                t,
+                FrameId::standard(0x200),
+                &drv_controls(db, ((ms / 100) % 15) as u8),
+            );
+        }
+        node.step(t);
+        t = (ms + 1) as f64 * 1e-3;
+    }
+}
+
+fn uds(node: &mut Node, t: f64, req: &[u8]) -> Option<Vec<u8>> {
+    node.on_diag_request(t, Addressing::Physical, req)
+}
+
+fn unlock(node: &mut Node, t: f64) {
+    assert_eq!(
+        uds(node, t, &[0x10, 0x03]).expect("session")[..2],
+        [0x50, 0x03]
+    );
+    let seed = uds(node, t, &[0x27, 0x01]).expect("seed");
+    let key = key_for_seed(u32::from_be_bytes([seed[2], seed[3], seed[4], seed[5]]));
+    let mut req = vec![0x27, 0x02];
+    req.extend(key.to_be_bytes());
+    assert_eq!(uds(node, t, &req), Some(vec![0x67, 0x02]));
+}
+
+#[test]
+fn engine_loss_gives_limp_home_and_a_dtc_with_its_snapshot() {
+    let (db, mut node) = setup();
+    node.start_schedule(0.0);
+    let mut k = 0;
+    run(&mut node, &db, 0.0, 1.0, true, &mut k);
+    let st = |n: &Node| n.dtcs().record(Dtc::EngineLost).status;
+    assert_eq!(
+        st(&node) & status::TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE,
+        0,
+        "tested"
+    );
+    assert_eq!(st(&node) & status::TEST_FAILED, 0);
+    // Silent for 0.5 s from 1.0: limp-home and the DTC 150 ms later (50 ms
+    // timeout + 100 ms qualification), not before.
+    run(&mut node, &db, 1.0, 1.13, false, &mut k);
+    assert!(node.core().output(Output::LimpHome) < 0.5);
+    run(&mut node, &db, 1.13, 1.5, false, &mut k);
+    assert!(node.core().output(Output::LimpHome) > 0.5);
+    let failed = status::TEST_FAILED | status::PENDING_DTC | status::CONFIRMED_DTC;
+    assert_eq!(st(&node) & failed, failed);
+    assert_eq!(
+        node.core().output(Output::TorqueRequestMode),
+        0.0,
+        "no interventions"
+    );
+    // Back: healed 500 ms after the frames return; the DTC stays confirmed
+    // and pending, no longer failed.
+    run(&mut node, &db, 1.5, 1.95, true, &mut k);
+    assert!(
+        node.core().output(Output::LimpHome) > 0.5,
+        "healing takes 500 ms"
+    );
+    run(&mut node, &db, 1.95, 2.2, true, &mut k);
+    assert!(node.core().output(Output::LimpHome) < 0.5);
+    assert_eq!(
+        st(&node) & failed,
+        status::PENDING_DTC | status::CONFIRMED_DTC
+    );
+    // UDS sees it: by status mask (confirmed), with its snapshot record.
+    let r = uds(&mut node, 2.2, &[0x19, 0x02, 0x08]).expect("0x19 02");
+    assert_eq!(r[..3], [0x59, 0x02, 0xFF]);
+    assert_eq!(
+        r[3..]
+            .chunks(4)
+            .map(|c| (c[0], c[1], c[2]))
+            .collect::<Vec<_>>(),
+        [(0xC1, 0x00, 0x00)]
+    );
+    assert_eq!(r[6], st(&node));
+    let r = uds(&mut node, 2.2, &[0x19, 0x04, 0xC1, 0x00, 0x00, 0x01]).expect("0x19 04");
+    assert_eq!(r[..7], [0x59, 0x04, 0xC1, 0x00, 0x00, st(&node), 0x01]);
+    assert_eq!(r[7], 6, "six DIDs");
+    assert_eq!(
+        r[8..11],
+        [0x01, 0x00, 0x00],
+        "DID 0x0100: in neutral at failure"
+    );
+    assert_eq!(r.len(), 8 + 6 * 2 + 11);
+    let r = uds(&mut node, 2.2, &[0x19, 0x06, 0xC1, 0x00, 0x00, 0xFF]).expect("0x19 06");
+    assert_eq!(r[6..], [0x01, 1, 0x02, 0], "one occurrence, not aged");
+    let r = uds(&mut node, 2.2, &[0x19, 0x01, 0x09]).expect("0x19 01");
+    assert_eq!(r, [0x59, 0x01, 0xFF, 0x01, 0x00, 0x01]);
+    // The supervision counters: engine message, one timeout, one confirmed.
+    let r = uds(&mut node, 2.2, &[0x22, 0x01, 0x10]).expect("0x22 0110");
+    assert_eq!(r[..7], [0x62, 0x01, 0x10, 0, 1, 0, 1]);
+    assert!(node.summary().contains("U0100 lost communication with ECM"));
+}
+
+#[test]
+fn sessions_security_writes_and_negative_responses() {
+    let (db, mut node) = setup();
+    node.start_schedule(0.0);
+    let mut k = 0;
+    run(&mut node, &db, 0.0, 0.1, true, &mut k);
+    let nrc = |sid: u8, code: u8| Some(vec![0x7F, sid, code]);
+    let vin = uds(&mut node, 0.1, &[0x22, 0xF1, 0x90]).expect("VIN");
+    assert_eq!(&vin[3..], b"TCUEMU00000000001");
+    // Default session: no writes, no security; unknown service and sub-function.
+    assert_eq!(
+        uds(&mut node, 0.1, &[0x2E, 0x02, 0x01, 0, 150, 1, 44]),
+        nrc(0x2E, 0x7F)
+    );
+    assert_eq!(uds(&mut node, 0.1, &[0x27, 0x01]), nrc(0x27, 0x7F));
+    assert_eq!(uds(&mut node, 0.1, &[0xBA]), nrc(0xBA, 0x11));
+    assert_eq!(
+        node.on_diag_request(0.1, Addressing::Functional, &[0xBA]),
+        None
+    );
+    assert_eq!(uds(&mut node, 0.1, &[0x10, 0x09]), nrc(0x10, 0x12));
+    assert_eq!(uds(&mut node, 0.1, &[0x10]), nrc(0x10, 0x13));
+    assert_eq!(uds(&mut node, 0.1, &[0x10, 0x02]), nrc(0x10, 0x7E));
+    assert_eq!(uds(&mut node, 0.1, &[0x22, 0x12, 0x34]), nrc(0x22, 0x31));
+    assert_eq!(
+        uds(&mut node, 0.1, &[0x14, 0xFF, 0xFF, 0xFF]),
+        nrc(0x14, 0x33)
+    );
+    // Extended: P2 50 ms, P2* 5000 ms (in 10 ms).
+    assert_eq!(
+        uds(&mut node, 0.1, &[0x10, 0x03]),
+        Some(vec![0x50, 0x03, 0x00, 0x32, 0x01, 0xF4])
+    );
+    assert_eq!(
+        uds(&mut node, 0.1, &[0x2E, 0x02, 0x01, 0, 150, 1, 44]),
+        nrc(0x2E, 0x33)
+    );
+    assert_eq!(
+        uds(&mut node, 0.1, &[0x27, 0x02, 0, 0, 0, 0]),
+        nrc(0x27, 0x24)
+    );
+    // Three wrong keys lock out for 10 s.
+    for (i, want) in [0x35, 0x35, 0x36].into_iter().enumerate() {
+        let seed = uds(&mut node, 0.2, &[0x27, 0x01]).expect("seed");
+        assert_ne!(seed[2..], [0, 0, 0, 0], "try {i}");
+        assert_eq!(
+            uds(&mut node, 0.2, &[0x27, 0x02, 1, 2, 3, 4]),
+            nrc(0x27, want)
+        );
+    }
+    // Kept alive by TesterPresent (suppressed response) through the lock-out.
+    let mut t = 0.2;
+    while t < 10.3 {
+        t += 2.0;
+        run(&mut node, &db, t - 2.0, t, true, &mut k);
+        assert_eq!(uds(&mut node, t, &[0x3E, 0x80]), None);
+        if t < 10.2 {
+            assert_eq!(uds(&mut node, t, &[0x27, 0x01]), nrc(0x27, 0x37), "{t}");
+        }
+    }
+    assert_eq!(uds(&mut node, t, &[0x3E, 0x00]), Some(vec![0x7E, 0x00]));
+    let seed = uds(&mut node, t, &[0x27, 0x01]).expect("seed after the delay");
+    let key = key_for_seed(u32::from_be_bytes([seed[2], seed[3], seed[4], seed[5]]));
+    let mut req = vec![0x27, 0x02];
+    req.extend(key.to_be_bytes());
+    assert_eq!(uds(&mut node, t, &req), Some(vec![0x67, 0x02]));
+    assert_eq!(
+        uds(&mut node, t, &[0x27, 0x01]),
+        Some(vec![0x67, 0x01, 0, 0, 0, 0]),
+        "unlocked"
+    );
+    // Write the 1->2 upshift (12.5 / 28.0 km/h) and read it back; a
+    // schedule that would hunt is refused.
+    assert_eq!(
+        uds(&mut node, t, &[0x2E, 0x02, 0x01, 0, 125, 1, 24]),
+        Some(vec![0x6E, 0x02, 0x01])
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x22, 0x02, 0x01]),
+        Some(vec![0x62, 0x02, 0x01, 0, 125, 1, 24])
+    );
+    assert_eq!(node.core().strategy_params().upshift_kmh[0], [12.5, 28.0]);
+    assert_eq!(
+        uds(&mut node, t, &[0x2E, 0x02, 0x01, 0, 1, 0, 1]),
+        nrc(0x2E, 0x31)
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x2E, 0x02, 0x01, 0, 1]),
+        nrc(0x2E, 0x13)
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x2E, 0xF1, 0x90, 0x41]),
+        nrc(0x2E, 0x31),
+        "VIN is read-only"
+    );
+    // Self-test routine, communication control, DTC setting.
+    assert_eq!(
+        uds(&mut node, t, &[0x31, 0x03, 0x02, 0x01]),
+        nrc(0x31, 0x24)
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x31, 0x01, 0x02, 0x01]),
+        Some(vec![0x71, 0x01, 0x02, 0x01, 0x00])
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x31, 0x01, 0x0F, 0x0F]),
+        nrc(0x31, 0x31)
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x28, 0x01, 0x01]),
+        Some(vec![0x68, 0x01])
+    );
+    let mut out = Vec::new();
+    node.due_frames(t + 0.5, &mut out);
+    assert!(out.is_empty(), "tx disabled");
+    assert_eq!(
+        uds(&mut node, t, &[0x28, 0x00, 0x01]),
+        Some(vec![0x68, 0x00])
+    );
+    node.due_frames(t + 0.6, &mut out);
+    assert!(!out.is_empty(), "tx enabled");
+    assert_eq!(uds(&mut node, t, &[0x85, 0x02]), Some(vec![0xC5, 0x02]));
+    assert!(!node.dtcs().setting_on);
+    // Clear and reset (at standstill), then S3: 5 s without a request.
+    assert_eq!(
+        uds(&mut node, t, &[0x14, 0xFF, 0xFF, 0xFF]),
+        Some(vec![0x54])
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x14, 0x12, 0x34, 0x56]),
+        nrc(0x14, 0x31)
+    );
+    assert_eq!(uds(&mut node, t, &[0x11, 0x01]), Some(vec![0x51, 0x01]));
+    assert!(node.dtcs().setting_on, "back in the default session");
+    unlock(&mut node, t);
+    run(&mut node, &db, t, t + 5.2, true, &mut k);
+    assert_eq!(
+        uds(&mut node, t + 5.2, &[0x2E, 0x02, 0x01, 0, 125, 1, 24]),
+        nrc(0x2E, 0x7F)
+    );
+    assert!(
+        node.summary().contains("1 S3 timeouts"),
+        "{}",
+        node.summary()
+    );
+}
+
+#[test]
+fn the_dtc_memory_survives_a_restart_and_a_crash_ends_its_cycle() {
+    let (db, mut node) = setup();
+    node.start_schedule(0.0);
+    let mut k = 0;
+    run(&mut node, &db, 0.0, 1.0, true, &mut k);
+    run(&mut node, &db, 1.0, 1.5, false, &mut k);
+    run(&mut node, &db, 1.5, 2.5, true, &mut k);
+    let before = *node.dtcs().record(Dtc::EngineLost);
+    // SIGKILL: the last state written is the running cycle's.
+    let text = node.take_dtc_state().expect("changed");
+    let (_, mut again) = setup();
+    again.restore_dtcs(&text).expect("restore");
+    let after = *again.dtcs().record(Dtc::EngineLost);
+    assert_eq!(
+        (after.occurrences, after.snapshot),
+        (before.occurrences, before.snapshot)
+    );
+    // The killed cycle was ended on load: failed in it, so still pending.
+    assert_eq!(after.status & status::TEST_FAILED_THIS_OPERATION_CYCLE, 0);
+    assert_eq!(
+        after.status & (status::PENDING_DTC | status::CONFIRMED_DTC),
+        status::PENDING_DTC | status::CONFIRMED_DTC
+    );
+    assert!(again.restore_dtcs("{\"version\":1,").is_err());
+}
