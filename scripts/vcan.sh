@@ -21,6 +21,8 @@ case "${1:-}" in
     $SUDO modprobe vcan 2>/dev/null || true
     # The kernel's J1939 stack: the j1939 skin's test engine speaks EC1 through it.
     $SUDO modprobe can-j1939 2>/dev/null || true
+    # The kernel's ISO-TP: the daemon's UDS transport.
+    $SUDO modprobe can-isotp 2>/dev/null || true
     ip link show "$IF" >/dev/null 2>&1 || $SUDO ip link add dev "$IF" type vcan
     # MTU 72: CAN FD frames pass too.
     $SUDO ip link set "$IF" mtu 72 2>/dev/null || true

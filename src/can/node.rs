@@ -18,7 +18,7 @@ use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
 use crate::dbc::{Database, EncodeOptions, FrameId, Value};
-use crate::diag::dtc::{Snapshot, StoreError};
+use crate::diag::dtc::{Snapshot, StoreError, status as dtc_status};
 use crate::diag::supervision::{Change, Refusal};
 use crate::diag::uds::{Addressing, UdsEvent};
 use crate::diag::{
@@ -656,43 +656,52 @@ impl Node {
         }
     }
 
-    /// Polls every message's supervisor; confirmed and healed faults of
-    /// the engine and driver messages set and clear their DTCs.
+    /// Polls every message's supervisor and logs confirmed and healed
+    /// faults; then the DTCs of the engine and driver messages follow their
+    /// supervisors' verdicts (so a fault still present after a clear is
+    /// reported again).
     fn supervise(&mut self, now_s: f64) {
-        let snap = self.snapshot();
-        for (i, rx) in self.rx.iter_mut().enumerate() {
-            let Some(change) = rx.sup.poll(now_s, &self.supervision) else {
+        for rx in &mut self.rx {
+            let name = &self.db.messages[rx.message].name;
+            match rx.sup.poll(now_s, &self.supervision) {
+                Some(Change::Confirmed(f)) => self.notes.push(Note::new(
+                    Level::Warn,
+                    format!("rx {name}: {} (fault confirmed)", f.describe()),
+                )),
+                Some(Change::Healed) => self
+                    .notes
+                    .push(Note::new(Level::Info, format!("rx {name}: fault healed"))),
+                _ => {}
+            }
+        }
+        for (slot, lost, invalid) in [
+            (self.engine_slot, Dtc::EngineLost, Dtc::EngineInvalid),
+            (self.driver_slot, Dtc::DriverLost, Dtc::DriverInvalid),
+        ] {
+            let Some((fault, passed)) =
+                slot.map(|i| (self.rx[i].sup.fault(), self.rx[i].sup.passed()))
+            else {
                 continue;
             };
-            let dtcs = if Some(i) == self.engine_slot {
-                Some((Dtc::EngineLost, Dtc::EngineInvalid))
-            } else if Some(i) == self.driver_slot {
-                Some((Dtc::DriverLost, Dtc::DriverInvalid))
-            } else {
-                None
-            };
-            let name = &self.db.messages[rx.message].name;
-            match change {
-                Change::Confirmed(f) => {
-                    self.notes.push(Note::new(
-                        Level::Warn,
-                        format!("rx {name}: {} (fault confirmed)", f.describe()),
-                    ));
-                    if let Some((lost, invalid)) = dtcs {
-                        let d = if f == Fault::Timeout { lost } else { invalid };
+            let bits = |m: &DtcMemory, d: Dtc, b: u8| m.record(d).status & b != 0;
+            match fault {
+                Some(f) => {
+                    let d = if f == Fault::Timeout { lost } else { invalid };
+                    if !bits(&self.dtcs, d, dtc_status::TEST_FAILED) {
+                        let snap = self.snapshot();
                         self.dtcs.failed(d, snap);
                     }
                 }
-                Change::Healed | Change::Passed => {
-                    if change == Change::Healed {
-                        self.notes
-                            .push(Note::new(Level::Info, format!("rx {name}: fault healed")));
-                    }
-                    if let Some((lost, invalid)) = dtcs {
-                        self.dtcs.passed(lost);
-                        self.dtcs.passed(invalid);
+                None if passed => {
+                    for d in [lost, invalid] {
+                        let b = dtc_status::TEST_FAILED
+                            | dtc_status::TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE;
+                        if bits(&self.dtcs, d, b) {
+                            self.dtcs.passed(d);
+                        }
                     }
                 }
+                None => {}
             }
         }
     }

@@ -315,6 +315,7 @@ impl DtcMemory {
             return;
         }
         self.cycle_open = false;
+        self.changed = true;
         let p = self.params;
         for r in &mut self.records {
             let failed = r.status & TEST_FAILED_THIS_OPERATION_CYCLE != 0;

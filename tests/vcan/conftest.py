@@ -11,6 +11,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "python"))
 from tcu_ref import BIN, DBC, ROOT  # noqa: E402
 
 IFACE = os.environ.get("TCU_VCAN", "vcan0")
+# The daemons' DTC memory goes where the tests can throw it away.
+os.environ["XDG_STATE_HOME"] = os.environ.get("TCU_TEST_STATE") or __import__("tempfile").mkdtemp(prefix="tcu-state-")
 OUT = ROOT / "target" / "vm-out"
 
 

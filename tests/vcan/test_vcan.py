@@ -3,7 +3,6 @@ outside with candump, python-can and cantools only."""
 import json
 import statistics
 import subprocess
-import threading
 import time
 
 import can
@@ -11,6 +10,7 @@ import cantools
 import pytest
 
 from conftest import IFACE, OUT
+from ecm_sim import EcmSim
 from tcu_ref import BIN, COUNTER_MODULO, DBC, data_id, p11_ok, protect
 
 DB = cantools.database.load_file(str(DBC))
@@ -24,38 +24,6 @@ def parse_log(lines):
         ident, _, data = frame.partition("#")
         frames.append((float(ts.strip("()")), int(ident, 16), bytes.fromhex(data)))
     return frames
-
-
-class EcmSim(threading.Thread):
-    """An ECM built from the DBC with cantools, sending ECM_Torque (10 ms) and
-    ECM_Limits (100 ms), Counter and CRC by autosar-e2e's Profile 11."""
-
-    def __init__(self, bus, corrupt_crc_every=0):
-        super().__init__(daemon=True)
-        self.bus, self.stop_flag, self.corrupt = bus, threading.Event(), corrupt_crc_every
-        self.sent_bad = 0
-
-    def run(self):
-        torque, limits = DB.get_message_by_name("ECM_Torque"), DB.get_message_by_name("ECM_Limits")
-        k = 0
-        nxt = time.monotonic()
-        while not self.stop_flag.is_set():
-            msgs = [torque] + ([limits] if k % 10 == 0 else [])
-            for m in msgs:
-                if m is torque:
-                    vals = dict(CRC=0, Counter=k % COUNTER_MODULO, EngineRunning=1, Kickdown=0, EngineTorqueActual=50.0,
-                                EngineTorqueDriverDemand=55.0, EngineTorqueLoss=12.5, AcceleratorPedal=20.0)
-                else:
-                    vals = dict(CRC=0, Counter=(k // 10) % COUNTER_MODULO, EngineTorqueMax=250.0, IdleSpeedTarget=800.0,
-                                CoolantTemp=85)
-                payload = protect(m, bytearray(m.encode(vals)))
-                if self.corrupt and m is torque and k % self.corrupt == self.corrupt - 1:
-                    payload[0] ^= 0x5A
-                    self.sent_bad += 1
-                self.bus.send(can.Message(arbitration_id=m.frame_id, data=payload, is_extended_id=False))
-            k += 1
-            nxt += 0.010
-            time.sleep(max(0.0, nxt - time.monotonic()))
 
 
 def test_cycle_times_from_candump(daemon_factory, candump, tmp_path):
