@@ -82,6 +82,21 @@ pub enum Command {
         #[command(flatten)]
         common: Common,
     },
+    /// Fault injection into a running `tcu-emu run`: one command, e.g.
+    /// `stop TCU_Status`, `corrupt-crc TCU_Status`, `freeze-counter
+    /// TCU_Status`, `delay TCU_Status 30`, `hold TCU_Status.GearActual 3`,
+    /// `clutch-temp 280`, `clear`, `list`.
+    Inject {
+        /// The daemon's control socket; default the one of `--can`'s daemon.
+        #[arg(long)]
+        socket: Option<std::path::PathBuf>,
+        /// The daemon's CAN interface (finds its default socket).
+        #[arg(long, default_value = "vcan0")]
+        can: String,
+        /// The command and its arguments.
+        #[arg(required = true, trailing_var_arg = true, allow_hyphen_values = true)]
+        command: Vec<String>,
+    },
     /// DBC tools: decode candump logs, encode frames, show a database.
     Dbc {
         #[command(subcommand)]

@@ -31,6 +31,7 @@
 //! physical_tx = 0x7E9
 //! functional_rx = 0x7DF        # requests to all ECUs
 //! state_file = "..."           # the DTC memory ("" none); default $XDG_STATE_HOME/tcu-emu/dtcs.json
+//! control_socket = "..."      # fault injection ("" none); default $XDG_RUNTIME_DIR/tcu-emu/IFACE.sock
 //! vin = "TCUEMU00000000001"    # 0xF190, 17 characters
 //! startup_timeout_ms = 1000    # first frame of a supervised message within this
 //! qualify_ms = 100             # a receive fault is confirmed after this long
@@ -43,6 +44,7 @@
 //! [driveline]                  # the plant's physics, DrivelineParams
 //! [solver]                     # how it is integrated, SolverParams
 //! [strategy]                   # StrategyParams
+//! [thermal]                    # clutch and oil temperatures, ThermalParams
 //! [engine]                     # the simulated engine ECU, EngineParams
 //!
 //! [signals]                    # logical name = "MESSAGE.SIGNAL" ("" removes)
@@ -82,6 +84,8 @@ struct RawConfig {
     solver: Option<SolverParams>,
     /// The strategy, `StrategyParams`.
     strategy: Option<crate::tcu::strategy::StrategyParams>,
+    /// Clutch and oil temperatures, `ThermalParams`.
+    thermal: Option<crate::model::thermal::ThermalParams>,
     /// The simulated engine ECU, `EngineParams`.
     engine: Option<EngineParams>,
 }
@@ -124,6 +128,7 @@ struct RawDiag {
     physical_tx: Option<u32>,
     functional_rx: Option<u32>,
     state_file: Option<PathBuf>,
+    control_socket: Option<PathBuf>,
     vin: Option<String>,
     startup_timeout_ms: Option<f64>,
     qualify_ms: Option<f64>,
@@ -143,6 +148,20 @@ pub struct DiagSettings {
     /// Where the DTC memory is kept; `None`: not kept. Default
     /// `$XDG_STATE_HOME/tcu-emu/dtcs.json` (`~/.local/state/...`).
     pub state_file: Option<PathBuf>,
+    /// The fault injection socket (`tcu-emu inject`), owner-only; `None`:
+    /// none. Default [`default_control_socket`].
+    pub control_socket: Option<PathBuf>,
+}
+
+/// `$XDG_RUNTIME_DIR/tcu-emu/IFACE.sock`, else
+/// `/tmp/tcu-emu-UID/IFACE.sock` (the folder made owner-only).
+#[must_use]
+pub fn default_control_socket(iface: &str) -> PathBuf {
+    let dir = std::env::var_os("XDG_RUNTIME_DIR").map_or_else(
+        || PathBuf::from(format!("/tmp/tcu-emu-{}", nix::unistd::getuid())),
+        |d| PathBuf::from(d).join("tcu-emu"),
+    );
+    dir.join(format!("{iface}.sock"))
 }
 
 fn default_state_file() -> Option<PathBuf> {
@@ -155,6 +174,7 @@ fn default_state_file() -> Option<PathBuf> {
 /// The `[diag]` table, checked, into the node's and the daemon's settings.
 fn resolve_diag(
     d: RawDiag,
+    iface: &str,
     node: &mut NodeSettings,
     invalid: &dyn Fn(String) -> ConfigError,
 ) -> Result<DiagSettings, ConfigError> {
@@ -230,6 +250,11 @@ fn resolve_diag(
             Some(p) if p.as_os_str().is_empty() => None,
             Some(p) => Some(p),
             None => default_state_file(),
+        },
+        control_socket: match d.control_socket {
+            Some(p) if p.as_os_str().is_empty() => None,
+            Some(p) => Some(p),
+            None => Some(default_control_socket(iface)),
         },
     })
 }
@@ -401,6 +426,10 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         st.validate(forward).map_err(|e| invalid(e.to_string()))?;
         core.strategy = st;
     }
+    if let Some(th) = raw.thermal {
+        th.validate().map_err(|e| invalid(e.to_string()))?;
+        core.thermal = th;
+    }
     if let Some(sv) = raw.solver {
         sv.validate().map_err(|e| invalid(format!("solver.{e}")))?;
         core.solver = sv;
@@ -427,13 +456,14 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         vin: defaults.vin,
         core,
     };
-    let diag = resolve_diag(raw.diag, &mut node, &invalid)?;
+    let interface = o
+        .interface
+        .clone()
+        .or(raw.can.interface)
+        .unwrap_or_else(|| "vcan0".into());
+    let diag = resolve_diag(raw.diag, &interface, &mut node, &invalid)?;
     Ok(Settings {
-        interface: o
-            .interface
-            .clone()
-            .or(raw.can.interface)
-            .unwrap_or_else(|| "vcan0".into()),
+        interface,
         dbc: o
             .dbc
             .clone()

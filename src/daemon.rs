@@ -146,6 +146,7 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
     let services = Services {
         uds_ids: settings.diag.uds_ids,
         state_file: settings.diag.state_file.clone(),
+        control_socket: settings.diag.control_socket.clone(),
     };
     run_services(node, settings, services)
 }
@@ -199,6 +200,72 @@ pub struct Services {
     /// Physical request, physical response, functional request IDs.
     pub uds_ids: Option<(u32, u32, u32)>,
     pub state_file: Option<std::path::PathBuf>,
+    /// The fault injection socket.
+    pub control_socket: Option<std::path::PathBuf>,
+}
+
+/// A fault injection command and where its reply goes.
+type ControlRequest = (String, tokio::sync::oneshot::Sender<String>);
+
+/// Opens the control socket: its folder made if missing (owner-only), a
+/// stale socket replaced, the socket itself owner-only (0600).
+fn bind_control(path: &std::path::Path) -> std::io::Result<tokio::net::UnixListener> {
+    use std::os::unix::fs::PermissionsExt as _;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if !dir.exists() {
+            std::fs::create_dir_all(dir)?;
+            std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))?;
+        }
+    }
+    match std::os::unix::net::UnixStream::connect(path) {
+        Ok(_) => {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::AddrInUse,
+                "another daemon answers on it",
+            ));
+        }
+        Err(_) => {
+            let _ = std::fs::remove_file(path);
+        }
+    }
+    let listener = tokio::net::UnixListener::bind(path)?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))?;
+    Ok(listener)
+}
+
+/// Serves the control socket: each line is a command, each gets one line back.
+async fn control_loop(
+    listener: tokio::net::UnixListener,
+    commands: std::sync::mpsc::Sender<ControlRequest>,
+    mut stop: watch::Receiver<bool>,
+) {
+    loop {
+        let conn = tokio::select! {
+            c = listener.accept() => c,
+            _ = stop.changed() => return,
+        };
+        let Ok((stream, _)) = conn else {
+            continue;
+        };
+        let commands = commands.clone();
+        tokio::spawn(async move {
+            use tokio::io::{AsyncBufReadExt as _, AsyncWriteExt as _};
+            let (r, mut w) = stream.into_split();
+            let mut lines = tokio::io::BufReader::new(r).lines();
+            while let Ok(Some(line)) = lines.next_line().await {
+                let (tx, rx) = tokio::sync::oneshot::channel();
+                if commands.send((line, tx)).is_err() {
+                    return;
+                }
+                let reply = rx
+                    .await
+                    .unwrap_or_else(|_| "error: the daemon is stopping".into());
+                if w.write_all(format!("{reply}\n").as_bytes()).await.is_err() {
+                    return;
+                }
+            }
+        });
+    }
 }
 
 /// The scheduler's ends of the services' channels.
@@ -211,6 +278,8 @@ struct Links {
     )>,
     /// State to write.
     state: Option<std::sync::mpsc::Sender<String>>,
+    /// Fault injection commands.
+    control: Option<std::sync::mpsc::Receiver<ControlRequest>>,
 }
 
 /// Requests taken per tick, at most.
@@ -351,6 +420,24 @@ pub fn run_services<P: Peer>(
             Err(e) => warn!("cannot start the state writer: {e}; DTCs are not kept"),
         }
     }
+    let control_task = services.control_socket.as_ref().and_then(|path| {
+        let _guard = rt.enter();
+        match bind_control(path) {
+            Ok(listener) => {
+                let (tx, rx) = std::sync::mpsc::channel();
+                links.control = Some(rx);
+                info!("fault injection on {} (tcu-emu inject)", path.display());
+                Some(rt.spawn(control_loop(listener, tx, stop_rx.clone())))
+            }
+            Err(e) => {
+                warn!(
+                    "no fault injection: cannot listen on {}: {e}",
+                    path.display()
+                );
+                None
+            }
+        }
+    });
     let uds_task = services.uds_ids.and_then(|(rx, tx, functional)| {
         let _guard = rt.enter();
         let sockets = IsoTpSocket::open(&iface, rx, tx)
@@ -432,8 +519,14 @@ pub fn run_services<P: Peer>(
         if let Some(t) = uds_task {
             let _ = t.await;
         }
+        if let Some(t) = control_task {
+            let _ = t.await;
+        }
         Ok::<_, DaemonError>(lock(&node).summary() + &watch.summary())
     });
+    if let Some(path) = &services.control_socket {
+        let _ = std::fs::remove_file(path);
+    }
     // The scheduler's sender is gone: the writer ends after its last write.
     if let Some(w) = writer {
         let _ = w.join();
@@ -839,6 +932,14 @@ fn cycle<P: Peer>(
                 if let Some(resp) = n.on_diag(now_s, addressing, &req) {
                     let _ = responses.send(resp);
                 }
+            }
+        }
+        if let Some(commands) = &buf.links.control {
+            for (line, reply) in commands.try_iter().take(DIAG_REQUESTS_PER_TICK) {
+                let _ = reply.send(match n.inject(now_s, &line) {
+                    Ok(r) => format!("ok: {}", r.trim_end().replace('\n', "; ")),
+                    Err(e) => format!("error: {e}"),
+                });
             }
         }
         n.tick(now_s, &mut buf.frames, &mut buf.notes);

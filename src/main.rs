@@ -222,6 +222,33 @@ fn serve(r: Result<String, DaemonError>) -> anyhow::Result<Result<(), BadInput>>
     }
 }
 
+/// Sends one fault injection command to a running daemon and prints its reply.
+fn inject(
+    socket: Option<std::path::PathBuf>,
+    can: &str,
+    words: &[String],
+) -> anyhow::Result<Result<(), BadInput>> {
+    use std::io::{BufRead as _, Write as _};
+    let path = socket.unwrap_or_else(|| tcu_emu::config::default_control_socket(can));
+    let mut stream = std::os::unix::net::UnixStream::connect(&path).with_context(|| {
+        format!(
+            "no daemon answers on {} (is `tcu-emu run --can {can}` running?)",
+            path.display()
+        )
+    })?;
+    writeln!(stream, "{}", words.join(" "))?;
+    let mut reply = String::new();
+    std::io::BufReader::new(stream).read_line(&mut reply)?;
+    let reply = reply.trim_end();
+    match reply.strip_prefix("error: ") {
+        Some(e) => Ok(Err(BadInput(e.to_string()))),
+        None => {
+            println!("{}", reply.strip_prefix("ok: ").unwrap_or(reply));
+            Ok(Ok(()))
+        }
+    }
+}
+
 fn real_main() -> anyhow::Result<Result<(), BadInput>> {
     let cli = Cli::parse();
     match cli.command {
@@ -239,6 +266,11 @@ fn real_main() -> anyhow::Result<Result<(), BadInput>> {
         } => simulate_drive(&cycle, &out, config.as_deref()),
         Command::Simulate { .. } => Ok(Err(BadInput("give --scenario or --drive".into()))),
         Command::Dbc { command } => run_dbc(command),
+        Command::Inject {
+            socket,
+            can,
+            command,
+        } => inject(socket, &can, &command),
         Command::Run { common } => {
             init_logging();
             match settings(&common) {

@@ -294,3 +294,135 @@ fn the_dtc_memory_survives_a_restart_and_a_crash_ends_its_cycle() {
     );
     assert!(again.restore_dtcs("{\"version\":1,").is_err());
 }
+
+#[test]
+fn injected_faults_change_the_frames_and_are_reported() {
+    use tcu_emu::can::inject::{InjectError, parse};
+    let (db, mut node) = setup();
+    node.start_schedule(0.0);
+    let status_id = FrameId::standard(0x120);
+    let frames = |node: &mut Node, from_ms: u32, to_ms: u32| {
+        let mut got = Vec::new();
+        for ms in from_ms..to_ms {
+            let mut out = Vec::new();
+            node.due_frames(f64::from(ms) * 1e-3, &mut out);
+            got.extend(
+                out.into_iter()
+                    .filter(|f| f.id == status_id)
+                    .map(|f| (ms, f.data)),
+            );
+        }
+        got
+    };
+    let counter = |d: &[u8]| d[1] & 0x0F;
+    let before = frames(&mut node, 0, 50);
+    assert_eq!(before.len(), 5);
+    let inject =
+        |node: &mut Node, t: f64, line: &str| node.inject(t, &parse(line).expect("parses"));
+    // A frozen counter: the same counter, a valid CRC.
+    inject(&mut node, 0.05, "freeze-counter TCU_Status").expect("freeze");
+    let frozen = frames(&mut node, 50, 100);
+    assert!(
+        frozen
+            .iter()
+            .all(|(_, d)| counter(d) == counter(&frozen[0].1))
+    );
+    assert!(
+        frozen
+            .iter()
+            .all(|(_, d)| d[0] == common::p11_crc(0x1120, d))
+    );
+    // A corrupted CRC: every bit flipped.
+    inject(&mut node, 0.1, "clear TCU_Status").expect("clear");
+    inject(&mut node, 0.1, "corrupt-crc TCU_Status").expect("corrupt");
+    let bad = frames(&mut node, 100, 150);
+    assert!(bad.iter().all(|(_, d)| d[0] == !common::p11_crc(0x1120, d)));
+    // Stopped: nothing; held: the value; delayed: 30 ms after the slot.
+    inject(&mut node, 0.15, "clear").expect("clear");
+    inject(&mut node, 0.15, "stop TCU_Status").expect("stop");
+    assert!(frames(&mut node, 150, 200).is_empty());
+    inject(&mut node, 0.2, "clear").expect("clear");
+    inject(&mut node, 0.2, "hold TCU_Status.GearActual 5").expect("hold");
+    inject(&mut node, 0.2, "delay TCU_Status 30").expect("delay");
+    let late = frames(&mut node, 200, 300);
+    assert_eq!(late.first().map(|f| f.0), Some(230), "{late:?}");
+    assert!(
+        late.iter().all(|(_, d)| (d[1] >> 4) == 5),
+        "GearActual held at 5"
+    );
+    assert_eq!(
+        node.inject(0.3, &parse("hold TCU_Status.Nothing 1").expect("parses")),
+        Err(InjectError::NoSignal {
+            message: "TCU_Status".into(),
+            signal: "Nothing".into()
+        })
+    );
+    assert!(matches!(
+        node.inject(0.3, &parse("stop ECM_Torque").expect("parses")),
+        Err(InjectError::NotSent(_))
+    ));
+    let list = node
+        .inject(0.3, &tcu_emu::can::inject::Command::List)
+        .expect("list");
+    assert_eq!(
+        list.trim(),
+        "TCU_Status: delayed 30 ms, GearActual held at 5"
+    );
+    let summary = node.summary();
+    assert!(
+        summary.contains("fault injection at 0.200 s: TCU_Status delayed by 30 ms"),
+        "{summary}"
+    );
+    let _ = db;
+}
+
+#[test]
+fn a_hot_clutch_raises_its_dtc_and_fault_injection_over_uds_needs_security() {
+    let (db, mut node) = setup();
+    node.start_schedule(0.0);
+    let mut k = 0;
+    run(&mut node, &db, 0.0, 0.5, true, &mut k);
+    assert!((node.core().output(Output::ClutchTempDegc) - 60.0).abs() < 1.0);
+    // Through UDS: in the default session the routine is refused, locked too.
+    assert_eq!(
+        uds(&mut node, 0.5, &[0x31, 0x01, 0x03, 0x01, b'x']),
+        Some(vec![0x7F, 0x31, 0x7F])
+    );
+    assert_eq!(uds(&mut node, 0.5, &[0x10, 0x03]).map(|r| r[0]), Some(0x50));
+    assert_eq!(
+        uds(&mut node, 0.5, &[0x31, 0x01, 0x03, 0x01, b'x']),
+        Some(vec![0x7F, 0x31, 0x33])
+    );
+    unlock(&mut node, 0.5);
+    assert_eq!(
+        uds(&mut node, 0.5, &[0x31, 0x01, 0x03, 0x01, b'x']),
+        Some(vec![0x7F, 0x31, 0x31])
+    );
+    let mut req = vec![0x31, 0x01, 0x03, 0x01];
+    req.extend(b"clutch-temp 280");
+    assert_eq!(
+        uds(&mut node, 0.5, &req),
+        Some(vec![0x71, 0x01, 0x03, 0x01, 0x00])
+    );
+    run(&mut node, &db, 0.5, 0.6, true, &mut k);
+    assert!(node.core().clutch_hot());
+    let st = node.dtcs().record(Dtc::ClutchOverTemperature).status;
+    assert_eq!(st & status::TEST_FAILED, status::TEST_FAILED);
+    let snap = node
+        .dtcs()
+        .record(Dtc::ClutchOverTemperature)
+        .snapshot
+        .expect("snapshot");
+    assert!(snap.clutch_temp_degc > 250.0, "{snap:?}");
+    // Cooling to the oil: below 200 degC it heals.
+    let mut req = vec![0x31, 0x01, 0x03, 0x01];
+    req.extend(b"clutch-temp 150");
+    assert_eq!(uds(&mut node, 0.6, &req).map(|r| r[0]), Some(0x71));
+    run(&mut node, &db, 0.6, 0.7, true, &mut k);
+    assert!(!node.core().clutch_hot());
+    let st = node.dtcs().record(Dtc::ClutchOverTemperature).status;
+    assert_eq!(
+        st & (status::TEST_FAILED | status::CONFIRMED_DTC),
+        status::CONFIRMED_DTC
+    );
+}

@@ -6,6 +6,7 @@
 //! interface the daemon drives. Pure: handed the time and
 //! the frames.
 
+pub mod inject;
 pub mod j1939;
 pub mod mapping;
 pub mod node;

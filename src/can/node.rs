@@ -6,13 +6,14 @@
 
 mod diagnostics;
 
-pub use diagnostics::ROUTINE_SELF_TEST;
+pub use diagnostics::{ROUTINE_FAULT_INJECTION, ROUTINE_SELF_TEST};
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::sync::Arc;
 
 use crate::bus::Frame;
+use crate::can::inject::{Command, InjectError, TxFaults};
 use crate::can::j1939::{self, AddressClaim, J1939Settings, Requester, TpOutcome, Transport};
 use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
@@ -99,6 +100,8 @@ pub struct MessageStats {
     pub clamped: u64,
     pub encode_errors: u64,
     pub late: u64,
+    /// Frames a fault injection stopped, froze, corrupted, delayed or held.
+    pub injected: u64,
 }
 
 impl MessageStats {
@@ -134,6 +137,7 @@ struct TxMessage {
     e2e: Option<Protection>,
     outputs: Vec<(usize, Output, Conversion)>,
     stats: MessageStats,
+    faults: TxFaults,
 }
 
 /// Why a received frame was dropped.
@@ -222,6 +226,10 @@ pub struct Node {
     now_s: f64,
     /// The last self-test's result.
     self_test: Option<u8>,
+    /// Frames an injected delay holds back, with their release time, s.
+    delayed: Vec<(f64, Frame)>,
+    /// Every injection command applied: (time, command), for the summary.
+    injections: Vec<(f64, String)>,
 }
 
 /// The engine reference torque the percent conversions use.
@@ -361,6 +369,7 @@ impl Node {
                     .map(|(o, r)| (r.signal, *o, r.conv))
                     .collect(),
                 stats: MessageStats::default(),
+                faults: TxFaults::default(),
             });
         }
         for r in &mut rx {
@@ -400,6 +409,8 @@ impl Node {
             comm_tx: true,
             now_s: 0.0,
             self_test: None,
+            delayed: Vec::new(),
+            injections: Vec::new(),
         })
     }
 
@@ -706,6 +717,28 @@ impl Node {
         }
     }
 
+    /// The over-temperature DTCs follow the core's verdicts (tested once
+    /// the first step has run).
+    fn watch_temperatures(&mut self) {
+        for (hot, d) in [
+            (self.core.clutch_hot(), Dtc::ClutchOverTemperature),
+            (self.core.oil_hot(), Dtc::OilOverTemperature),
+        ] {
+            let st = self.dtcs.record(d).status;
+            if hot && st & dtc_status::TEST_FAILED == 0 {
+                let snap = self.snapshot();
+                self.dtcs.failed(d, snap);
+            } else if !hot
+                && st
+                    & (dtc_status::TEST_FAILED
+                        | dtc_status::TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE)
+                    != 0
+            {
+                self.dtcs.passed(d);
+            }
+        }
+    }
+
     /// One control step of the core at `now_s`.
     pub fn step(&mut self, now_s: f64) -> Vec<Event> {
         self.now_s = now_s;
@@ -719,6 +752,7 @@ impl Node {
             let snap = self.snapshot();
             self.dtcs.failed(Dtc::PlantDiverged, snap);
         }
+        self.watch_temperatures();
         if let Some(mut server) = self.uds.take() {
             server.poll(now_s, self);
             self.take_uds_events(&mut server);
@@ -793,8 +827,23 @@ impl Node {
                 r.due(now_s, ours, out);
             }
         }
+        if !self.delayed.is_empty() {
+            let (due, held): (Vec<_>, Vec<_>) = self
+                .delayed
+                .drain(..)
+                .partition(|(r, _)| *r <= now_s + 1e-9);
+            self.delayed = held;
+            out.extend(due.into_iter().map(|(_, f)| f));
+        }
         for t in &mut self.tx {
             if now_s + 1e-9 < t.next_due_s {
+                continue;
+            }
+            if t.faults.stop {
+                while t.next_due_s <= now_s + 1e-9 {
+                    t.next_due_s += t.period_s;
+                    t.stats.injected += 1;
+                }
                 continue;
             }
             if !self.comm_tx {
@@ -820,6 +869,9 @@ impl Node {
                 }
                 values[*sig] = Some(Value::Float(x));
             }
+            for (sig, v) in &t.faults.holds {
+                values[*sig] = Some(Value::Float(*v));
+            }
             if let Some(e) = t.e2e {
                 if let Some(cs) = e.counter_signal {
                     values[cs] = Some(Value::Int(0));
@@ -834,18 +886,152 @@ impl Node {
                 Ok(mut data) => {
                     if let Some(e) = t.e2e {
                         e.seal(&mut data, t.counter);
-                        t.counter = e.next_counter(t.counter);
+                        if !t.faults.freeze_counter {
+                            t.counter = e.next_counter(t.counter);
+                        }
+                        if t.faults.corrupt_crc {
+                            let s = &msg.signals[e.crc_signal];
+                            for b in
+                                crate::dbc::bits::bit_positions(s.byte_order, s.start_bit, s.size)
+                            {
+                                data[usize::from(b / 8)] ^= 1 << (b % 8);
+                            }
+                        }
                     }
                     t.stats.sent += 1;
-                    out.push(Frame {
+                    if t.faults.any() {
+                        t.stats.injected += 1;
+                    }
+                    let f = Frame {
                         id: msg.id,
                         data,
                         fd: msg.fd,
-                    });
+                    };
+                    if t.faults.delay_s > 0.0 {
+                        self.delayed.push((now_s + t.faults.delay_s, f));
+                    } else {
+                        out.push(f);
+                    }
                 }
                 Err(_) => t.stats.encode_errors += 1,
             }
         }
+    }
+
+    /// Applies a fault injection command at `now_s`; the reply to show.
+    pub fn inject(&mut self, now_s: f64, cmd: &Command) -> Result<String, InjectError> {
+        let db = Arc::clone(&self.db);
+        let find = |tx: &mut Vec<TxMessage>, name: &str| -> Result<usize, InjectError> {
+            tx.iter()
+                .position(|t| db.messages[t.message].name == name)
+                .ok_or_else(|| InjectError::NotSent(name.to_string()))
+        };
+        let reply = match cmd {
+            Command::List => return Ok(self.injection_list()),
+            Command::Stop(m) => {
+                let i = find(&mut self.tx, m)?;
+                self.tx[i].faults.stop = true;
+                format!("{m} stopped")
+            }
+            Command::FreezeCounter(m) | Command::CorruptCrc(m) => {
+                let i = find(&mut self.tx, m)?;
+                let t = &mut self.tx[i];
+                let Some(e) = t.e2e else {
+                    return Err(InjectError::Unprotected {
+                        message: m.clone(),
+                        what: "counter or checksum",
+                    });
+                };
+                if matches!(cmd, Command::FreezeCounter(_)) {
+                    if e.counter_signal.is_none() {
+                        return Err(InjectError::Unprotected {
+                            message: m.clone(),
+                            what: "counter",
+                        });
+                    }
+                    t.faults.freeze_counter = true;
+                    format!("{m} counter frozen at {}", t.counter)
+                } else {
+                    t.faults.corrupt_crc = true;
+                    format!("{m} checksum corrupted")
+                }
+            }
+            Command::Delay { message, delay_s } => {
+                let i = find(&mut self.tx, message)?;
+                self.tx[i].faults.delay_s = *delay_s;
+                format!("{message} delayed by {:.0} ms", delay_s * 1e3)
+            }
+            Command::Hold {
+                message,
+                signal,
+                value,
+            } => {
+                let i = find(&mut self.tx, message)?;
+                let msg = &self.db.messages[self.tx[i].message];
+                let sig = msg
+                    .signals
+                    .iter()
+                    .position(|s| s.name == *signal)
+                    .ok_or_else(|| InjectError::NoSignal {
+                        message: message.clone(),
+                        signal: signal.clone(),
+                    })?;
+                let holds = &mut self.tx[i].faults.holds;
+                holds.retain(|(s, _)| *s != sig);
+                holds.push((sig, *value));
+                format!("{message}.{signal} held at {value}")
+            }
+            Command::ClutchTemp(degc) => {
+                let oil = self.core.output(Output::OilTempDegc);
+                self.core.set_temperatures(*degc, oil);
+                format!("clutch at {degc} degC")
+            }
+            Command::Clear(None) => {
+                for t in &mut self.tx {
+                    t.faults = TxFaults::default();
+                }
+                "all injections cleared".into()
+            }
+            Command::Clear(Some(m)) => {
+                let i = find(&mut self.tx, m)?;
+                self.tx[i].faults = TxFaults::default();
+                format!("{m}: injections cleared")
+            }
+        };
+        self.injections.push((now_s, reply.clone()));
+        self.notes
+            .push(Note::new(Level::Warn, format!("fault injection: {reply}")));
+        Ok(reply)
+    }
+
+    /// The injections in force, one per line.
+    fn injection_list(&self) -> String {
+        let mut s = String::new();
+        for t in self.tx.iter().filter(|t| t.faults.any()) {
+            let f = &t.faults;
+            let msg = &self.db.messages[t.message];
+            let mut what = Vec::new();
+            if f.stop {
+                what.push("stopped".to_string());
+            }
+            if f.freeze_counter {
+                what.push("counter frozen".into());
+            }
+            if f.corrupt_crc {
+                what.push("checksum corrupted".into());
+            }
+            if f.delay_s > 0.0 {
+                what.push(format!("delayed {:.0} ms", f.delay_s * 1e3));
+            }
+            for (sig, v) in &f.holds {
+                what.push(format!("{} held at {v}", msg.signals[*sig].name));
+            }
+            let _ = writeln!(s, "{}: {}", msg.name, what.join(", "));
+        }
+        if s.is_empty() {
+            s.push_str("no injections\n");
+        }
+        s
     }
 
     /// Restarts the transmit schedule at `now_s` (all messages due now).
@@ -1003,10 +1189,13 @@ impl Node {
             w.splits,
             w.configs_built
         );
+        for (t, what) in &self.injections {
+            let _ = writeln!(s, "fault injection at {t:.3} s: {what}");
+        }
         for (name, dir, st) in self.stats() {
             let _ = writeln!(
                 s,
-                "{dir} {name}: sent {} received {} dropped {} (length {}, checksum {}, repeated {}, wrong-sequence {}, sync {}, decode {}) clamped {} send-errors {} late {}",
+                "{dir} {name}: sent {} received {} dropped {} (length {}, checksum {}, repeated {}, wrong-sequence {}, sync {}, decode {}) clamped {} send-errors {} late {} injected {}",
                 st.sent,
                 st.received,
                 st.dropped(),
@@ -1018,7 +1207,8 @@ impl Node {
                 st.dropped_decode,
                 st.clamped,
                 st.encode_errors,
-                st.late
+                st.late,
+                st.injected
             );
         }
         s
@@ -1032,6 +1222,13 @@ fn note(e: Event) -> Note {
         Event::LimpHomeLeft => Note::new(Level::Info, "limp-home left: peers present"),
         Event::SelectorChanged { from, to } => {
             Note::new(Level::Info, format!("selector {from:?} -> {to:?}"))
+        }
+        Event::OverTemperature { what, degc } => Note::new(
+            Level::Warn,
+            format!("{what:?} over its temperature limit: {degc:.0} degC"),
+        ),
+        Event::Cooled { what, degc } => {
+            Note::new(Level::Info, format!("{what:?} cooled to {degc:.0} degC"))
         }
         Event::PlantDiverged { what } => Note::new(
             Level::Error,
@@ -1136,6 +1333,11 @@ impl Peer for Node {
 
     fn end_operation_cycle(&mut self) {
         Node::end_operation_cycle(self);
+    }
+
+    fn inject(&mut self, now_s: f64, line: &str) -> Result<String, InjectError> {
+        let cmd = crate::can::inject::parse(line)?;
+        Node::inject(self, now_s, &cmd)
     }
 
     fn summary(&self) -> String {

@@ -4,6 +4,7 @@
 //! the daemon writes them.
 
 use crate::bus::Frame;
+use crate::can::inject::InjectError;
 use crate::dbc::FrameId;
 use crate::diag::dtc::StoreError;
 use crate::diag::uds::Addressing;
@@ -93,4 +94,8 @@ pub trait Peer: Send + 'static {
     }
     /// The daemon stops: the operation cycle ends.
     fn end_operation_cycle(&mut self) {}
+    /// A fault injection command line (`can::inject`); the reply.
+    fn inject(&mut self, _now_s: f64, _line: &str) -> Result<String, InjectError> {
+        Err(InjectError::NotSupported)
+    }
 }

@@ -18,6 +18,7 @@ pub mod driveline;
 pub mod gearbox;
 pub(crate) mod kernel;
 pub mod params;
+pub mod thermal;
 
 pub use driveline::{
     ClutchState, Driveline, DrivelineInputs, DrivelineOutputs, DrivelineParams, DrivelineState,

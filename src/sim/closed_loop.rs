@@ -89,6 +89,7 @@ impl ClosedLoop {
             engine_loss_nm: self.report.torque_loss_nm,
             engine_running: self.report.running,
             limp: false,
+            clutch_hot: false,
         };
         let s = self.transmission.decide(self.t_s, &r, events);
         self.report = self

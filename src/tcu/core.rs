@@ -9,6 +9,7 @@
 //! limp-home mode (and the plant sees no combustion torque).
 
 use crate::model::driveline::Event as PlantEvent;
+use crate::model::thermal::{ThermalParams, ThermalState};
 use crate::model::{ClutchState, DrivelineParams};
 use crate::solver::{BuildJob, Builder, Built, SolverParams};
 use crate::tcu::error::TcuError;
@@ -160,8 +161,10 @@ pub struct PeerHealth {
 /// Parameters of the core.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CoreParams {
-    /// Transmission oil temperature reported while no thermal model runs, degC. Default 60.
+    /// Oil and clutch temperature at start-up, degC. Default 60.
     pub oil_temp_degc: f64,
+    /// Clutch and oil temperatures.
+    pub thermal: ThermalParams,
     /// The plant: gearbox and driveline.
     pub driveline: DrivelineParams,
     /// How the plant is integrated.
@@ -173,6 +176,7 @@ impl Default for CoreParams {
     fn default() -> Self {
         Self {
             oil_temp_degc: 60.0,
+            thermal: ThermalParams::default(),
             driveline: DrivelineParams::default(),
             solver: SolverParams::default(),
             strategy: StrategyParams::default(),
@@ -197,6 +201,23 @@ pub enum Event {
     PlantDiverged {
         what: String,
     },
+    /// Above its temperature limit.
+    OverTemperature {
+        what: Hot,
+        degc: f64,
+    },
+    /// Back below its recovery temperature.
+    Cooled {
+        what: Hot,
+        degc: f64,
+    },
+}
+
+/// What is too hot.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Hot {
+    Clutch,
+    Oil,
 }
 
 /// Most simulated time the plant advances in one control step, s.
@@ -217,14 +238,17 @@ pub struct Tcu {
     selector: Selector,
     plant_events: Vec<PlantEvent>,
     diverged: bool,
-    /// Friction work done in the clutch since the start, J.
-    clutch_energy_j: f64,
+    /// Clutch and oil temperatures, and the clutch's friction work.
+    thermal: ThermalState,
+    clutch_hot: bool,
+    oil_hot: bool,
 }
 
 impl Tcu {
     /// The plant starts at rest with the engine at idle and the box in neutral.
     pub fn new(params: CoreParams) -> Result<Self, TcuError> {
         let box_ = Transmission::new(&params.driveline, &params.solver, params.strategy.clone())?;
+        let thermal = ThermalState::at(params.oil_temp_degc);
         let mut tcu = Self {
             params,
             limp_home: false,
@@ -236,7 +260,9 @@ impl Tcu {
             selector: Selector::N,
             plant_events: Vec::new(),
             diverged: false,
-            clutch_energy_j: 0.0,
+            thermal,
+            clutch_hot: false,
+            oil_hot: false,
         };
         tcu.set(Output::OilTempDegc, tcu.params.oil_temp_degc);
         tcu.set(Output::ClutchTempDegc, tcu.params.oil_temp_degc);
@@ -313,6 +339,7 @@ impl Tcu {
             // A contract without the signal: running while the engine ECU is present.
             engine_running: !limp && inputs.get(Input::EngineRunning).is_none_or(|v| v > 0.5),
             limp,
+            clutch_hot: self.clutch_hot,
         };
         let mut sev = Vec::new();
         let s = self.box_.decide(now_s, &r, &mut sev);
@@ -344,9 +371,19 @@ impl Tcu {
             self.watch_plant(&mut events);
         }
         let o = self.box_.outputs();
-        if pieces > 0.0 && o.clutch == ClutchState::Slipping {
-            self.clutch_energy_j +=
-                (o.c_p_nm * (o.engine_speed_rad_s - o.primary_speed_rad_s)).abs() * pieces * piece;
+        if pieces > 0.0 {
+            let slip_w = if o.clutch == ClutchState::Slipping {
+                o.clutch_torque_nm * (o.engine_speed_rad_s - o.primary_speed_rad_s)
+            } else {
+                0.0
+            };
+            self.thermal.step(
+                &self.params.thermal,
+                slip_w,
+                o.c_p_nm * o.primary_speed_rad_s,
+                pieces * piece,
+            );
+            self.watch_temperatures(&mut events);
         }
         // Limp-home: no torque interventions.
         let request = if limp {
@@ -396,11 +433,56 @@ impl Tcu {
             o.vehicle_speed_m_s.abs() * KMH_PER_M_S,
         );
         self.set(Output::ClutchTorqueNm, o.c_p_nm);
+        self.set(Output::OilTempDegc, self.thermal.oil_degc);
+        self.set(Output::ClutchTempDegc, self.thermal.clutch_degc);
         self.set(
             Output::EngineSpeedRpm,
             o.engine_speed_rad_s.max(0.0) * RPM_PER_RAD_S,
         );
         events
+    }
+
+    /// Over-temperatures, with hysteresis.
+    fn watch_temperatures(&mut self, events: &mut Vec<Event>) {
+        let p = &self.params.thermal;
+        let t = self.thermal;
+        for (hot, degc, limit, recover, what) in [
+            (
+                &mut self.clutch_hot,
+                t.clutch_degc,
+                p.clutch_limit_degc,
+                p.clutch_recover_degc,
+                Hot::Clutch,
+            ),
+            (
+                &mut self.oil_hot,
+                t.oil_degc,
+                p.oil_limit_degc,
+                p.oil_recover_degc,
+                Hot::Oil,
+            ),
+        ] {
+            if !*hot && degc > limit {
+                *hot = true;
+                events.push(Event::OverTemperature { what, degc });
+            } else if *hot && degc < recover {
+                *hot = false;
+                events.push(Event::Cooled { what, degc });
+            }
+        }
+    }
+
+    /// The clutch is over its temperature limit (until it cools below the
+    /// recovery temperature).
+    #[must_use]
+    pub fn clutch_hot(&self) -> bool {
+        self.clutch_hot
+    }
+
+    /// The oil is over its temperature limit.
+    #[must_use]
+    pub fn oil_hot(&self) -> bool {
+        self.oil_hot
     }
 
     /// Reports the first divergence of the plant among its events.
@@ -445,7 +527,13 @@ impl Tcu {
     /// Friction work done in the clutch since the start, J.
     #[must_use]
     pub fn clutch_energy_j(&self) -> f64 {
-        self.clutch_energy_j
+        self.thermal.clutch_energy_j
+    }
+
+    /// Sets the temperatures (a fault injection, or a test).
+    pub fn set_temperatures(&mut self, clutch_degc: f64, oil_degc: f64) {
+        self.thermal.clutch_degc = clutch_degc;
+        self.thermal.oil_degc = oil_degc;
     }
 
     #[must_use]

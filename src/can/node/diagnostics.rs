@@ -13,6 +13,10 @@ use crate::tcu::core::Output;
 /// failed now, 0x01 otherwise.
 pub const ROUTINE_SELF_TEST: u16 = 0x0201;
 
+/// RoutineControl 0x0301: fault injection. Start with an ASCII command
+/// line of `can::inject` as its option record; stop ends every injection.
+pub const ROUTINE_FAULT_INJECTION: u16 = 0x0301;
+
 /// Forward gears whose upshift speeds 0x0201.. expose (1->2 .. 5->6).
 const UPSHIFT_DIDS: u16 = 5;
 
@@ -176,8 +180,28 @@ impl Application for Node {
         &mut self,
         control: RoutineControlType,
         id: u16,
-        _data: &[u8],
+        data: &[u8],
     ) -> Result<Vec<u8>, UdsError> {
+        if id == ROUTINE_FAULT_INJECTION {
+            let now = self.now_s;
+            return match control {
+                RoutineControlType::StartRoutine => {
+                    let line =
+                        std::str::from_utf8(data).map_err(|_| UdsError::RequestOutOfRange)?;
+                    let cmd =
+                        crate::can::inject::parse(line).map_err(|_| UdsError::RequestOutOfRange)?;
+                    self.inject(now, &cmd)
+                        .map_err(|_| UdsError::RequestOutOfRange)?;
+                    Ok(vec![0x00])
+                }
+                RoutineControlType::StopRoutine => {
+                    self.inject(now, &crate::can::inject::Command::Clear(None))
+                        .map_err(|_| UdsError::RequestOutOfRange)?;
+                    Ok(vec![0x00])
+                }
+                RoutineControlType::RequestRoutineResult => Err(UdsError::SubFunctionNotSupported),
+            };
+        }
         if id != ROUTINE_SELF_TEST {
             return Err(UdsError::RequestOutOfRange);
         }

@@ -41,7 +41,16 @@ pub struct Readings {
     /// Limp-home: the driver's shift requests are ignored and the box
     /// steps toward [`LIMP_GEAR`] (1st at standstill).
     pub limp: bool,
+    /// The clutch is over its temperature limit: launches are held to a
+    /// lower engine speed and the clutch closes faster after a shift.
+    pub clutch_hot: bool,
 }
+
+/// A hot clutch launches at this fraction of the normal launch speed rise
+/// (less slip speed, less heat).
+pub const HOT_LAUNCH_FRACTION: f64 = 0.4;
+/// A hot clutch closes after a shift with this many times the slip gain.
+pub const HOT_SLIP_GAIN_FACTOR: f64 = 2.0;
 
 /// The safe gear of limp-home at speed (1-based).
 pub const LIMP_GEAR: usize = 3;
@@ -470,7 +479,13 @@ impl Strategy {
                     // Launch/creep: transmit the engine torque beyond its losses, plus a
                     // correction that holds the engine at its launch speed.
                     let w_launch = (p.idle_rpm
-                        + u.driver.pedal_pct / 100.0 * (p.launch_rpm_full_pedal - p.idle_rpm))
+                        + u.driver.pedal_pct / 100.0
+                            * (p.launch_rpm_full_pedal - p.idle_rpm)
+                            * if u.driver.clutch_hot {
+                                HOT_LAUNCH_FRACTION
+                            } else {
+                                1.0
+                            })
                         * RAD_S_PER_RPM;
                     let mut c_des = u.driver.engine_torque_nm - u.driver.engine_loss_nm
                         + p.launch_gain_nm_s_rad * (u.engine_speed_rad_s - w_launch);
@@ -648,7 +663,12 @@ impl Strategy {
                             base
                         });
                         let b_c = u.driver.engine_loss_nm;
-                        let c_x = c_r + p.slip_gain_nm_s_rad * slip_e.max(0.0);
+                        let gain = if u.driver.clutch_hot {
+                            p.slip_gain_nm_s_rad * HOT_SLIP_GAIN_FACTOR
+                        } else {
+                            p.slip_gain_nm_s_rad
+                        };
+                        let c_x = c_r + gain * slip_e.max(0.0);
                         let f_t = 1.0 - self.engagement_for(c_x - b_c);
                         let r_c = p.clutch_kp_per_nm * (u.c_p_nm + b_c - c_x) + f_t;
                         clutch = (1.0 - r_c).clamp(0.0, 1.0);
