@@ -351,10 +351,15 @@ pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<Settings, Conf
                 path: p.to_path_buf(),
                 source,
             })?;
-            (parse(p, &text)?, p.to_path_buf())
+            return from_text(p, &text, overrides);
         }
     };
     resolve(raw, &origin, overrides)
+}
+
+/// Resolves the configuration `text` (read from `path`, named in errors).
+pub fn from_text(path: &Path, text: &str, overrides: &Overrides) -> Result<Settings, ConfigError> {
+    resolve(parse(path, text)?, path, overrides)
 }
 
 fn parse(path: &Path, text: &str) -> Result<RawConfig, ConfigError> {

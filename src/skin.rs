@@ -334,8 +334,14 @@ impl Skin {
             path: path.to_path_buf(),
             source,
         })?;
-        let cx = Ctx { path, text: &text };
-        let raw: RawSkin = toml::from_str(&text)
+        Self::from_text(path, &text, search)
+    }
+
+    /// The skin `text` (read from `path`: errors name it, its DBC is found
+    /// beside it or in `search`).
+    pub fn from_text(path: &Path, text: &str, search: &[PathBuf]) -> Result<Self, SkinError> {
+        let cx = Ctx { path, text };
+        let raw: RawSkin = toml::from_str(text)
             .map_err(|e| cx.invalid(e.span().map_or(0, |s| s.start), e.message().to_string()))?;
         let mut db = cx.contract(&raw, search)?;
         cx.cycles(&raw, &mut db)?;

@@ -51,6 +51,11 @@ fn parse_id(text: &str) -> Result<FrameId, ParseError> {
 
 fn parse_hex(text: &str) -> Result<Vec<u8>, ParseError> {
     let clean: String = text.chars().filter(|c| *c != '.').collect();
+    // Found by fuzzing (fuzz/fuzz_targets/candump.rs): a multi-byte
+    // character cut in two by the pairs below panicked.
+    if let Some(c) = clean.chars().find(|c| !c.is_ascii_hexdigit()) {
+        return Err(err(format!("{c:?} is not a hex digit in {text:?}")));
+    }
     if !clean.len().is_multiple_of(2) {
         return Err(err(format!("odd number of hex digits in {text:?}")));
     }
@@ -261,6 +266,9 @@ mod tests {
             "123##",
             "vcan0 123 [x] 00",
             "FFFFFFFFF#00",
+            // fuzz/artifacts/candump: a two-byte character across a byte pair.
+            "140#0500\u{4}\u{3d1}.\u{5}\u{5}\u{5}",
+            "140#0\u{3d1}0",
         ] {
             assert!(parse_line(bad).is_err(), "{bad:?} should be rejected");
         }
