@@ -9,7 +9,8 @@ cd "$(dirname "$0")/.."
 need_vm=0
 if ! scripts/vcan.sh probe >/dev/null 2>&1; then need_vm=1; fi
 
-apt_pkgs=(can-utils iproute2 kmod python3-venv)
+# g++: libFuzzer (scripts/fuzz.sh) is C++.
+apt_pkgs=(can-utils iproute2 kmod python3-venv g++)
 if [ "$need_vm" = 1 ]; then apt_pkgs+=(qemu-system-x86 linux-image-amd64 busybox-static); fi
 missing=()
 for p in "${apt_pkgs[@]}"; do

@@ -50,6 +50,13 @@ cargo build --release -j 2
 echo "== host-side checks against cantools" >&2
 TCU_DBC_CORPUS="$corpus" .venv/bin/python -m pytest -q -rs tests/python
 
+echo "== fuzzing: ${TCU_FUZZ_SECS:-10} s per target (cargo-fuzz on stable, -s none)" >&2
+if command -v c++ >/dev/null; then
+  scripts/fuzz.sh "${TCU_FUZZ_SECS:-10}"
+else
+  not_run+=("fuzzing (libFuzzer needs a C++ compiler: apt-get install g++)")
+fi
+
 echo "== vcan integration tests" >&2
 if scripts/vcan.sh probe; then
   scripts/vcan.sh up vcan0

@@ -381,36 +381,8 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         message,
     };
     let defaults = NodeSettings::default();
-    let control_period_ms = raw.daemon.control_period_ms.unwrap_or(1.0);
-    if !(0.1..=100.0).contains(&control_period_ms) {
-        return Err(invalid(format!(
-            "daemon.control_period_ms = {control_period_ms}: must be within 0.1..=100"
-        )));
-    }
-    let timer = match raw.daemon.timer.as_deref().unwrap_or("thread") {
-        "thread" => TimerKind::Thread,
-        "tokio" => TimerKind::Tokio,
-        other => {
-            return Err(invalid(format!(
-                "daemon.timer = {other:?}: must be \"thread\" or \"tokio\""
-            )));
-        }
-    };
-    let builds_on_worker = match raw.daemon.plant_builds.as_deref().unwrap_or("worker") {
-        "worker" => true,
-        "inline" => false,
-        other => {
-            return Err(invalid(format!(
-                "daemon.plant_builds = {other:?}: must be \"worker\" or \"inline\""
-            )));
-        }
-    };
-    let realtime_priority = raw.daemon.realtime_priority;
-    if let Some(p) = realtime_priority.filter(|p| !(1..=99).contains(p)) {
-        return Err(invalid(format!(
-            "daemon.realtime_priority = {p}: must be within 1..=99"
-        )));
-    }
+    let (control_period_ms, timer, builds_on_worker, realtime_priority) =
+        resolve_daemon(&raw.daemon, &invalid)?;
     let timeout_cycles = raw.node.timeout_cycles.unwrap_or(defaults.timeout_cycles);
     if !(timeout_cycles.is_finite() && timeout_cycles >= 1.0) {
         return Err(invalid(format!(
@@ -486,6 +458,50 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         conversions: BTreeMap::new(),
         diag,
     })
+}
+
+/// The `[daemon]` table, checked: control period (ms), timer, whether the
+/// plant's builds go to a worker, the scheduler's priority.
+fn resolve_daemon(
+    d: &RawDaemon,
+    invalid: &dyn Fn(String) -> ConfigError,
+) -> Result<(f64, TimerKind, bool, Option<u8>), ConfigError> {
+    let control_period_ms = d.control_period_ms.unwrap_or(1.0);
+    if !(0.1..=100.0).contains(&control_period_ms) {
+        return Err(invalid(format!(
+            "daemon.control_period_ms = {control_period_ms}: must be within 0.1..=100"
+        )));
+    }
+    let timer = match d.timer.as_deref().unwrap_or("thread") {
+        "thread" => TimerKind::Thread,
+        "tokio" => TimerKind::Tokio,
+        other => {
+            return Err(invalid(format!(
+                "daemon.timer = {other:?}: must be \"thread\" or \"tokio\""
+            )));
+        }
+    };
+    let builds_on_worker = match d.plant_builds.as_deref().unwrap_or("worker") {
+        "worker" => true,
+        "inline" => false,
+        other => {
+            return Err(invalid(format!(
+                "daemon.plant_builds = {other:?}: must be \"worker\" or \"inline\""
+            )));
+        }
+    };
+    let realtime_priority = d.realtime_priority;
+    if let Some(p) = realtime_priority.filter(|p| !(1..=99).contains(p)) {
+        return Err(invalid(format!(
+            "daemon.realtime_priority = {p}: must be within 1..=99"
+        )));
+    }
+    Ok((
+        control_period_ms,
+        timer,
+        builds_on_worker,
+        realtime_priority,
+    ))
 }
 
 /// The `[node]` keys of E2E protection, checked.

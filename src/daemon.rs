@@ -148,7 +148,7 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         state_file: settings.diag.state_file.clone(),
         control_socket: settings.diag.control_socket.clone(),
     };
-    run_services(node, settings, services)
+    run_services(node, settings, &services)
 }
 
 /// Reads the DTC memory; a corrupt file is kept aside and replaced.
@@ -211,11 +211,12 @@ type ControlRequest = (String, tokio::sync::oneshot::Sender<String>);
 /// stale socket replaced, the socket itself owner-only (0600).
 fn bind_control(path: &std::path::Path) -> std::io::Result<tokio::net::UnixListener> {
     use std::os::unix::fs::PermissionsExt as _;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.exists() {
-            std::fs::create_dir_all(dir)?;
-            std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))?;
-        }
+    if let Some(dir) = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty() && !d.exists())
+    {
+        std::fs::create_dir_all(dir)?;
+        std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))?;
     }
     match std::os::unix::net::UnixStream::connect(path) {
         Ok(_) => {
@@ -272,15 +273,18 @@ async fn control_loop(
 #[derive(Default)]
 struct Links {
     /// Diagnostic requests in, responses out.
-    uds: Option<(
-        std::sync::mpsc::Receiver<(Addressing, Vec<u8>)>,
-        tokio::sync::mpsc::UnboundedSender<Vec<u8>>,
-    )>,
+    uds: Option<UdsLink>,
     /// State to write.
     state: Option<std::sync::mpsc::Sender<String>>,
     /// Fault injection commands.
     control: Option<std::sync::mpsc::Receiver<ControlRequest>>,
 }
+
+/// Diagnostic requests in, responses out.
+type UdsLink = (
+    std::sync::mpsc::Receiver<(Addressing, Vec<u8>)>,
+    tokio::sync::mpsc::UnboundedSender<Vec<u8>>,
+);
 
 /// Requests taken per tick, at most.
 const DIAG_REQUESTS_PER_TICK: usize = 4;
@@ -342,7 +346,7 @@ fn spawn_state_writer(
 /// Runs any peer on the settings' interface until SIGINT/SIGTERM or until
 /// it is finished.
 pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonError> {
-    run_services(peer, settings, Services::default())
+    run_services(peer, settings, &Services::default())
 }
 
 /// [`run_peer`] with the diagnostic services.
@@ -350,7 +354,7 @@ pub fn run_peer<P: Peer>(peer: P, settings: &Settings) -> Result<String, DaemonE
 pub fn run_services<P: Peer>(
     mut peer: P,
     settings: &Settings,
-    services: Services,
+    services: &Services,
 ) -> Result<String, DaemonError> {
     let iface = settings.interface.clone();
     // The bench peers tick at their messages' cycles: on an emulated CPU

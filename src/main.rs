@@ -240,13 +240,11 @@ fn inject(
     let mut reply = String::new();
     std::io::BufReader::new(stream).read_line(&mut reply)?;
     let reply = reply.trim_end();
-    match reply.strip_prefix("error: ") {
-        Some(e) => Ok(Err(BadInput(e.to_string()))),
-        None => {
-            println!("{}", reply.strip_prefix("ok: ").unwrap_or(reply));
-            Ok(Ok(()))
-        }
+    if let Some(e) = reply.strip_prefix("error: ") {
+        return Ok(Err(BadInput(e.to_string())));
     }
+    println!("{}", reply.strip_prefix("ok: ").unwrap_or(reply));
+    Ok(Ok(()))
 }
 
 fn real_main() -> anyhow::Result<Result<(), BadInput>> {

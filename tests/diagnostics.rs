@@ -73,11 +73,8 @@ fn engine_loss_gives_limp_home_and_a_dtc_with_its_snapshot() {
     assert!(node.core().output(Output::LimpHome) > 0.5);
     let failed = status::TEST_FAILED | status::PENDING_DTC | status::CONFIRMED_DTC;
     assert_eq!(st(&node) & failed, failed);
-    assert_eq!(
-        node.core().output(Output::TorqueRequestMode),
-        0.0,
-        "no interventions"
-    );
+    let mode = node.core().output(Output::TorqueRequestMode);
+    assert!(mode.abs() < f64::EPSILON, "no interventions: {mode}");
     // Back: healed 500 ms after the frames return; the DTC stays confirmed
     // and pending, no longer failed.
     run(&mut node, &db, 1.5, 1.95, true, &mut k);
@@ -122,6 +119,7 @@ fn engine_loss_gives_limp_home_and_a_dtc_with_its_snapshot() {
 }
 
 #[test]
+#[allow(clippy::too_many_lines)] // one tester's session, in order
 fn sessions_security_writes_and_negative_responses() {
     let (db, mut node) = setup();
     node.start_schedule(0.0);
@@ -202,7 +200,11 @@ fn sessions_security_writes_and_negative_responses() {
         uds(&mut node, t, &[0x22, 0x02, 0x01]),
         Some(vec![0x62, 0x02, 0x01, 0, 125, 1, 24])
     );
-    assert_eq!(node.core().strategy_params().upshift_kmh[0], [12.5, 28.0]);
+    let row = node.core().strategy_params().upshift_kmh[0];
+    assert!(
+        (row[0] - 12.5).abs() < 1e-9 && (row[1] - 28.0).abs() < 1e-9,
+        "{row:?}"
+    );
     assert_eq!(
         uds(&mut node, t, &[0x2E, 0x02, 0x01, 0, 1, 0, 1]),
         nrc(0x2E, 0x31)

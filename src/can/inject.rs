@@ -1,6 +1,6 @@
 //! Fault injection for the user's tests: what can be done to the TCU's own
 //! transmitted messages, and the one-line command language that the
-//! control socket (`tcu-emu inject`) and UDS RoutineControl 0x0301 both
+//! control socket (`tcu-emu inject`) and UDS `RoutineControl` 0x0301 both
 //! speak. Pure: parsing here, applying in the node.
 //!
 //! ```text

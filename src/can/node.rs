@@ -52,7 +52,7 @@ pub struct NodeSettings {
     pub dtc: DtcParams,
     /// The UDS server's timing and security.
     pub uds: UdsParams,
-    /// ReadDataByIdentifier 0xF190: 17 ASCII characters. Default `TCUEMU00000000001`.
+    /// `ReadDataByIdentifier` 0xF190: 17 ASCII characters. Default `TCUEMU00000000001`.
     pub vin: String,
     pub core: CoreParams,
 }
@@ -219,7 +219,7 @@ pub struct Node {
     /// `None` only while a request is being handled.
     uds: Option<Server>,
     vin: String,
-    /// CommunicationControl: normal messages received and sent.
+    /// `CommunicationControl`: normal messages received and sent.
     comm_rx: bool,
     comm_tx: bool,
     /// The time of the last step, s.
@@ -297,23 +297,16 @@ fn e2e_layout(
 }
 
 impl Node {
-    /// Builds the node: which messages it receives (those that carry a mapped
-    /// input) and transmits (those of `tx_nodes` with a cycle time).
-    pub fn new(
-        db: Arc<Database>,
+    /// The received messages (those that carry a mapped input) and their
+    /// slots by matching key.
+    fn receivers(
+        db: &Database,
         mapping: &Mapping,
         settings: &NodeSettings,
-    ) -> Result<Self, NodeError> {
-        check_tx_nodes(&db, &settings.tx_nodes)?;
+        key: &dyn Fn(FrameId) -> FrameId,
+    ) -> Result<(Vec<RxMessage>, HashMap<FrameId, usize>), NodeError> {
         let mut rx: Vec<RxMessage> = Vec::new();
         let mut rx_by_id = HashMap::new();
-        let key = |id: FrameId| {
-            if settings.j1939.is_some() {
-                j1939::key(id)
-            } else {
-                id
-            }
-        };
         for (input, r) in &mapping.inputs {
             let slot = if let Some(&i) = rx_by_id.get(&key(db.messages[r.message].id)) {
                 i
@@ -321,7 +314,7 @@ impl Node {
                 let m = &db.messages[r.message];
                 rx.push(RxMessage {
                     message: r.message,
-                    e2e: e2e_layout(&db, r.message, settings)?,
+                    e2e: e2e_layout(db, r.message, settings)?,
                     counter: CounterCheck::default(),
                     sm: StateMachine::default(),
                     inputs: Vec::new(),
@@ -341,6 +334,25 @@ impl Node {
             };
             rx[slot].inputs.push((r.signal, *input, r.conv));
         }
+        Ok((rx, rx_by_id))
+    }
+
+    /// Builds the node: which messages it receives (those that carry a mapped
+    /// input) and transmits (those of `tx_nodes` with a cycle time).
+    pub fn new(
+        db: Arc<Database>,
+        mapping: &Mapping,
+        settings: &NodeSettings,
+    ) -> Result<Self, NodeError> {
+        check_tx_nodes(&db, &settings.tx_nodes)?;
+        let key = |id: FrameId| {
+            if settings.j1939.is_some() {
+                j1939::key(id)
+            } else {
+                id
+            }
+        };
+        let (mut rx, rx_by_id) = Self::receivers(&db, mapping, settings, &key)?;
         let mut tx = Vec::new();
         for (idx, m) in db.messages.iter().enumerate() {
             let ours = m
@@ -812,28 +824,8 @@ impl Node {
     /// Appends the frames due at `now_s` (absolute deadlines, no drift; a
     /// deadline missed by a whole period is skipped and counted as late).
     pub fn due_frames(&mut self, now_s: f64, out: &mut Vec<Frame>) {
-        if let Some(c) = &mut self.claim {
-            c.due(out);
-            if !c.may_transmit() {
-                self.pending.clear();
-                return;
-            }
-            let ours = c.settings.source_address;
-            out.append(&mut self.pending);
-            if let Some(tp) = &mut self.transport {
-                tp.poll(now_s, out);
-            }
-            if let Some(r) = &mut self.ec1 {
-                r.due(now_s, ours, out);
-            }
-        }
-        if !self.delayed.is_empty() {
-            let (due, held): (Vec<_>, Vec<_>) = self
-                .delayed
-                .drain(..)
-                .partition(|(r, _)| *r <= now_s + 1e-9);
-            self.delayed = held;
-            out.extend(due.into_iter().map(|(_, f)| f));
+        if !self.network_frames(now_s, out) {
+            return;
         }
         for t in &mut self.tx {
             if now_s + 1e-9 < t.next_due_s {
@@ -916,6 +908,36 @@ impl Node {
                 Err(_) => t.stats.encode_errors += 1,
             }
         }
+    }
+
+    /// J1939's address claim and transport, and frames an injected delay
+    /// held back; `false` while the node may not transmit (J1939 address
+    /// lost).
+    fn network_frames(&mut self, now_s: f64, out: &mut Vec<Frame>) -> bool {
+        if let Some(c) = &mut self.claim {
+            c.due(out);
+            if !c.may_transmit() {
+                self.pending.clear();
+                return false;
+            }
+            let ours = c.settings.source_address;
+            out.append(&mut self.pending);
+            if let Some(tp) = &mut self.transport {
+                tp.poll(now_s, out);
+            }
+            if let Some(r) = &mut self.ec1 {
+                r.due(now_s, ours, out);
+            }
+        }
+        if !self.delayed.is_empty() {
+            let (due, held): (Vec<_>, Vec<_>) = self
+                .delayed
+                .drain(..)
+                .partition(|(r, _)| *r <= now_s + 1e-9);
+            self.delayed = held;
+            out.extend(due.into_iter().map(|(_, f)| f));
+        }
+        true
     }
 
     /// Applies a fault injection command at `now_s`; the reply to show.
@@ -1094,45 +1116,8 @@ impl Node {
             .map(|r| (self.db.messages[r.message].name.as_str(), r.sm.state()))
     }
 
-    /// A human summary, one line per message.
-    #[must_use]
-    pub fn summary(&self) -> String {
-        let mut s = String::new();
-        for (name, state) in self.e2e_states() {
-            let _ = writeln!(s, "rx {name}: E2E state {}", state.name());
-        }
-        if let Some(c) = &self.claim {
-            let _ = writeln!(
-                s,
-                "J1939 address 0x{:02X}: {:?}, {} claims sent",
-                c.settings.source_address,
-                c.state(),
-                c.claims_sent
-            );
-        }
-        if let Some(tp) = &self.transport {
-            let _ = writeln!(
-                s,
-                "J1939 transport: {} groups received, {} aborted, {} timed out",
-                tp.stats.completed, tp.stats.aborted, tp.stats.timed_out
-            );
-        }
-        match (self.reference.current_nm, self.reference.from) {
-            (Some(nm), Some(from)) => {
-                let _ = writeln!(
-                    s,
-                    "engine reference torque: {nm:.0} N m from EC1 of 0x{from:02X}"
-                );
-            }
-            (Some(nm), None) => {
-                let _ = writeln!(
-                    s,
-                    "engine reference torque: {nm:.0} N m assumed by the skin: no EC1 received ({} requests sent)",
-                    self.ec1.as_ref().map_or(0, |r| r.sent)
-                );
-            }
-            _ => {}
-        }
+    /// Supervision, DTCs, UDS and fault injections, for the summary.
+    fn diag_summary(&self, s: &mut String) {
         for r in &self.rx {
             let c = r.sup.counts;
             if c.timeouts + c.confirmed > 0 {
@@ -1176,6 +1161,51 @@ impl Node {
                 u.s3_timeouts
             );
         }
+        for (t, what) in &self.injections {
+            let _ = writeln!(s, "fault injection at {t:.3} s: {what}");
+        }
+    }
+
+    /// A human summary, one line per message.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let mut s = String::new();
+        for (name, state) in self.e2e_states() {
+            let _ = writeln!(s, "rx {name}: E2E state {}", state.name());
+        }
+        if let Some(c) = &self.claim {
+            let _ = writeln!(
+                s,
+                "J1939 address 0x{:02X}: {:?}, {} claims sent",
+                c.settings.source_address,
+                c.state(),
+                c.claims_sent
+            );
+        }
+        if let Some(tp) = &self.transport {
+            let _ = writeln!(
+                s,
+                "J1939 transport: {} groups received, {} aborted, {} timed out",
+                tp.stats.completed, tp.stats.aborted, tp.stats.timed_out
+            );
+        }
+        match (self.reference.current_nm, self.reference.from) {
+            (Some(nm), Some(from)) => {
+                let _ = writeln!(
+                    s,
+                    "engine reference torque: {nm:.0} N m from EC1 of 0x{from:02X}"
+                );
+            }
+            (Some(nm), None) => {
+                let _ = writeln!(
+                    s,
+                    "engine reference torque: {nm:.0} N m assumed by the skin: no EC1 received ({} requests sent)",
+                    self.ec1.as_ref().map_or(0, |r| r.sent)
+                );
+            }
+            _ => {}
+        }
+        self.diag_summary(&mut s);
         let w = self.core.transmission().solver.stats();
         let _ = writeln!(
             s,
@@ -1189,9 +1219,6 @@ impl Node {
             w.splits,
             w.configs_built
         );
-        for (t, what) in &self.injections {
-            let _ = writeln!(s, "fault injection at {t:.3} s: {what}");
-        }
         for (name, dir, st) in self.stats() {
             let _ = writeln!(
                 s,

@@ -9,7 +9,7 @@
 //!   testFailedSinceLastClear, and clears the two "not completed" bits; it
 //!   is confirmed after failing in `confirm_cycles` operation cycles;
 //! - a pass clears testFailed (and the warning indicator);
-//! - at the end of an operation cycle (ECUReset, daemon stop) a DTC tested
+//! - at the end of an operation cycle (`ECUReset`, daemon stop) a DTC tested
 //!   without failure loses pendingDTC and, when confirmed, counts one aging
 //!   cycle; after `aging_cycles` it is aged out (confirmedDTC cleared).
 
@@ -206,7 +206,7 @@ struct Stored {
 pub struct DtcMemory {
     params: DtcParams,
     records: Vec<DtcRecord>,
-    /// ControlDTCSetting: while off, status bits do not change.
+    /// `ControlDTCSetting`: while off, status bits do not change.
     pub setting_on: bool,
     /// Changed since the last [`DtcMemory::take_changed`].
     changed: bool,
@@ -248,6 +248,7 @@ impl DtcMemory {
 
     /// A qualified failure; `snapshot` is taken if none is stored.
     pub fn failed(&mut self, dtc: Dtc, snapshot: Snapshot) {
+        #[allow(clippy::wildcard_imports)] // the eight status bits
         use status::*;
         if !self.setting_on {
             return;
@@ -283,6 +284,7 @@ impl DtcMemory {
 
     /// A qualified pass.
     pub fn passed(&mut self, dtc: Dtc) {
+        #[allow(clippy::wildcard_imports)] // the eight status bits
         use status::*;
         if !self.setting_on {
             return;
@@ -310,6 +312,7 @@ impl DtcMemory {
     /// Ends the operation cycle: pending and aging are judged on it, and
     /// the next starts with its "this operation cycle" bits fresh.
     pub fn end_operation_cycle(&mut self) {
+        #[allow(clippy::wildcard_imports)] // the eight status bits
         use status::*;
         if !self.cycle_open {
             return;
@@ -338,7 +341,7 @@ impl DtcMemory {
         self.changed = true;
     }
 
-    /// ClearDiagnosticInformation: `0xFFFFFF` clears every DTC, a DTC's
+    /// `ClearDiagnosticInformation`: `0xFFFFFF` clears every DTC, a DTC's
     /// number clears that one.
     pub fn clear(&mut self, group: u32) -> Result<(), UnknownGroup> {
         if group == 0xFF_FFFF {

@@ -177,15 +177,14 @@ impl Supervisor {
         let Some(timeout) = self.timeout_s else {
             return Err(());
         };
-        let overdue = match self.last_valid_s {
-            // A frame stamped after `t_s` (a late tick drained it) was there.
-            Some(l) => t_s - l > timeout,
-            None => {
-                if t_s - self.started_s.ok_or(())? <= p.startup_timeout_s {
-                    return Err(());
-                }
-                true
+        // A frame stamped after `t_s` (a late tick drained it) was there.
+        let overdue = if let Some(l) = self.last_valid_s {
+            t_s - l > timeout
+        } else {
+            if t_s - self.started_s.ok_or(())? <= p.startup_timeout_s {
+                return Err(());
             }
+            true
         };
         Ok(match (overdue, self.refused) {
             (true, Some(r)) => Some(Fault::Invalid(r)),

@@ -6,7 +6,7 @@
 //!
 //! Sessions: default (0x01), programming (0x02), extended (0x03); P2 50 ms,
 //! P2* 5 s; a non-default session falls back to default after `s3_s`
-//! without a request (TesterPresent keeps it). Leaving a session locks
+//! without a request (`TesterPresent` keeps it). Leaving a session locks
 //! security again, enables communication and DTC setting.
 //!
 //! Security: level 1 (seed 0x01, key 0x02), 4-byte seed, key
@@ -75,13 +75,13 @@ pub trait Application {
     fn dtcs_mut(&mut self) -> &mut DtcMemory;
     /// The monitor's fault detection counter of a DTC.
     fn fdc(&self, dtc: Dtc) -> i8;
-    /// ECUReset (the response is sent first): the operation cycle ends.
+    /// `ECUReset` (the response is sent first): the operation cycle ends.
     fn reset(&mut self, kind: ResetType);
     /// The vehicle is at standstill (resets are refused otherwise: 0x22).
     fn at_standstill(&self) -> bool;
-    /// CommunicationControl of normal messages.
+    /// `CommunicationControl` of normal messages.
     fn set_communication(&mut self, rx: bool, tx: bool);
-    /// RoutineControl (already authorised): the status record, or an NRC.
+    /// `RoutineControl` (already authorised): the status record, or an NRC.
     fn routine(
         &mut self,
         control: RoutineControlType,
@@ -264,9 +264,7 @@ impl Server {
     ) -> Option<Vec<u8>> {
         self.counts.requests += 1;
         self.last_request_s = now_s;
-        let Some(&sid) = req.first() else {
-            return None;
-        };
+        let &sid = req.first()?;
         let suppress = has_subfunction(sid) && req.get(1).is_some_and(|b| b & 0x80 != 0);
         match self.dispatch(now_s, req, app) {
             Ok(_) if suppress => {
@@ -352,7 +350,7 @@ impl Server {
             UdsCommand::CommunicationControl => communication_control(body, app),
             UdsCommand::RoutineControl => self.routine_control(body, app),
             UdsCommand::TesterPresent => match body {
-                [s] if s & 0x7F == 0 => Ok(vec![0x7E, 0x00]),
+                [0x00 | 0x80] => Ok(vec![0x7E, 0x00]),
                 [_] => Err(UdsError::SubFunctionNotSupported),
                 _ => Err(UdsError::IncorrectMessageLengthOrInvalidFormat),
             },
@@ -377,13 +375,13 @@ impl Server {
             return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
         };
         let sub = s & 0x7F;
-        let session = match UdsSessionType::try_from(sub) {
-            Ok(
-                t @ (UdsSessionType::Default
-                | UdsSessionType::Programming
-                | UdsSessionType::Extended),
-            ) => t,
-            _ => return Err(UdsError::SubFunctionNotSupported),
+        let Ok(
+            session @ (UdsSessionType::Default
+            | UdsSessionType::Programming
+            | UdsSessionType::Extended),
+        ) = UdsSessionType::try_from(sub)
+        else {
+            return Err(UdsError::SubFunctionNotSupported);
         };
         // Programming is entered from extended, not from default.
         if session == UdsSessionType::Programming && self.session == UdsSessionType::Default {
@@ -408,9 +406,10 @@ impl Server {
             return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
         };
         let sub = s & 0x7F;
-        let kind = match ResetType::try_from(sub) {
-            Ok(k @ (ResetType::HardReset | ResetType::KeyOffReset | ResetType::SoftReset)) => k,
-            _ => return Err(UdsError::SubFunctionNotSupported),
+        let Ok(kind @ (ResetType::HardReset | ResetType::KeyOffReset | ResetType::SoftReset)) =
+            ResetType::try_from(sub)
+        else {
+            return Err(UdsError::SubFunctionNotSupported);
         };
         self.need_unlocked()?;
         if !app.at_standstill() {
@@ -539,7 +538,7 @@ fn communication_control(body: &[u8], app: &mut dyn Application) -> Reply {
 }
 
 fn read_data(body: &[u8], app: &dyn Application) -> Reply {
-    if body.is_empty() || body.len() % 2 != 0 {
+    if body.is_empty() || !body.len().is_multiple_of(2) {
         return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
     }
     let mut r = vec![0x62];

@@ -102,14 +102,19 @@ impl ThermalParams {
                 why: "must be within 0..=0.5",
             });
         }
-        if !(self.clutch_recover_degc < self.clutch_limit_degc) {
+        if self
+            .clutch_recover_degc
+            .partial_cmp(&self.clutch_limit_degc)
+            != Some(std::cmp::Ordering::Less)
+        {
             return Err(ThermalError {
                 key: "clutch_recover_degc",
                 value: self.clutch_recover_degc,
                 why: "must be below clutch_limit_degc",
             });
         }
-        if !(self.oil_recover_degc < self.oil_limit_degc) {
+        if self.oil_recover_degc.partial_cmp(&self.oil_limit_degc) != Some(std::cmp::Ordering::Less)
+        {
             return Err(ThermalError {
                 key: "oil_recover_degc",
                 value: self.oil_recover_degc,

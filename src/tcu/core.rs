@@ -224,6 +224,7 @@ pub enum Hot {
 const MAX_PLANT_STEP_S: f64 = 0.005;
 
 /// The TCU's state: the strategy and the plant it controls.
+#[allow(clippy::struct_excessive_bools)] // independent states: limp-home, divergence, two temperatures
 pub struct Tcu {
     params: CoreParams,
     limp_home: bool,

@@ -21,5 +21,5 @@ def test_readme_names_both_commands():
 def test_readme_is_for_users():
     readme = (ROOT / "README.md").read_text()
     assert len(readme.encode()) < 10_000, "figures and design notes go in docs/"
-    for page in ["physics", "integrator", "strategy", "timing", "performance", "contract", "skins"]:
+    for page in ["physics", "integrator", "strategy", "timing", "performance", "contract", "skins", "diagnostics"]:
         assert f"docs/{page}.md" in readme and (ROOT / "docs" / f"{page}.md").is_file()

@@ -9,11 +9,11 @@ use crate::diag::uds::{Application, did};
 use crate::diag::{Dtc, DtcMemory};
 use crate::tcu::core::Output;
 
-/// RoutineControl 0x0201: self-test; its result is 0x00 when no DTC is
+/// `RoutineControl` 0x0201: self-test; its result is 0x00 when no DTC is
 /// failed now, 0x01 otherwise.
 pub const ROUTINE_SELF_TEST: u16 = 0x0201;
 
-/// RoutineControl 0x0301: fault injection. Start with an ASCII command
+/// `RoutineControl` 0x0301: fault injection. Start with an ASCII command
 /// line of `can::inject` as its option record; stop ends every injection.
 pub const ROUTINE_FAULT_INJECTION: u16 = 0x0301;
 
@@ -100,31 +100,28 @@ impl Application for Node {
     }
 
     fn write_did(&mut self, id: u16, data: &[u8]) -> Result<(), UdsError> {
-        let k = Self::upshift_gear(id).ok_or(UdsError::RequestOutOfRange)?;
-        let [a, b, c, d] = data else {
+        let gear = Self::upshift_gear(id).ok_or(UdsError::RequestOutOfRange)?;
+        let &[l0, l1, f0, f1] = data else {
             return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
         };
-        let mut p = self.core.strategy_params().clone();
-        let row = p
+        let light_kmh = f64::from(u16::from_be_bytes([l0, l1])) / 10.0;
+        let full_kmh = f64::from(u16::from_be_bytes([f0, f1])) / 10.0;
+        let mut params = self.core.strategy_params().clone();
+        let row = params
             .upshift_kmh
-            .get_mut(k)
+            .get_mut(gear)
             .ok_or(UdsError::RequestOutOfRange)?;
-        *row = [
-            f64::from(u16::from_be_bytes([*a, *b])) / 10.0,
-            f64::from(u16::from_be_bytes([*c, *d])) / 10.0,
-        ];
+        *row = [light_kmh, full_kmh];
         // A schedule that would hunt or never shift is refused.
         self.core
-            .set_strategy_params(p)
+            .set_strategy_params(params)
             .map_err(|_| UdsError::RequestOutOfRange)?;
         self.notes.push(crate::can::peer::Note::new(
             crate::can::peer::Level::Info,
             format!(
-                "UDS: upshift {} -> {} now at {:.1} / {:.1} km/h",
-                k + 1,
-                k + 2,
-                f64::from(u16::from_be_bytes([*a, *b])) / 10.0,
-                f64::from(u16::from_be_bytes([*c, *d])) / 10.0
+                "UDS: upshift {} -> {} now at {light_kmh:.1} / {full_kmh:.1} km/h",
+                gear + 1,
+                gear + 2
             ),
         ));
         Ok(())

@@ -741,3 +741,48 @@ impl Strategy {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A strategy launching in 1st: D at standstill, engaged, then `rpm`
+    /// at `pedal_pct`; the clutch command after one step.
+    fn launch_command(clutch_hot: bool, rpm: f64, pedal_pct: f64) -> f64 {
+        let plant = DrivelineParams::default();
+        let mut s = Strategy::new(StrategyParams::default(), &plant).expect("strategy");
+        let mut ev = Vec::new();
+        let mut u = StrategyInputs {
+            driver: Readings {
+                selector_request: Some(Selector::D),
+                brake: true,
+                engine_running: true,
+                clutch_hot,
+                ..Readings::default()
+            },
+            engine_speed_rad_s: 800.0 * RAD_S_PER_RPM,
+            ..StrategyInputs::default()
+        };
+        s.step(0.0, &u, &mut ev);
+        s.step(0.001, &u, &mut ev);
+        assert!(matches!(s.mode, Mode::Drive { launching: true, .. }), "{:?}", s.mode);
+        u.driver.brake = false;
+        u.driver.pedal_pct = pedal_pct;
+        u.driver.engine_torque_nm = 120.0;
+        u.driver.engine_loss_nm = 20.0;
+        u.engine_speed_rad_s = rpm * RAD_S_PER_RPM;
+        s.step(0.002, &u, &mut ev).clutch_command
+    }
+
+    #[test]
+    fn a_hot_clutch_launches_at_a_lower_engine_speed() {
+        // At 50 % pedal the normal launch speed is 1500 rpm, the hot one 1080:
+        // at 1300 rpm the cold clutch lets the engine rise, the hot one pulls it down.
+        let (cold, hot) = (launch_command(false, 1300.0, 50.0), launch_command(true, 1300.0, 50.0));
+        assert!(hot > cold + 0.01, "hot {hot} cold {cold}");
+        // At the hot launch speed the hot clutch carries the engine's torque alone.
+        let at = launch_command(true, 800.0 + 0.5 * 0.4 * (2200.0 - 800.0), 50.0);
+        let none = launch_command(false, 800.0 + 0.5 * (2200.0 - 800.0), 50.0);
+        assert!((at - none).abs() < 1e-9, "{at} {none}");
+    }
+}
