@@ -765,7 +765,17 @@ mod tests {
         };
         s.step(0.0, &u, &mut ev);
         s.step(0.001, &u, &mut ev);
-        assert!(matches!(s.mode, Mode::Drive { launching: true, .. }), "{:?}", s.mode);
+        assert!(
+            matches!(
+                s.mode,
+                Mode::Drive {
+                    launching: true,
+                    ..
+                }
+            ),
+            "{:?}",
+            s.mode
+        );
         u.driver.brake = false;
         u.driver.pedal_pct = pedal_pct;
         u.driver.engine_torque_nm = 120.0;
@@ -778,7 +788,10 @@ mod tests {
     fn a_hot_clutch_launches_at_a_lower_engine_speed() {
         // At 50 % pedal the normal launch speed is 1500 rpm, the hot one 1080:
         // at 1300 rpm the cold clutch lets the engine rise, the hot one pulls it down.
-        let (cold, hot) = (launch_command(false, 1300.0, 50.0), launch_command(true, 1300.0, 50.0));
+        let (cold, hot) = (
+            launch_command(false, 1300.0, 50.0),
+            launch_command(true, 1300.0, 50.0),
+        );
         assert!(hot > cold + 0.01, "hot {hot} cold {cold}");
         // At the hot launch speed the hot clutch carries the engine's torque alone.
         let at = launch_command(true, 800.0 + 0.5 * 0.4 * (2200.0 - 800.0), 50.0);
