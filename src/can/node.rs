@@ -4,9 +4,8 @@
 //! transmitted message when its cycle is due. The daemon feeds it the clock
 //! and the socket; tests feed it numbers.
 
-mod diagnostics;
+pub mod diagnostics;
 
-pub use diagnostics::{ROUTINE_FAULT_INJECTION, ROUTINE_SELF_TEST};
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
