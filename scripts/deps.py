@@ -32,7 +32,7 @@ ALLOWED = {
     "solver": {"model", "units"},
     "tcu": {"model", "solver", "units"},
     "diag": {"units"},
-    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units"},
+    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units", "timing"},
     "peers": {"can", "tcu", "dbc", "e2e", "bus", "units"},
     "sim": {"peers", "tcu", "model", "solver", "units"},
     "tools": {"dbc", "can"},

@@ -819,6 +819,8 @@ struct Cycle {
     overrun_log: Throttle,
     /// The "host too slow" warning was given.
     told_slow: bool,
+    /// When the peer was last told the timing figures, s.
+    told_timing_s: f64,
 }
 
 impl Cycle {
@@ -832,6 +834,7 @@ impl Cycle {
             watch: TickWatch::new(period_s),
             overrun_log: Throttle(None),
             told_slow: false,
+            told_timing_s: f64::NEG_INFINITY,
         }
     }
 
@@ -840,6 +843,10 @@ impl Cycle {
     /// too slow.
     fn account<P: Peer>(&mut self, node: &Mutex<P>, now_s: f64, tick: Tick) {
         let period_ms = self.watch.period_s * 1e3;
+        if now_s - self.told_timing_s >= 1.0 {
+            self.told_timing_s = now_s;
+            lock(node).timing(self.watch.figures());
+        }
         match self.watch.record(now_s, tick, || lock(node).tick_work()) {
             Some(Overrun::WokeLate { late_s }) if self.overrun_log.ready() => warn!(
                 "tick at {now_s:.3} s overran its {period_ms:.1} ms period: it woke {:.2} ms late (the host did not run the scheduler; not the emulator's own work)",

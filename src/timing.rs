@@ -125,6 +125,17 @@ pub struct Tick {
     pub skipped: u64,
 }
 
+/// What the scheduler tells the peer of its timing (UDS DID 0x0120).
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+pub struct TimingFigures {
+    pub ticks: u64,
+    pub overruns: u64,
+    /// The worst `period - (late + cost)` so far, s (negative: an overrun).
+    pub worst_margin_s: f64,
+    /// How far simulated time trails the clock, s.
+    pub trail_s: f64,
+}
+
 /// The scheduler's timing over a run.
 #[derive(Clone, Debug)]
 pub struct TickWatch {
@@ -193,6 +204,21 @@ impl TickWatch {
                 cost_s: t.cost_s,
                 work: work(),
             })
+        }
+    }
+
+    /// The figures the peer reports.
+    #[must_use]
+    pub fn figures(&self) -> TimingFigures {
+        TimingFigures {
+            ticks: self.cost.count(),
+            overruns: self.overruns,
+            worst_margin_s: if self.worst_margin_s.is_finite() {
+                self.worst_margin_s
+            } else {
+                self.period_s
+            },
+            trail_s: self.trail_s,
         }
     }
 

@@ -428,3 +428,23 @@ fn a_hot_clutch_raises_its_dtc_and_fault_injection_over_uds_needs_security() {
         status::CONFIRMED_DTC
     );
 }
+
+#[test]
+fn the_scheduler_timing_is_a_did() {
+    use tcu_emu::can::Peer as _;
+    use tcu_emu::timing::TimingFigures;
+    let (_, mut node) = setup();
+    node.timing(TimingFigures {
+        ticks: 40_000,
+        overruns: 12,
+        worst_margin_s: -0.0025,
+        trail_s: 0.000_166,
+    });
+    let r = uds(&mut node, 0.0, &[0x22, 0x01, 0x20]).expect("0x22 0120");
+    assert_eq!(r[..3], [0x62, 0x01, 0x20]);
+    let word = |k: usize| [r[3 + 4 * k], r[4 + 4 * k], r[5 + 4 * k], r[6 + 4 * k]];
+    assert_eq!(u32::from_be_bytes(word(0)), 40_000);
+    assert_eq!(u32::from_be_bytes(word(1)), 12);
+    assert_eq!(i32::from_be_bytes(word(2)), -2_500);
+    assert_eq!(u32::from_be_bytes(word(3)), 166);
+}

@@ -4,9 +4,8 @@
 //! transmitted message when its cycle is due. The daemon feeds it the clock
 //! and the socket; tests feed it numbers.
 
-mod diagnostics;
+pub mod diagnostics;
 
-pub use diagnostics::{ROUTINE_FAULT_INJECTION, ROUTINE_SELF_TEST};
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -27,6 +26,7 @@ use crate::diag::{
 };
 use crate::e2e::{CounterCheck, Mismatch, SmConfig, SmState, StateMachine, Status};
 use crate::solver::{BuildJob, Builder, Built, ExactStats};
+use crate::timing::TimingFigures;
 use crate::tcu::TcuError;
 use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
 use crate::tcu::strategy::StrategyEvent;
@@ -230,6 +230,8 @@ pub struct Node {
     delayed: Vec<(f64, Frame)>,
     /// Every injection command applied: (time, command), for the summary.
     injections: Vec<(f64, String)>,
+    /// The scheduler's timing, as it last told it.
+    timing: TimingFigures,
 }
 
 /// The engine reference torque the percent conversions use.
@@ -423,6 +425,7 @@ impl Node {
             self_test: None,
             delayed: Vec::new(),
             injections: Vec::new(),
+            timing: TimingFigures::default(),
         })
     }
 
@@ -1360,6 +1363,10 @@ impl Peer for Node {
 
     fn end_operation_cycle(&mut self) {
         Node::end_operation_cycle(self);
+    }
+
+    fn timing(&mut self, figures: TimingFigures) {
+        self.timing = figures;
     }
 
     fn inject(&mut self, now_s: f64, line: &str) -> Result<String, InjectError> {

@@ -9,6 +9,7 @@ use crate::dbc::FrameId;
 use crate::diag::dtc::StoreError;
 use crate::diag::uds::Addressing;
 use crate::solver::{BuildJob, Builder, Built};
+use crate::timing::TimingFigures;
 
 /// How much a note matters.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -94,6 +95,8 @@ pub trait Peer: Send + 'static {
     }
     /// The daemon stops: the operation cycle ends.
     fn end_operation_cycle(&mut self) {}
+    /// The scheduler's timing, about once a second.
+    fn timing(&mut self, _figures: TimingFigures) {}
     /// A fault injection command line (`can::inject`); the reply.
     fn inject(&mut self, _now_s: f64, _line: &str) -> Result<String, InjectError> {
         Err(InjectError::NotSupported)

@@ -116,6 +116,10 @@ pub mod did {
     /// Friction energy dissipated in the clutch, kJ (u32).
     pub const CLUTCH_WEAR: u16 = 0x0106;
     pub const ENGINE_RPM: u16 = 0x0107;
+    /// The scheduler's timing: ticks, overruns (u32 each), the worst
+    /// margin of a tick against its period (i32, us; negative: an
+    /// overrun), how far simulated time trails the clock (u32, us).
+    pub const TIMING: u16 = 0x0120;
     /// Receive supervision counters (engine, then driver message).
     pub const SUPERVISION: u16 = 0x0110;
     /// Upshift speeds of gear `k` to `k + 1`: `UPSHIFT_BASE + k - 1`,

@@ -51,7 +51,7 @@ def client_config():
         0xF195: udsoncan.AsciiCodec(8),
         **{did: Struct(fmt) for did, fmt in [
             (0x0100, ">B"), (0x0101, ">H"), (0x0102, ">H"), (0x0103, ">H"), (0x0104, ">h"), (0x0105, ">h"),
-            (0x0106, ">L"), (0x0107, ">H"), (0x0110, ">10H"), (0x0201, ">HH"),
+            (0x0106, ">L"), (0x0107, ">H"), (0x0110, ">10H"), (0x0120, ">LLlL"), (0x0201, ">HH"),
         ]},
     }
     cfg["security_algo"] = key_from_readme
@@ -117,6 +117,10 @@ def test_a_whole_session_with_udsoncan(daemon_factory, tmp_path):
         ext = c.get_dtc_extended_data_by_dtc_number(U0100, record_number=0xFF, data_size=1)
         records = [(e.record_number, e.raw_data) for e in ext.service_data.dtcs[0].extended_data]
         assert records == [(1, bytes([counters[1]])), (2, b"\x00")], (records, counters)
+        # The scheduler's own timing, as a DID (issue 13).
+        ticks, overruns, margin_us, trail_us = c.read_data_by_identifier(0x0120).service_data.values[0x0120]
+        print(f"\nDID 0x0120: {ticks} ticks, {overruns} overruns, worst margin {margin_us} us, trail {trail_us} us")
+        assert ticks > 1000 and overruns <= ticks
         # Extended session: writes need security (NRC 0x33).
         r = c.change_session(DiagnosticSessionControl.Session.extendedDiagnosticSession)
         assert r.service_data.p2_server_max == 0.05 and r.service_data.p2_star_server_max == 5.0
