@@ -26,6 +26,7 @@ use crate::diag::{
 };
 use crate::e2e::{CounterCheck, Mismatch, SmConfig, SmState, StateMachine, Status};
 use crate::solver::{BuildJob, Builder, Built, ExactStats};
+use crate::timing::TimingFigures;
 use crate::tcu::TcuError;
 use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
 use crate::tcu::strategy::StrategyEvent;
@@ -229,6 +230,8 @@ pub struct Node {
     delayed: Vec<(f64, Frame)>,
     /// Every injection command applied: (time, command), for the summary.
     injections: Vec<(f64, String)>,
+    /// The scheduler's timing, as it last told it.
+    timing: TimingFigures,
 }
 
 /// The engine reference torque the percent conversions use.
@@ -422,6 +425,7 @@ impl Node {
             self_test: None,
             delayed: Vec::new(),
             injections: Vec::new(),
+            timing: TimingFigures::default(),
         })
     }
 
@@ -1359,6 +1363,10 @@ impl Peer for Node {
 
     fn end_operation_cycle(&mut self) {
         Node::end_operation_cycle(self);
+    }
+
+    fn timing(&mut self, figures: TimingFigures) {
+        self.timing = figures;
     }
 
     fn inject(&mut self, now_s: f64, line: &str) -> Result<String, InjectError> {
