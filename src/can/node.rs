@@ -6,7 +6,6 @@
 
 pub mod diagnostics;
 
-
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::sync::Arc;
@@ -26,10 +25,10 @@ use crate::diag::{
 };
 use crate::e2e::{CounterCheck, Mismatch, SmConfig, SmState, StateMachine, Status};
 use crate::solver::{BuildJob, Builder, Built, ExactStats};
-use crate::timing::TimingFigures;
 use crate::tcu::TcuError;
 use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, PeerHealth, Tcu};
 use crate::tcu::strategy::StrategyEvent;
+use crate::timing::TimingFigures;
 
 /// Node settings (validated by `config`).
 #[derive(Clone, Debug, PartialEq)]

@@ -87,9 +87,14 @@ impl Application for Node {
             did::TIMING => {
                 let t = self.timing;
                 let us = |x: f64| (x * 1e6).round();
-                let mut r = (t.ticks.min(u64::from(u32::MAX)) as u32).to_be_bytes().to_vec();
+                let mut r = (t.ticks.min(u64::from(u32::MAX)) as u32)
+                    .to_be_bytes()
+                    .to_vec();
                 r.extend((t.overruns.min(u64::from(u32::MAX)) as u32).to_be_bytes());
-                r.extend((us(t.worst_margin_s).clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32).to_be_bytes());
+                r.extend(
+                    (us(t.worst_margin_s).clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32)
+                        .to_be_bytes(),
+                );
                 r.extend((us(t.trail_s).clamp(0.0, f64::from(u32::MAX)) as u32).to_be_bytes());
                 r
             }
