@@ -300,3 +300,8 @@ def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path
     off_seq = _gear_sequence([int(r.split(",")[1]) for r in rows])
     print(f"gear sequence offline:    {off_seq}")
     assert off_seq == seq, (off_seq, seq)
+    # A healthy drive: no limp-home, no receive fault confirmed (issue 14).
+    limp = [l for l in tcu_err.splitlines() if "limp-home:" in l]
+    confirmed = [l for l in tcu_err.splitlines() if "fault confirmed" in l]
+    print(f"limp-home entries: {len(limp)}; receive faults confirmed: {len(confirmed)}")
+    assert not limp and not confirmed, limp + confirmed
