@@ -1137,7 +1137,8 @@ impl Node {
             }
         }
         for (d, r) in self.dtcs.iter() {
-            if r.status != crate::diag::dtc::status::INITIAL {
+            // Those that failed since the last clear (not the tested, passed ones).
+            if r.status & crate::diag::dtc::status::TEST_FAILED_SINCE_LAST_CLEAR != 0 {
                 let _ = writeln!(
                     s,
                     "DTC {} (0x{:06X}): status 0x{:02X}, {} occurrences, aging {}",

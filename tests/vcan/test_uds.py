@@ -141,6 +141,29 @@ def test_a_whole_session_with_udsoncan(daemon_factory, tmp_path):
             time.sleep(0.8)
             c.tester_present()
         c.write_data_by_identifier(0x0201, (120, 280))
+        # Aging: each ECUReset ends an operation cycle. The cycle U0100 failed
+        # in keeps it pending; the next clean cycle ages it once; with
+        # aging_cycles = 2 the second ages it out.
+        def reset_cycle():
+            r = c.ecu_reset(ECUReset.ResetType.hardReset)
+            assert r.service_data.reset_type_echo == 1
+            time.sleep(0.8)  # supervision restarts: a verdict after 500 ms of good frames
+            c.change_session(DiagnosticSessionControl.Session.extendedDiagnosticSession)
+            c.unlock_security_access(1)
+
+        def aging():
+            ext = c.get_dtc_extended_data_by_dtc_number(U0100, record_number=2, data_size=1)
+            return ext.service_data.dtcs[0].extended_data[0].raw_data[0]
+
+        reset_cycle()
+        dtc = next(x for x in c.get_dtc_by_status_mask(0xFF).service_data.dtcs if x.id == U0100)
+        assert dtc.status.pending and dtc.status.confirmed and aging() == 0
+        reset_cycle()
+        dtc = next(x for x in c.get_dtc_by_status_mask(0xFF).service_data.dtcs if x.id == U0100)
+        assert not dtc.status.pending and dtc.status.confirmed and aging() == 1
+        reset_cycle()
+        dtc = next(x for x in c.get_dtc_by_status_mask(0xFF).service_data.dtcs if x.id == U0100)
+        assert not dtc.status.confirmed and dtc.status.test_failed_since_last_clear, "aged out"
         # Clear DTCs; ECUReset.
         c.clear_dtc(0xFFFFFF)
         # Cleared; the driver controls (never sent here) fail again at once.
