@@ -207,6 +207,26 @@ pub struct Services {
 /// A fault injection command and where its reply goes.
 type ControlRequest = (String, tokio::sync::oneshot::Sender<String>);
 
+/// A folder someone else owns, or others may write, could hold a socket of
+/// theirs in our name: refused.
+fn check_private_dir(dir: &std::path::Path) -> std::io::Result<()> {
+    use std::os::unix::fs::MetadataExt as _;
+    let m = std::fs::metadata(dir)?;
+    let me = nix::unistd::getuid().as_raw();
+    if m.uid() != me || m.mode() & 0o022 != 0 {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::PermissionDenied,
+            format!(
+                "{} is owned by uid {} with mode {:o}: it must be ours and not writable by others",
+                dir.display(),
+                m.uid(),
+                m.mode() & 0o7777
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Opens the control socket: its folder made if missing (owner-only), a
 /// stale socket replaced, the socket itself owner-only (0600).
 fn bind_control(path: &std::path::Path) -> std::io::Result<tokio::net::UnixListener> {
@@ -217,6 +237,9 @@ fn bind_control(path: &std::path::Path) -> std::io::Result<tokio::net::UnixListe
     {
         std::fs::create_dir_all(dir)?;
         std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700))?;
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        check_private_dir(dir)?;
     }
     match std::os::unix::net::UnixStream::connect(path) {
         Ok(_) => {
@@ -1057,5 +1080,38 @@ async fn tokio_scheduler<P: Peer>(
             skipped: 0,
         };
         buf.account(&node, now_s, tick);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt as _;
+
+    #[test]
+    fn the_control_socket_folder_must_be_private() {
+        let dir = std::env::temp_dir().join(format!("tcu-emu-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).expect("chmod");
+        assert!(check_private_dir(&dir).is_ok());
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).expect("chmod");
+        let e = check_private_dir(&dir).expect_err("others may write");
+        assert_eq!(e.kind(), std::io::ErrorKind::PermissionDenied);
+        assert!(e.to_string().contains("mode 777"), "{e}");
+        std::fs::remove_dir(&dir).expect("rm");
+    }
+
+    #[test]
+    fn state_is_written_whole_or_not_at_all() {
+        let dir = std::env::temp_dir().join(format!("tcu-emu-state-{}", std::process::id()));
+        let path = dir.join("sub/dtcs.json");
+        write_atomically(&path, "{\"a\": 1}").expect("first");
+        write_atomically(&path, "{\"a\": 2}").expect("second");
+        assert_eq!(std::fs::read_to_string(&path).expect("read"), "{\"a\": 2}");
+        assert!(
+            !path.with_extension("json.tmp").exists(),
+            "no temporary left"
+        );
+        std::fs::remove_dir_all(&dir).expect("rm");
     }
 }
