@@ -13,7 +13,9 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     for m in &db.messages {
-        let payload: Vec<u8> = (0..m.size).map(|i| data.get(i).copied().unwrap_or(0)).collect();
+        let payload: Vec<u8> = (0..m.size)
+            .map(|i| data.get(i).copied().unwrap_or(0))
+            .collect();
         if let Ok(values) = m.decode(&payload) {
             let mut vals: Vec<Option<_>> = vec![None; m.signals.len()];
             for (i, v) in values {

@@ -1,35 +1,27 @@
 //! The node's frame handling: any frames on its receive IDs (and others),
 //! any length, between steps; no panic, and its outputs stay finite.
 #![no_main]
-use std::sync::{Arc, OnceLock};
+mod common;
 
 use libfuzzer_sys::fuzz_target;
-use tcu_emu::can::mapping;
-use tcu_emu::can::node::{Node, NodeSettings};
-use tcu_emu::dbc::{Database, FrameId};
+use tcu_emu::dbc::FrameId;
 use tcu_emu::tcu::core::Output;
-
-fn db() -> Arc<Database> {
-    static DB: OnceLock<Arc<Database>> = OnceLock::new();
-    Arc::clone(DB.get_or_init(|| {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../dbc/tcu.dbc");
-        Arc::new(Database::load_strict(&path).expect("tcu.dbc"))
-    }))
-}
 
 const IDS: [u32; 5] = [0x110, 0x118, 0x200, 0x201, 0x123];
 
 fuzz_target!(|data: &[u8]| {
-    let db = db();
-    let map = mapping::resolve(&db, &Default::default(), mapping::Scope::Tcu).expect("table");
-    let mut node = Node::new(db, &map, &NodeSettings::default()).expect("node");
+    let mut node = common::node();
     let mut t = 0.0;
     let mut rest = data;
     // Each frame: [id selector, length, payload...].
     while let [sel, len, tail @ ..] = rest {
         let n = usize::from(*len % 10).min(tail.len());
         let (payload, next) = tail.split_at(n);
-        node.on_frame(t, FrameId::standard(IDS[usize::from(*sel) % IDS.len()] as u16), payload);
+        node.on_frame(
+            t,
+            FrameId::standard(IDS[usize::from(*sel) % IDS.len()] as u16),
+            payload,
+        );
         t += 0.001;
         node.step(t);
         let mut out = Vec::new();

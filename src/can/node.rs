@@ -17,7 +17,7 @@ use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
 use crate::dbc::{Database, EncodeOptions, FrameId, Value};
-use crate::diag::dtc::{Snapshot, StoreError, status as dtc_status};
+use crate::diag::dtc::{Snapshot, StoreError};
 use crate::diag::supervision::{Change, Refusal};
 use crate::diag::uds::{Addressing, UdsEvent};
 use crate::diag::{
@@ -313,6 +313,9 @@ impl Node {
                 i
             } else {
                 let m = &db.messages[r.message];
+                let timeout_s = m
+                    .cycle_time_ms
+                    .map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles);
                 rx.push(RxMessage {
                     message: r.message,
                     e2e: e2e_layout(db, r.message, settings)?,
@@ -320,15 +323,10 @@ impl Node {
                     sm: StateMachine::default(),
                     inputs: Vec::new(),
                     last_rx_s: None,
-                    timeout_s: m
-                        .cycle_time_ms
-                        .map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
+                    timeout_s,
                     last_log_s: f64::NEG_INFINITY,
                     stats: MessageStats::default(),
-                    sup: Supervisor::new(
-                        m.cycle_time_ms
-                            .map(|c| f64::from(c) * 1e-3 * settings.timeout_cycles),
-                    ),
+                    sup: Supervisor::new(timeout_s),
                 });
                 rx_by_id.insert(key(m.id), rx.len() - 1);
                 rx.len() - 1
@@ -699,32 +697,22 @@ impl Node {
                 _ => {}
             }
         }
+        let snap = self.snapshot();
         for (slot, lost, invalid) in [
             (self.engine_slot, Dtc::EngineLost, Dtc::EngineInvalid),
             (self.driver_slot, Dtc::DriverLost, Dtc::DriverInvalid),
         ] {
-            let Some((fault, passed)) =
-                slot.map(|i| (self.rx[i].sup.fault(), self.rx[i].sup.passed()))
-            else {
+            let Some(sup) = slot.map(|i| &self.rx[i].sup) else {
                 continue;
             };
-            let bits = |m: &DtcMemory, d: Dtc, b: u8| m.record(d).status & b != 0;
-            match fault {
+            match sup.fault() {
                 Some(f) => {
                     let d = if f == Fault::Timeout { lost } else { invalid };
-                    if !bits(&self.dtcs, d, dtc_status::TEST_FAILED) {
-                        let snap = self.snapshot();
-                        self.dtcs.failed(d, snap);
-                    }
+                    self.dtcs.report(d, true, snap);
                 }
-                None if passed => {
-                    for d in [lost, invalid] {
-                        let b = dtc_status::TEST_FAILED
-                            | dtc_status::TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE;
-                        if bits(&self.dtcs, d, b) {
-                            self.dtcs.passed(d);
-                        }
-                    }
+                None if sup.passed() => {
+                    self.dtcs.report(lost, false, snap);
+                    self.dtcs.report(invalid, false, snap);
                 }
                 None => {}
             }
@@ -734,22 +722,17 @@ impl Node {
     /// The over-temperature DTCs follow the core's verdicts (tested once
     /// the first step has run).
     fn watch_temperatures(&mut self) {
-        for (hot, d) in [
-            (self.core.clutch_hot(), Dtc::ClutchOverTemperature),
-            (self.core.oil_hot(), Dtc::OilOverTemperature),
-        ] {
-            let st = self.dtcs.record(d).status;
-            if hot && st & dtc_status::TEST_FAILED == 0 {
-                let snap = self.snapshot();
-                self.dtcs.failed(d, snap);
-            } else if !hot
-                && st
-                    & (dtc_status::TEST_FAILED
-                        | dtc_status::TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE)
-                    != 0
-            {
-                self.dtcs.passed(d);
-            }
+        let snap = self.snapshot();
+        self.dtcs
+            .report(Dtc::ClutchOverTemperature, self.core.clutch_hot(), snap);
+        self.dtcs
+            .report(Dtc::OilOverTemperature, self.core.oil_hot(), snap);
+    }
+
+    /// Restarts every receive supervisor at `now_s` (start-up timeout again).
+    fn restart_supervision(&mut self, now_s: f64) {
+        for r in &mut self.rx {
+            r.sup.start(now_s, &self.supervision);
         }
     }
 
@@ -1063,9 +1046,7 @@ impl Node {
         for t in &mut self.tx {
             t.next_due_s = now_s;
         }
-        for r in &mut self.rx {
-            r.sup.start(now_s, &self.supervision);
-        }
+        self.restart_supervision(now_s);
         if let Some(c) = &mut self.claim {
             c.start();
         }

@@ -282,6 +282,20 @@ impl DtcMemory {
         self.changed = true;
     }
 
+    /// A monitor's current verdict, reported every step: only a change
+    /// (a new failure, or a pass of a failed or untested DTC) touches the
+    /// bits, so the stored file is not rewritten each step.
+    pub fn report(&mut self, dtc: Dtc, failing: bool, snapshot: Snapshot) {
+        let st = self.record(dtc).status;
+        if failing && st & status::TEST_FAILED == 0 {
+            self.failed(dtc, snapshot);
+        } else if !failing
+            && st & (status::TEST_FAILED | status::TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE) != 0
+        {
+            self.passed(dtc);
+        }
+    }
+
     /// A qualified pass.
     pub fn passed(&mut self, dtc: Dtc) {
         #[allow(clippy::wildcard_imports)] // the eight status bits

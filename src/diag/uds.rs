@@ -302,43 +302,16 @@ impl Server {
     fn dispatch(&mut self, now_s: f64, req: &[u8], app: &mut dyn Application) -> Reply {
         let sid = req[0];
         let cmd = UdsCommand::try_from(sid).map_err(|_| UdsError::ServiceNotSupported)?;
+        let sessions = SERVICES
+            .iter()
+            .find(|(c, _)| *c == cmd)
+            .map(|(_, sessions)| *sessions)
+            .ok_or(UdsError::ServiceNotSupported)?;
         let allowed = match self.session {
-            UdsSessionType::Extended => true,
-            UdsSessionType::Programming => matches!(
-                cmd,
-                UdsCommand::DiagnosticSessionControl
-                    | UdsCommand::ECUReset
-                    | UdsCommand::SecurityAccess
-                    | UdsCommand::TesterPresent
-                    | UdsCommand::ReadDataByIdentifier
-            ),
-            _ => matches!(
-                cmd,
-                UdsCommand::DiagnosticSessionControl
-                    | UdsCommand::ECUReset
-                    | UdsCommand::ClearDiagnosticInformation
-                    | UdsCommand::ReadDTCInformation
-                    | UdsCommand::ReadDataByIdentifier
-                    | UdsCommand::TesterPresent
-            ),
+            UdsSessionType::Default => sessions.default,
+            UdsSessionType::Programming => sessions.programming,
+            _ => sessions.extended,
         };
-        let supported = matches!(
-            cmd,
-            UdsCommand::DiagnosticSessionControl
-                | UdsCommand::ECUReset
-                | UdsCommand::ClearDiagnosticInformation
-                | UdsCommand::ReadDTCInformation
-                | UdsCommand::ReadDataByIdentifier
-                | UdsCommand::WriteDataByIdentifier
-                | UdsCommand::SecurityAccess
-                | UdsCommand::CommunicationControl
-                | UdsCommand::RoutineControl
-                | UdsCommand::TesterPresent
-                | UdsCommand::ControlDTCSetting
-        );
-        if !supported {
-            return Err(UdsError::ServiceNotSupported);
-        }
         if !allowed {
             return Err(UdsError::ServiceNotSupportedInActiveSession);
         }
@@ -516,6 +489,50 @@ impl Server {
         Ok(r)
     }
 }
+
+/// The sessions a service is served in.
+#[derive(Copy, Clone)]
+struct Sessions {
+    default: bool,
+    programming: bool,
+    extended: bool,
+}
+
+const ALL: Sessions = Sessions {
+    default: true,
+    programming: true,
+    extended: true,
+};
+const DEFAULT_EXTENDED: Sessions = Sessions {
+    default: true,
+    programming: false,
+    extended: true,
+};
+const NON_DEFAULT: Sessions = Sessions {
+    default: false,
+    programming: true,
+    extended: true,
+};
+const EXTENDED: Sessions = Sessions {
+    default: false,
+    programming: false,
+    extended: true,
+};
+
+/// Every service served, and where (README "Diagnostics" has the table).
+const SERVICES: [(UdsCommand, Sessions); 11] = [
+    (UdsCommand::DiagnosticSessionControl, ALL),
+    (UdsCommand::ECUReset, ALL),
+    (UdsCommand::ClearDiagnosticInformation, DEFAULT_EXTENDED),
+    (UdsCommand::ReadDTCInformation, DEFAULT_EXTENDED),
+    (UdsCommand::ReadDataByIdentifier, ALL),
+    (UdsCommand::WriteDataByIdentifier, EXTENDED),
+    (UdsCommand::SecurityAccess, NON_DEFAULT),
+    (UdsCommand::CommunicationControl, EXTENDED),
+    (UdsCommand::RoutineControl, EXTENDED),
+    (UdsCommand::TesterPresent, ALL),
+    (UdsCommand::ControlDTCSetting, EXTENDED),
+];
 
 fn has_subfunction(sid: u8) -> bool {
     matches!(sid, 0x10 | 0x11 | 0x27 | 0x28 | 0x31 | 0x3E | 0x85)

@@ -159,12 +159,8 @@ impl Application for Node {
     }
 
     fn reset(&mut self, kind: ResetType) {
-        self.dtcs.end_operation_cycle();
-        self.dtcs.begin_operation_cycle();
-        let now = self.now_s;
-        for r in &mut self.rx {
-            r.sup.start(now, &self.supervision);
-        }
+        self.dtcs.new_operation_cycle();
+        self.restart_supervision(self.now_s);
         self.notes.push(crate::can::peer::Note::new(
             crate::can::peer::Level::Info,
             format!("UDS: ECUReset ({kind:?}): a new operation cycle"),
@@ -178,10 +174,7 @@ impl Application for Node {
     fn set_communication(&mut self, rx: bool, tx: bool) {
         if rx && !self.comm_rx {
             // Supervision starts again when reception does.
-            let now = self.now_s;
-            for r in &mut self.rx {
-                r.sup.start(now, &self.supervision);
-            }
+            self.restart_supervision(self.now_s);
         }
         self.comm_rx = rx;
         self.comm_tx = tx;
