@@ -397,6 +397,10 @@ pub fn run_services<P: Peer>(
             what: "tokio runtime",
             source,
         })?;
+    let signals = {
+        let _guard = rt.enter();
+        install_signals()
+    };
     let rx_ids = peer.rx_ids();
     // A J1939 contract matches extended IDs by PGN.
     let masks: Option<fn(u32) -> u32> = settings
@@ -534,7 +538,7 @@ pub fn run_services<P: Peer>(
             )),
         };
         tokio::select! {
-            () = wait_for_signal() => info!("stopping: finishing the current cycle"),
+            () = wait_for_signal(signals) => info!("stopping: finishing the current cycle"),
             () = watch_peer(Arc::clone(&node)) => info!("finished"),
         }
         // Every task and the scheduler see this at their next wake-up.
@@ -629,13 +633,25 @@ async fn watch_peer<P: Peer>(node: Arc<Mutex<P>>) {
     }
 }
 
-async fn wait_for_signal() {
+/// SIGINT and SIGTERM, caught from start-up on (before the daemon says it
+/// is receiving): a stop during start-up is a clean stop, not a kill.
+/// Must be called within the runtime.
+fn install_signals() -> Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)> {
     use tokio::signal::unix::{SignalKind, signal};
-    let (Ok(mut int), Ok(mut term)) = (
+    if let (Ok(int), Ok(term)) = (
         signal(SignalKind::interrupt()),
         signal(SignalKind::terminate()),
-    ) else {
-        error!("cannot install signal handlers; stop with SIGKILL");
+    ) {
+        return Some((int, term));
+    }
+    error!("cannot install signal handlers; stop with SIGKILL");
+    None
+}
+
+async fn wait_for_signal(
+    signals: Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>,
+) {
+    let Some((mut int, mut term)) = signals else {
         std::future::pending::<()>().await;
         return;
     };
