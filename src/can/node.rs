@@ -12,7 +12,8 @@ use std::sync::Arc;
 
 use crate::bus::Frame;
 use crate::can::inject::{Command, InjectError, TxFaults};
-use crate::can::j1939::{self, AddressClaim, J1939Settings, Requester, TpOutcome, Transport};
+use crate::can::j1939::transport::{TpOutcome, Transport};
+use crate::can::j1939::{self, AddressClaim, J1939Settings, Requester};
 use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
