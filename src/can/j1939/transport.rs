@@ -4,6 +4,13 @@
 //! Receiving: broadcasts (BAM) and the connection mode addressed to the
 //! TCU (RTS/CTS: it answers CTS, then End of Message Acknowledgement, or
 //! Abort on a sequence error) are reassembled.
+//!
+//! Sending ([`Transport::send`]): to the global address as a broadcast
+//! (a BAM announcement, then the packets 50 ms apart, within J1939-21's 50..200 ms);
+//! to one node by the connection mode (RTS, the packets each CTS asks for,
+//! until its End of Message Acknowledgement; Abort after T3 without an
+//! answer, T4 after a CTS that holds). One group at a time per destination;
+//! the others wait in order, a newer copy of a waiting group replacing it.
 
 use crate::bus::Frame;
 use crate::dbc::FrameId;
@@ -23,6 +30,14 @@ const ABORT_BAD_SEQUENCE: u8 = 7;
 /// The receiver's time-outs: T1 between data packets, T2 after a CTS, s.
 const T1_S: f64 = 0.75;
 const T2_S: f64 = 1.25;
+/// The sender's: T3 for a CTS or acknowledgement after packets (or the
+/// RTS), T4 after a CTS that holds the connection (0 packets), s.
+const T3_S: f64 = 1.25;
+const T4_S: f64 = 1.05;
+/// A broadcast's packets are this far apart, s (J1939-21: 50..200 ms).
+pub const BAM_INTERVAL_S: f64 = 0.05;
+/// Groups waiting to be sent; more are dropped (counted).
+const MAX_QUEUED: usize = 8;
 /// The largest parameter group the transport carries, bytes.
 pub const MAX_TP_BYTES: usize = 1785;
 /// Reassemblies held at once (one per sender and kind); more are refused.
@@ -47,6 +62,31 @@ struct Session {
     last_s: f64,
 }
 
+/// One group being sent.
+#[derive(Clone, Debug)]
+struct Outgoing {
+    /// [`GLOBAL`] for a broadcast.
+    dest: u8,
+    pgn: u32,
+    data: Vec<u8>,
+    packets: u8,
+    /// The announcement (BAM or RTS) went out.
+    announced: bool,
+    next_seq: u8,
+    /// The last packet the receiver's CTS allows (a connection).
+    window_end: u8,
+    /// Waiting for the receiver (a connection): a CTS or the acknowledgement.
+    waiting: bool,
+    /// The next packet of a broadcast is due, or the wait ends, s.
+    due_s: f64,
+}
+
+impl Outgoing {
+    fn broadcast(&self) -> bool {
+        self.dest == GLOBAL
+    }
+}
+
 /// Transport counts, for the summary.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct TransportStats {
@@ -54,6 +94,11 @@ pub struct TransportStats {
     /// Announcements refused, sequence errors, aborts by the sender.
     pub aborted: u64,
     pub timed_out: u64,
+    /// Groups sent whole: broadcasts, and connections acknowledged.
+    pub sent: u64,
+    /// Groups not sent whole: aborted by the receiver, timed out (T3, T4),
+    /// or dropped from a full queue.
+    pub send_failed: u64,
 }
 
 /// What a frame was to the transport protocol.
@@ -73,6 +118,8 @@ pub enum TpOutcome {
 pub struct Transport {
     address: u8,
     sessions: Vec<Session>,
+    outgoing: Vec<Outgoing>,
+    queue: std::collections::VecDeque<(u8, u32, Vec<u8>)>,
     pub stats: TransportStats,
 }
 
@@ -82,6 +129,8 @@ impl Transport {
         Self {
             address,
             sessions: Vec::new(),
+            outgoing: Vec::new(),
+            queue: std::collections::VecDeque::new(),
             stats: TransportStats::default(),
         }
     }
@@ -206,13 +255,20 @@ impl Transport {
             CM_BAM => !connection,
             CM_RTS => connection,
             CM_ABORT => {
-                if let Some(i) = slot {
+                if let Some(i) = slot.filter(|&i| self.sessions[i].pgn == group) {
                     self.sessions.swap_remove(i);
                     self.stats.aborted += 1;
                 }
+                if let Some(i) = self.sending_to(source, group).filter(|_| connection) {
+                    self.outgoing.swap_remove(i);
+                    self.stats.send_failed += 1;
+                }
                 return;
             }
-            // CTS and acknowledgements concern senders; the TCU sends no groups.
+            CM_CTS | CM_EOMA if connection => {
+                self.on_answer(now_s, source, group, data);
+                return;
+            }
             _ => return,
         };
         if !start {
@@ -251,9 +307,152 @@ impl Transport {
         self.sessions.push(s);
     }
 
-    /// Ends reassemblies whose sender fell silent (T1 between packets, T2
-    /// after a CTS), with an Abort for a connection.
+    fn sending_to(&self, dest: u8, pgn: u32) -> Option<usize> {
+        self.outgoing
+            .iter()
+            .position(|o| o.dest == dest && o.pgn == pgn)
+    }
+
+    /// A receiver's CTS or End of Message Acknowledgement for a group we send.
+    fn on_answer(&mut self, now_s: f64, from: u8, group: u32, data: &[u8]) {
+        let Some(i) = self.sending_to(from, group) else {
+            return;
+        };
+        let o = &mut self.outgoing[i];
+        if data[0] == CM_EOMA {
+            self.outgoing.swap_remove(i);
+            self.stats.sent += 1;
+            return;
+        }
+        let (n, next) = (data[1], data[2]);
+        if n == 0 {
+            // Hold: the receiver asks us to wait.
+            o.waiting = true;
+            o.due_s = now_s + T4_S;
+        } else if (1..=o.packets).contains(&next) {
+            o.next_seq = next;
+            o.window_end = next.saturating_add(n - 1).min(o.packets);
+            o.waiting = false;
+        }
+    }
+
+    /// Queues a parameter group longer than 8 bytes (at most
+    /// [`MAX_TP_BYTES`]) for `dest` ([`GLOBAL`]: a broadcast); sent by
+    /// [`Transport::poll`]. Returns `false` when refused (size or a full queue).
+    pub fn send(&mut self, dest: u8, pgn: u32, data: Vec<u8>) -> bool {
+        if !(9..=MAX_TP_BYTES).contains(&data.len()) {
+            self.stats.send_failed += 1;
+            return false;
+        }
+        if let Some(q) = self.queue.iter_mut().find(|q| q.0 == dest && q.1 == pgn) {
+            q.2 = data;
+            return true;
+        }
+        if self.queue.len() >= MAX_QUEUED {
+            self.stats.send_failed += 1;
+            return false;
+        }
+        self.queue.push_back((dest, pgn, data));
+        true
+    }
+
+    /// Groups being sent or waiting.
+    #[must_use]
+    pub fn sending(&self) -> usize {
+        self.outgoing.len() + self.queue.len()
+    }
+
+    fn dt(&self, o: &Outgoing, seq: u8) -> Frame {
+        let start = usize::from(seq - 1) * 7;
+        let mut data = vec![0xFF; 8];
+        data[0] = seq;
+        let chunk = &o.data[start..(start + 7).min(o.data.len())];
+        data[1..=chunk.len()].copy_from_slice(chunk);
+        Frame {
+            id: id(7, PGN_TP_DT, o.dest, self.address),
+            data,
+            fd: false,
+        }
+    }
+
+    /// Advances the groups being sent at `now_s` (announcements, packets,
+    /// time-outs); the frames go to `out`.
+    fn poll_sending(&mut self, now_s: f64, out: &mut Vec<Frame>) {
+        // Start what waits, one group per destination at a time.
+        let mut k = 0;
+        while k < self.queue.len() {
+            let dest = self.queue[k].0;
+            if self.outgoing.iter().any(|o| o.dest == dest) {
+                k += 1;
+                continue;
+            }
+            let Some((dest, pgn, data)) = self.queue.remove(k) else {
+                break;
+            };
+            self.outgoing.push(Outgoing {
+                dest,
+                pgn,
+                packets: data.len().div_ceil(7) as u8,
+                data,
+                announced: false,
+                next_seq: 1,
+                window_end: 0,
+                waiting: false,
+                due_s: now_s,
+            });
+        }
+        let mut i = 0;
+        while i < self.outgoing.len() {
+            let o = &self.outgoing[i];
+            let size = o.data.len() as u16;
+            let (size_lo, size_hi) = (size as u8, (size >> 8) as u8);
+            let mut done = false;
+            if !o.announced {
+                let control = if o.broadcast() { CM_BAM } else { CM_RTS };
+                out.push(self.cm(o.dest, [control, size_lo, size_hi, o.packets, 0xFF], o.pgn));
+                let o = &mut self.outgoing[i];
+                o.announced = true;
+                o.waiting = !o.broadcast();
+                o.due_s = now_s + if o.broadcast() { BAM_INTERVAL_S } else { T3_S };
+            } else if o.broadcast() {
+                if now_s + 1e-9 >= o.due_s {
+                    out.push(self.dt(o, o.next_seq));
+                    let o = &mut self.outgoing[i];
+                    o.next_seq += 1;
+                    o.due_s = now_s + BAM_INTERVAL_S;
+                    done = o.next_seq > o.packets;
+                    if done {
+                        self.stats.sent += 1;
+                    }
+                }
+            } else if o.waiting {
+                if now_s > o.due_s {
+                    out.push(self.abort(o.dest, ABORT_TIMEOUT, o.pgn));
+                    self.stats.send_failed += 1;
+                    done = true;
+                }
+            } else {
+                for seq in o.next_seq..=o.window_end {
+                    out.push(self.dt(o, seq));
+                }
+                let o = &mut self.outgoing[i];
+                o.next_seq = o.window_end + 1;
+                o.waiting = true;
+                o.due_s = now_s + T3_S;
+            }
+            if done {
+                self.outgoing.swap_remove(i);
+            } else {
+                i += 1;
+            }
+        }
+    }
+
+    /// Sends what is due of the groups being sent, and ends reassemblies
+    /// whose sender fell silent (T1 between packets, T2 after a CTS), with
+    /// an Abort for a connection.
     pub fn poll(&mut self, now_s: f64, out: &mut Vec<Frame>) {
+        self.poll_sending(now_s, out);
         let mut k = 0;
         while k < self.sessions.len() {
             let s = &self.sessions[k];
@@ -407,5 +606,139 @@ mod tests {
         let huge = [CM_RTS, 0xFF, 0xFF, 0xFF, 0xFF, 0xE3, 0xFE, 0x00];
         tp.on_frame(2.0, ext(0x1CEC_0300), &huge, &mut out);
         assert_eq!(out[0].data[..2], [CM_ABORT, ABORT_BUSY]);
+    }
+
+    /// Feeds `frames` to `tp` at `now_s`; what it answers, and a group it
+    /// completed.
+    fn feed(tp: &mut Transport, now_s: f64, frames: &[Frame]) -> (Vec<Frame>, Option<Frame>) {
+        let mut out = Vec::new();
+        let mut done = None;
+        for f in frames {
+            if let TpOutcome::Complete(g) = tp.on_frame(now_s, f.id, &f.data, &mut out) {
+                done = Some(g);
+            }
+        }
+        (out, done)
+    }
+
+    #[test]
+    fn a_broadcast_goes_out_as_bam_with_packets_50_ms_apart() {
+        let mut tp = Transport::new(3);
+        let d: Vec<u8> = (1..=10).collect();
+        assert!(tp.send(GLOBAL, 0xFECA, d.clone()));
+        let mut out = Vec::new();
+        tp.poll(0.0, &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].id.raw, 0x1CEC_FF03, "TP.CM to all from 0x03");
+        assert_eq!(out[0].data, [CM_BAM, 10, 0, 2, 0xFF, 0xCA, 0xFE, 0x00]);
+        tp.poll(0.049, &mut out);
+        assert_eq!(out.len(), 1, "no packet before 50 ms");
+        tp.poll(0.05, &mut out);
+        tp.poll(0.07, &mut out);
+        assert_eq!(out.len(), 2, "the next one 50 ms after");
+        tp.poll(0.10, &mut out);
+        assert_eq!(out[1].id.raw, 0x1CEB_FF03);
+        assert_eq!(out[1].data, [1, 1, 2, 3, 4, 5, 6, 7]);
+        assert_eq!(out[2].data, [2, 8, 9, 10, 0xFF, 0xFF, 0xFF, 0xFF]);
+        assert_eq!((tp.stats.sent, tp.sending()), (1, 0));
+        // A receiver reassembles it.
+        let (answers, group) = feed(&mut Transport::new(0xF9), 0.1, &out);
+        assert!(answers.is_empty());
+        assert_eq!(group.map(|g| (g.id.raw, g.data)), Some((0x18FE_CA03, d)));
+    }
+
+    #[test]
+    fn a_connection_sends_what_each_cts_asks_until_acknowledged() {
+        let mut tp = Transport::new(3);
+        let d: Vec<u8> = (0..20).collect();
+        tp.send(0xF9, 0xFECB, d.clone());
+        let mut out = Vec::new();
+        tp.poll(0.0, &mut out);
+        assert_eq!(out[0].id.raw, 0x1CEC_F903, "RTS to 0xF9");
+        assert_eq!(out[0].data, [CM_RTS, 20, 0, 3, 0xFF, 0xCB, 0xFE, 0x00]);
+        // The receiver: one packet per CTS.
+        let cts = |n: u8, next: u8| Frame {
+            id: ext(0x1CEC_03F9),
+            data: vec![CM_CTS, n, next, 0xFF, 0xFF, 0xCB, 0xFE, 0x00],
+            fd: false,
+        };
+        let (_, none) = feed(&mut tp, 0.01, &[cts(1, 1)]);
+        assert!(none.is_none());
+        out.clear();
+        tp.poll(0.01, &mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!((out[0].id.raw, out[0].data[0]), (0x1CEB_F903, 1));
+        out.clear();
+        tp.poll(0.5, &mut out);
+        assert!(out.is_empty(), "waits for the next CTS");
+        // A hold, then the rest (and packet 2 again).
+        feed(&mut tp, 0.6, &[cts(0, 0)]);
+        tp.poll(1.6, &mut out);
+        assert!(out.is_empty(), "held within T4");
+        feed(&mut tp, 1.6, &[cts(2, 2)]);
+        tp.poll(1.6, &mut out);
+        assert_eq!(out.iter().map(|f| f.data[0]).collect::<Vec<_>>(), [2, 3]);
+        let eoma = Frame {
+            id: ext(0x1CEC_03F9),
+            data: vec![CM_EOMA, 20, 0, 3, 0xFF, 0xCB, 0xFE, 0x00],
+            fd: false,
+        };
+        feed(&mut tp, 1.7, &[eoma]);
+        assert_eq!((tp.stats.sent, tp.sending()), (1, 0));
+        // With our own receiver at the other end, in one exchange.
+        let mut rx = Transport::new(0xF9);
+        tp.send(0xF9, 0xFECB, d.clone());
+        let (mut to_rx, mut group) = (Vec::new(), None);
+        for k in 0..4 {
+            let now = 2.0 + f64::from(k) * 0.01;
+            tp.poll(now, &mut to_rx);
+            let (answers, g) = feed(&mut rx, now, &to_rx);
+            to_rx.clear();
+            group = group.or(g);
+            feed(&mut tp, now, &answers);
+        }
+        assert_eq!(group.map(|g| g.data), Some(d));
+        assert_eq!(tp.stats.sent, 2, "acknowledged");
+    }
+
+    #[test]
+    fn a_silent_or_aborting_receiver_ends_the_connection() {
+        let mut tp = Transport::new(3);
+        let mut out = Vec::new();
+        tp.send(0xF9, 0xFECB, vec![0; 12]);
+        tp.poll(0.0, &mut out);
+        tp.poll(T3_S, &mut out);
+        assert_eq!(out.len(), 1, "within T3");
+        tp.poll(T3_S + 0.01, &mut out);
+        assert_eq!(out[1].id.raw, 0x1CEC_F903);
+        assert_eq!(out[1].data[..2], [CM_ABORT, ABORT_TIMEOUT]);
+        assert_eq!((tp.stats.send_failed, tp.sending()), (1, 0));
+        // An Abort by the receiver.
+        tp.send(0xF9, 0xFECB, vec![0; 12]);
+        tp.poll(2.0, &mut out);
+        let abort = Frame {
+            id: ext(0x1CEC_03F9),
+            data: vec![CM_ABORT, ABORT_BUSY, 0xFF, 0xFF, 0xFF, 0xCB, 0xFE, 0x00],
+            fd: false,
+        };
+        feed(&mut tp, 2.1, &[abort]);
+        assert_eq!((tp.stats.send_failed, tp.sending()), (2, 0));
+        // One group per destination at a time; a newer copy replaces a waiting one.
+        tp.send(GLOBAL, 0xFECA, vec![1; 10]);
+        tp.send(GLOBAL, 0xFECA, vec![2; 10]);
+        tp.send(GLOBAL, 0xFECB, vec![3; 10]);
+        assert_eq!(tp.sending(), 2);
+        out.clear();
+        tp.poll(3.0, &mut out);
+        assert_eq!(out.len(), 1, "one broadcast at a time");
+        for k in 1..=4 {
+            tp.poll(3.0 + f64::from(k) * BAM_INTERVAL_S, &mut out);
+        }
+        assert_eq!(out[1].data[1], 2, "the newer copy");
+        assert_eq!(out[3].data[..1], [CM_BAM], "then the next group");
+        assert!(
+            !tp.send(GLOBAL, 0xFECA, vec![0; 8]),
+            "short groups are not the transport's"
+        );
     }
 }
