@@ -434,3 +434,261 @@ fn j1939_tc1_gear_requests_drive_the_box_1_to_6_and_back() {
         "a forward gear request is manual mode"
     );
 }
+
+/// Runs `node` alone at 1 ms from `from_s` to `to_s`; `feed` gives frames
+/// to deliver at each step. Returns every frame the TCU sent, with its time.
+fn run_alone(
+    node: &mut tcu_emu::can::Node,
+    from_s: f64,
+    to_s: f64,
+    feed: &mut dyn FnMut(f64) -> Vec<Frame>,
+) -> Vec<(f64, Frame)> {
+    let (mut sent, mut notes) = (Vec::new(), Vec::<Note>::new());
+    let steps = ((to_s - from_s) / 1e-3).round() as usize;
+    for k in 0..steps {
+        let now_s = from_s + k as f64 * 1e-3;
+        for f in feed(now_s) {
+            let _ = node.on_frame(now_s, f.id, &f.data);
+        }
+        let mut out = Vec::new();
+        node.tick(now_s, &mut out, &mut notes);
+        sent.extend(out.into_iter().map(|f| (now_s, f)));
+        notes.clear();
+    }
+    sent
+}
+
+/// The DTCs (SPN, FMI, occurrences) and the lamp byte of a DM1/DM2 payload.
+fn dm_dtcs(d: &[u8]) -> (u8, Vec<(u32, u8, u8)>) {
+    let dtcs = d[2..]
+        .chunks_exact(4)
+        .map(|c| {
+            (
+                u32::from(c[0]) | (u32::from(c[1]) << 8) | (u32::from(c[2] >> 5) << 16),
+                c[2] & 0x1F,
+                c[3] & 0x7F,
+            )
+        })
+        .filter(|&(spn, fmi, _)| (spn, fmi) != (0, 0) && spn != 0x7_FFFF)
+        .collect();
+    (d[0], dtcs)
+}
+
+/// Reassembles the TCU's transport-protocol groups among `frames` with a
+/// receiver at `address`, feeding its answers (CTS, EOMA) back to `node`.
+fn reassemble(
+    node: &mut tcu_emu::can::Node,
+    rx: &mut tcu_emu::can::j1939::transport::Transport,
+    frames: &[(f64, Frame)],
+) -> Vec<Frame> {
+    let mut groups = Vec::new();
+    for (t, f) in frames {
+        let mut answers = Vec::new();
+        if let tcu_emu::can::j1939::transport::TpOutcome::Complete(g) =
+            rx.on_frame(*t, f.id, &f.data, &mut answers)
+        {
+            groups.push(g);
+        }
+        for a in answers {
+            let _ = node.on_frame(*t, a.id, &a.data);
+        }
+    }
+    groups
+}
+
+/// Frames the TCU sent, with their times.
+type Sent = Vec<(f64, Frame)>;
+
+/// A DM1/DM2 list: the lamp byte and its DTCs.
+type DmList = (u8, Vec<(u32, u8, u8)>);
+
+/// The engine's EEC1 every 20 ms at `t`; 3-byte frames (refused) from 3.5
+/// to 3.8 s.
+fn eec1_at(t: f64) -> Vec<Frame> {
+    if ((t * 1e3).round() as i64) % 20 != 0 {
+        return Vec::new();
+    }
+    let data = if (3.5..3.8).contains(&t) {
+        vec![0, 125, 175]
+    } else {
+        vec![0, 125, 175, 0, 0x19, 0, 0, 125]
+    };
+    vec![Frame {
+        id: ext(0x0CF0_0400),
+        data,
+        fd: false,
+    }]
+}
+
+/// A Request from the tool at 0xF9 to `to` for `pgn`.
+fn request(to: u8, pgn: u32) -> Frame {
+    Frame {
+        id: ext(0x18EA_0000 | (u32::from(to) << 8) | 0xF9),
+        data: vec![pgn as u8, (pgn >> 8) as u8, (pgn >> 16) as u8],
+        fd: false,
+    }
+}
+
+/// EEC1, and the `asked` requests at their times.
+fn with_requests(asked: Vec<(f64, Frame)>) -> impl FnMut(f64) -> Vec<Frame> {
+    move |t| {
+        let mut v = eec1_at(t);
+        v.extend(
+            asked
+                .iter()
+                .filter(|(at, _)| (at - t).abs() < 5e-4)
+                .map(|(_, f)| f.clone()),
+        );
+        v
+    }
+}
+
+/// The j1939 TCU with no peers for 2.5 s (EEC1 and `DRV_Controls` lost), then
+/// the engine to 5 s (EEC1 refused for 0.3 s on the way): what it sent in
+/// each part.
+fn dm_history() -> (tcu_emu::can::Node, Sent, Sent) {
+    let mut node = build_node(&skin_settings("skins/j1939.toml", &[])).expect("node");
+    node.start_schedule(0.0);
+    let alone = run_alone(&mut node, 0.0, 2.5, &mut |_| Vec::new());
+    let engine = run_alone(&mut node, 2.5, 5.0, &mut eec1_at);
+    (node, alone, engine)
+}
+
+/// J1939-73's DM1 in memory: every second, and at once when the active DTCs
+/// change; by BAM (packets 50 ms apart) when longer than 8 bytes.
+#[test]
+fn j1939_dtcs_go_out_in_dm1_every_second_and_at_a_change() {
+    use tcu_emu::can::j1939::transport::Transport;
+    let (mut node, sent, engine) = dm_history();
+    let dm1: Vec<&(f64, Frame)> = sent
+        .iter()
+        .filter(|(_, f)| f.id.raw == 0x18FE_CA03)
+        .collect();
+    assert_eq!(
+        dm1[0].1.data,
+        [0, 0xFF, 0, 0, 0, 0, 0xFF, 0xFF],
+        "no DTC at first"
+    );
+    assert!(dm1.len() >= 2, "every second: {dm1:?}");
+    // Lost after the start-up timeout (1 s) and the qualification (0.1 s).
+    let bam: Vec<&(f64, Frame)> = sent
+        .iter()
+        .filter(|(_, f)| f.id.raw == 0x1CEC_FF03 && f.data[0] == 0x20)
+        .collect();
+    assert!(!bam.is_empty(), "two DTCs: a BAM");
+    assert_eq!(bam[0].1.data, [0x20, 10, 0, 2, 0xFF, 0xCA, 0xFE, 0x00]);
+    let t_change = bam[0].0;
+    assert!(
+        (1.05..1.3).contains(&t_change),
+        "sent at the change: {t_change}"
+    );
+    let packets: Vec<f64> = sent
+        .iter()
+        .filter(|(t, f)| f.id.raw == 0x1CEB_FF03 && *t < t_change + 0.5)
+        .map(|(t, _)| *t)
+        .collect();
+    assert_eq!(packets.len(), 2);
+    assert!(
+        packets[0] - t_change >= 0.05 - 1e-6 && packets[1] - packets[0] >= 0.05 - 1e-6,
+        "{t_change} {packets:?}"
+    );
+    // Its own frames, looped back, are not received.
+    for (t, f) in &sent {
+        node.on_frame(*t, f.id, &f.data);
+    }
+    assert!(
+        node.summary().contains("0 groups received"),
+        "{}",
+        node.summary()
+    );
+    let groups = reassemble(&mut node, &mut Transport::new(0xF9), &sent);
+    let (lamps, dtcs) = dm_dtcs(&groups[0].data);
+    assert_eq!(groups[0].id.raw & 0x3FF_FFFF, 0x18FE_CA03 & 0x3FF_FFFF);
+    assert_eq!(lamps, 0x04, "amber: the engine is lost");
+    assert_eq!(dtcs, [(513, 9, 1), (520_192, 9, 1)]);
+    // The engine heals: one DTC, in one frame, the lamp off.
+    let single: Vec<DmList> = engine
+        .iter()
+        .filter(|(_, f)| f.id.raw == 0x18FE_CA03)
+        .map(|(_, f)| dm_dtcs(&f.data))
+        .collect();
+    assert!(
+        single.contains(&(0, vec![(520_192, 9, 1)])),
+        "the driver's DTC alone: {single:?}"
+    );
+}
+
+/// J1939-73's DM2 on request (by RTS/CTS to the requester, by BAM to all),
+/// DM11 clears acknowledged, requests for sent groups answered out of cycle,
+/// others to the TCU refused.
+#[test]
+fn j1939_dm2_and_requests_are_answered() {
+    use tcu_emu::can::j1939::{GLOBAL, transport::Transport};
+    let (mut node, _, _) = dm_history();
+    // Two previously active DTCs (lost, then refused), 10 bytes: RTS to 0xF9.
+    let mut feed = with_requests(vec![(5.0, request(3, 0xFECB))]);
+    let mut sent = run_alone(&mut node, 5.0, 5.01, &mut feed);
+    let rts = sent
+        .iter()
+        .find(|(_, f)| f.id.raw == 0x1CEC_F903)
+        .expect("RTS to 0xF9");
+    assert_eq!(rts.1.data, [0x10, 10, 0, 2, 0xFF, 0xCB, 0xFE, 0x00]);
+    let (mut tool, mut groups) = (Transport::new(0xF9), Vec::new());
+    for k in 0..5 {
+        groups.extend(reassemble(&mut node, &mut tool, &sent));
+        let from = 5.01 + f64::from(k) * 0.01;
+        sent = run_alone(&mut node, from, from + 0.01, &mut eec1_at);
+    }
+    assert_eq!(groups.len(), 1, "DM2 reassembled");
+    assert_eq!(
+        dm_dtcs(&groups[0].data),
+        (0, vec![(513, 9, 1), (513, 19, 1)])
+    );
+    // ETC2 asked for: sent out of its 100 ms cycle. An unknown group asked of
+    // the TCU: refused; asked of all: no answer. DM11: cleared, acknowledged.
+    let mut feed = with_requests(vec![
+        (5.125, request(3, 0xF005)),
+        (5.225, request(3, 0xFEE5)),
+        (5.325, request(GLOBAL, 0xFEE5)),
+        (5.425, request(3, 0xFED3)),
+        (5.5, request(GLOBAL, 0xFECB)),
+    ]);
+    let sent = run_alone(&mut node, 5.05, 5.52, &mut feed);
+    let etc2_at: Vec<f64> = sent
+        .iter()
+        .filter(|(_, f)| f.id.raw & 0x3FF_FFFF == 0x18F0_0503 & 0x3FF_FFFF)
+        .map(|(t, _)| *t)
+        .collect();
+    assert!(
+        etc2_at.iter().any(|t| (t - 5.125).abs() < 5e-4),
+        "ETC2 at once: {etc2_at:?}"
+    );
+    let acks: Vec<&Vec<u8>> = sent
+        .iter()
+        .filter(|(_, f)| f.id.raw == 0x18E8_FF03)
+        .map(|(_, f)| &f.data)
+        .collect();
+    assert_eq!(
+        acks,
+        [
+            &vec![1, 0xFF, 0xFF, 0xFF, 0xF9, 0xE5, 0xFE, 0x00],
+            &vec![0, 0xFF, 0xFF, 0xFF, 0xF9, 0xD3, 0xFE, 0x00]
+        ],
+        "NACK for the unknown group, ACK for DM11"
+    );
+    let dm2 = sent
+        .iter()
+        .find(|(_, f)| f.id.raw == 0x18FE_CB03)
+        .expect("DM2 to all");
+    assert_eq!(
+        dm_dtcs(&dm2.1.data).1,
+        [],
+        "nothing previously active after DM11"
+    );
+    let s = node.summary();
+    assert!(s.contains(" sent, 0 not sent whole"), "{s}");
+    assert!(
+        s.contains("1 groups sent on request, 1 requests refused"),
+        "{s}"
+    );
+}

@@ -11,12 +11,12 @@
 //! transmits nothing else. A claim of lower priority is answered with our
 //! own claim.
 //!
-//! Transport protocol (J1939-21): parameter groups longer than 8 bytes (EC1,
-//! the engine configuration) arrive as a TP.CM announcement and TP.DT
-//! packets. [`Transport`] reassembles broadcasts (BAM) and the
-//! connection mode addressed to the TCU (RTS/CTS: it answers CTS, then End
-//! of Message Acknowledgement, or Abort on a sequence error). [`Requester`]
-//! asks for a parameter group (Request, PGN 59904) until it arrives.
+//! Transport protocol (J1939-21, [`transport`]): parameter groups longer
+//! than 8 bytes (EC1, the engine configuration, coming in; DM1 and DM2 going
+//! out) as a TP.CM announcement and TP.DT packets, by broadcast (BAM) or by
+//! the connection mode (RTS/CTS). [`dm`]: the DTC memory as J1939-73's
+//! diagnostic messages. [`Requester`] asks for a parameter group (Request,
+//! PGN 59904) until it arrives; other requests are the node's to answer.
 
 use serde::Deserialize;
 
@@ -170,7 +170,7 @@ impl AddressClaim {
     }
 
     /// Handles a frame if it is a request for claims or a claim; returns
-    /// whether it was one.
+    /// whether it was one (other requests are the application's).
     pub fn on_frame(&mut self, frame_id: FrameId, data: &[u8]) -> bool {
         if !frame_id.extended {
             return false;
@@ -192,7 +192,7 @@ impl AddressClaim {
                         self.state = Claim::Pending;
                     }
                 }
-                true
+                asks
             }
             PGN_ADDRESS_CLAIMED => {
                 if source(raw) == ours && data.len() == 8 {
@@ -246,6 +246,7 @@ fn pgn_bytes(pgn: u32) -> [u8; 3] {
     [pgn as u8, (pgn >> 8) as u8, (pgn >> 16) as u8]
 }
 
+pub mod dm;
 pub mod transport;
 
 /// Asks for a parameter group (a global Request, so that a long answer

@@ -5,6 +5,7 @@
 //! and the socket; tests feed it numbers.
 
 pub mod diagnostics;
+mod j1939_diag;
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -138,6 +139,8 @@ struct TxMessage {
     outputs: Vec<(usize, Output, Conversion)>,
     stats: MessageStats,
     faults: TxFaults,
+    /// A J1939 Request asked for it: sent with the next frames, out of cycle.
+    requested: bool,
 }
 
 /// Why a received frame was dropped.
@@ -201,6 +204,8 @@ pub struct Node {
     /// Asks the engine for EC1 until it comes (a J1939 contract that maps
     /// `engine_reference_torque_nm`).
     ec1: Option<Requester>,
+    /// J1939-73 diagnostic messages (a J1939 contract only).
+    dm: Option<DmState>,
     /// What percent torques are of.
     reference: ReferenceTorque,
     /// Transport answers (CTS, acknowledgements) to send with the next frames.
@@ -232,6 +237,28 @@ pub struct Node {
     injections: Vec<(f64, String)>,
     /// The scheduler's timing, as it last told it.
     timing: TimingFigures,
+}
+
+/// J1939 diagnostic counts, for the summary.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct DmStats {
+    pub dm1_sent: u64,
+    pub dm2_sent: u64,
+    /// DM3 and DM11 clears done.
+    pub clears: u64,
+    /// Requests for parameter groups the TCU sends, answered out of cycle.
+    pub groups_requested: u64,
+    /// Requests to the TCU refused (negative Acknowledgement).
+    pub refused: u64,
+}
+
+/// The DM1 schedule.
+#[derive(Clone, Debug, Default)]
+struct DmState {
+    next_dm1_s: f64,
+    /// The active DTCs (SPN, FMI) in the last DM1.
+    last_active: Vec<(u32, u8)>,
+    stats: DmStats,
 }
 
 /// The engine reference torque the percent conversions use.
@@ -382,6 +409,7 @@ impl Node {
                     .collect(),
                 stats: MessageStats::default(),
                 faults: TxFaults::default(),
+                requested: false,
             });
         }
         for r in &mut rx {
@@ -395,6 +423,7 @@ impl Node {
             core: Tcu::new(settings.core.clone())?,
             claim: settings.j1939.map(AddressClaim::new),
             transport: settings.j1939.map(|j| Transport::new(j.source_address)),
+            dm: settings.j1939.map(|_| DmState::default()),
             ec1: settings
                 .j1939
                 .filter(|_| mapping.input(Input::EngineReferenceTorqueNm).is_some())
@@ -564,6 +593,20 @@ impl Node {
             return Err(RxOutcome::Accepted);
         }
         let ours = c.settings.source_address;
+        // Our own frames, looped back by the kernel to the receive socket
+        // (another node using our address is the claim's business, above).
+        if id.extended && j1939::source(id.raw) == ours {
+            return Err(RxOutcome::Ignored);
+        }
+        if id.extended && j1939::pgn(id.raw) == j1939::PGN_REQUEST {
+            let to = j1939::destination(id.raw);
+            if data.len() >= 3 && to.is_some_and(|d| d == ours || d == j1939::GLOBAL) {
+                let pgn =
+                    u32::from(data[0]) | (u32::from(data[1]) << 8) | (u32::from(data[2]) << 16);
+                self.on_request(j1939::source(id.raw), to == Some(ours), pgn);
+            }
+            return Err(RxOutcome::Accepted);
+        }
         if let Some(tp) = &mut self.transport {
             match tp.on_frame(now_s, id, data, &mut self.pending) {
                 TpOutcome::NotTransport => {}
@@ -814,28 +857,34 @@ impl Node {
             return;
         }
         for t in &mut self.tx {
+            let requested = std::mem::take(&mut t.requested);
             if now_s + 1e-9 < t.next_due_s {
-                continue;
-            }
-            if t.faults.stop {
-                while t.next_due_s <= now_s + 1e-9 {
-                    t.next_due_s += t.period_s;
-                    t.stats.injected += 1;
+                // Not due: sent only as the answer to a J1939 request, out
+                // of cycle, its schedule unchanged.
+                if !requested || t.faults.stop || !self.comm_tx {
+                    continue;
                 }
-                continue;
-            }
-            if !self.comm_tx {
-                // CommunicationControl: the cycle runs on, nothing is sent.
-                while t.next_due_s <= now_s + 1e-9 {
-                    t.next_due_s += t.period_s;
+            } else {
+                if t.faults.stop {
+                    while t.next_due_s <= now_s + 1e-9 {
+                        t.next_due_s += t.period_s;
+                        t.stats.injected += 1;
+                    }
+                    continue;
                 }
-                continue;
-            }
-            while t.next_due_s + t.period_s <= now_s + 1e-9 {
+                if !self.comm_tx {
+                    // CommunicationControl: the cycle runs on, nothing is sent.
+                    while t.next_due_s <= now_s + 1e-9 {
+                        t.next_due_s += t.period_s;
+                    }
+                    continue;
+                }
+                while t.next_due_s + t.period_s <= now_s + 1e-9 {
+                    t.next_due_s += t.period_s;
+                    t.stats.late += 1;
+                }
                 t.next_due_s += t.period_s;
-                t.stats.late += 1;
             }
-            t.next_due_s += t.period_s;
             let msg = &self.db.messages[t.message];
             let mut values: Vec<Option<Value>> = vec![None; msg.signals.len()];
             for (sig, output, conv) in &t.outputs {
@@ -907,6 +956,7 @@ impl Node {
                 return false;
             }
             let ours = c.settings.source_address;
+            self.dm_frames(now_s);
             out.append(&mut self.pending);
             if let Some(tp) = &mut self.transport {
                 tp.poll(now_s, out);
@@ -1170,8 +1220,20 @@ impl Node {
         if let Some(tp) = &self.transport {
             let _ = writeln!(
                 s,
-                "J1939 transport: {} groups received, {} aborted, {} timed out",
-                tp.stats.completed, tp.stats.aborted, tp.stats.timed_out
+                "J1939 transport: {} groups received, {} aborted, {} timed out; {} sent, {} not sent whole",
+                tp.stats.completed,
+                tp.stats.aborted,
+                tp.stats.timed_out,
+                tp.stats.sent,
+                tp.stats.send_failed
+            );
+        }
+        if let Some(d) = &self.dm {
+            let d = &d.stats;
+            let _ = writeln!(
+                s,
+                "J1939 diagnostics: {} DM1 sent, {} DM2 sent, {} clears (DM3/DM11), {} groups sent on request, {} requests refused",
+                d.dm1_sent, d.dm2_sent, d.clears, d.groups_requested, d.refused
             );
         }
         match (self.reference.current_nm, self.reference.from) {

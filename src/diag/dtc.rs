@@ -59,8 +59,41 @@ pub struct DtcDef {
     pub code: u32,
     /// Its J2012 name.
     pub name: &'static str,
-    /// Requests the warning indicator while failed.
+    /// Requests the warning indicator while failed (and, on J1939, the
+    /// amber warning lamp in DM1).
     pub warning: bool,
+    /// Its J1939-73 form on a J1939 network: the suspect parameter number
+    /// (SPN, 19 bits; 520192.. are proprietary) and failure mode (FMI).
+    pub spn: u32,
+    pub fmi: u8,
+}
+
+/// J1939-73 failure modes used here.
+pub mod fmi {
+    /// Data valid but above the normal range, most severe.
+    pub const ABOVE_NORMAL_MOST_SEVERE: u8 = 0;
+    /// Abnormal update rate (a message lost).
+    pub const ABNORMAL_UPDATE_RATE: u8 = 9;
+    /// Bad intelligent device or component.
+    pub const BAD_DEVICE: u8 = 12;
+    /// Data valid but above the normal range, moderately severe.
+    pub const ABOVE_NORMAL_MODERATE: u8 = 16;
+    /// Received network data in error.
+    pub const NETWORK_DATA_IN_ERROR: u8 = 19;
+}
+
+/// J1939 SPNs of the DTC table.
+pub mod spn {
+    /// Actual Engine - Percent Torque (EEC1): the engine's torque message.
+    pub const ENGINE_ACTUAL_TORQUE: u32 = 513;
+    /// Transmission Oil Temperature 1.
+    pub const TRANSMISSION_OIL_TEMPERATURE: u32 = 177;
+    /// Controller #1 (the TCU itself).
+    pub const CONTROLLER_1: u32 = 629;
+    /// Proprietary: the bench's driver controls (`DRV_Controls`).
+    pub const BENCH_DRIVER_CONTROLS: u32 = 520_192;
+    /// Proprietary: the clutch temperature (tcu-emu's own number).
+    pub const CLUTCH_TEMPERATURE: u32 = 520_193;
 }
 
 /// Every DTC, in report order.
@@ -70,42 +103,56 @@ pub const DTCS: [DtcDef; 7] = [
         code: 0xC1_0000,
         name: "U0100 lost communication with ECM",
         warning: true,
+        spn: spn::ENGINE_ACTUAL_TORQUE,
+        fmi: fmi::ABNORMAL_UPDATE_RATE,
     },
     DtcDef {
         dtc: Dtc::EngineInvalid,
         code: 0xC4_0100,
         name: "U0401 invalid data received from ECM",
         warning: true,
+        spn: spn::ENGINE_ACTUAL_TORQUE,
+        fmi: fmi::NETWORK_DATA_IN_ERROR,
     },
     DtcDef {
         dtc: Dtc::DriverLost,
         code: 0xC1_0300,
         name: "U0103 lost communication with gear shift module",
         warning: false,
+        spn: spn::BENCH_DRIVER_CONTROLS,
+        fmi: fmi::ABNORMAL_UPDATE_RATE,
     },
     DtcDef {
         dtc: Dtc::DriverInvalid,
         code: 0xC4_0400,
         name: "U0404 invalid data received from gear shift module",
         warning: false,
+        spn: spn::BENCH_DRIVER_CONTROLS,
+        fmi: fmi::NETWORK_DATA_IN_ERROR,
     },
     DtcDef {
         dtc: Dtc::ClutchOverTemperature,
         code: 0x27_8700,
         name: "P2787 clutch temperature too high",
         warning: true,
+        spn: spn::CLUTCH_TEMPERATURE,
+        fmi: fmi::ABOVE_NORMAL_MOST_SEVERE,
     },
     DtcDef {
         dtc: Dtc::OilOverTemperature,
         code: 0x02_1800,
         name: "P0218 transmission fluid over temperature",
         warning: false,
+        spn: spn::TRANSMISSION_OIL_TEMPERATURE,
+        fmi: fmi::ABOVE_NORMAL_MODERATE,
     },
     DtcDef {
         dtc: Dtc::PlantDiverged,
         code: 0x06_1300,
         name: "P0613 TCM processor",
         warning: true,
+        spn: spn::CONTROLLER_1,
+        fmi: fmi::BAD_DEVICE,
     },
 ];
 
@@ -366,6 +413,17 @@ impl DtcMemory {
         }
         self.changed = true;
         Ok(())
+    }
+
+    /// Clears the DTCs not failing now (J1939's DM3: the previously active
+    /// ones); the failing ones keep their record.
+    pub fn clear_inactive(&mut self) {
+        for r in &mut self.records {
+            if r.status & status::TEST_FAILED == 0 {
+                *r = DtcRecord::default();
+            }
+        }
+        self.changed = true;
     }
 
     /// Whether anything changed since the last call (then: persist it).

@@ -252,3 +252,115 @@ def test_j1939_skin_closed_loop_with_a_j1939_engine(candump, tmp_path):
     eec2 = [l for l in summary if "rx EEC2" in l and "received" in l]
     assert eec2 and " received 0 " not in eec2[0], ("EEC2 at priority 6 matched by PGN", eec2)
 
+
+
+def dm_dtcs(data):
+    """(SPN, FMI, occurrences) of a DM1/DM2 payload, by can-j1939's DTC
+    parser; SPN 0 FMI 0 (no DTC) left out."""
+    import j1939
+    out = []
+    for k in range(2, len(data) - 3, 4):
+        d = j1939.DTC(dtc=int.from_bytes(bytes(data[k:k + 4]), "little"))
+        if (d.spn, d.fmi) != (0, 0) and d.spn != 0x7FFFF:
+            out.append((d.spn, d.fmi, d.oc))
+    return out
+
+
+def test_dm1_and_dm2_read_by_a_j1939_service_tool(candump, tmp_path):
+    """The TCU's DTCs as J1939-73 diagnostic messages, read by a service tool
+    at 0xF9 on can-j1939 (PyPI, MIT: its own address claim and J1939-21
+    transport, not tcu-emu's). No engine and no driver at first: DM1 (every
+    second, by BAM) lists SPN 513 FMI 9 (EEC1 lost) and the bench driver's
+    proprietary SPN 520192 FMI 9, with the amber lamp. Then EEC1 from the
+    kernel's broadcast manager (exact 20 ms), 3-byte frames for 0.5 s
+    (refused), good again: DM1 shrinks to the driver's DTC, and DM2 asked of
+    the TCU comes by RTS/CTS to the tool (which grants one packet per CTS)
+    with SPN 513 FMI 9 and FMI 19. DM11 clears it, acknowledged; a request
+    for a group the TCU does not have is refused (negative acknowledgement)."""
+    import j1939
+    cfg = tmp_path / "tcu.toml"
+    # As in the closed loop: 10 cycles (200 ms) of EEC1 before it is lost,
+    # for the TCU's own pauses under QEMU/TCG.
+    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() + "\n[node]\ntimeout_cycles = 10\n")
+    dump = candump("j1939_dm.log")
+    got = {"dm1": [], "dm2": []}
+
+    def on_dm1(sa, lamps, dtcs, ts):
+        if sa == 3:
+            got["dm1"].append((time.monotonic(), lamps, [(d["spn"], d["fmi"], d["oc"]) for d in dtcs]))
+
+    def on_message(priority, pgn_, sa, timestamp, data):
+        if pgn_ == 65227 and sa == 3:
+            got["dm2"].append(dm_dtcs(data))
+
+    ecu = j1939.ElectronicControlUnit()
+    ecu.connect(interface="socketcan", channel=IFACE)
+    name = j1939.Name(arbitrary_address_capable=0, industry_group=j1939.Name.IndustryGroup.OnHighway,
+                      vehicle_system_instance=0, vehicle_system=0, function=0x81, function_instance=0,
+                      ecu_instance=0, manufacturer_code=0x7FF, identity_number=0x1F9)
+    ca = j1939.ControllerApplication(name, 0xF9)
+    ecu.add_ca(controller_application=ca)
+    ca.subscribe(on_message)
+    j1939.Dm1(ca).subscribe(on_dm1)
+    ca.start()
+    tcu = sp.Popen([BIN, "run", "--can", IFACE, "--skin", SKIN, "--config", cfg], stderr=sp.PIPE, text=True)
+    bus = can.Bus(interface="socketcan", channel=IFACE)
+    try:
+        time.sleep(4.0)
+        lost = [d for d in got["dm1"] if len(d[2]) == 2]
+        good = can.Message(arbitration_id=0x0CF00400, data=[0, 125, 175, 0, 0x19, 0, 0, 125], is_extended_id=True)
+        task = bus.send_periodic(good, 0.02)
+        time.sleep(2.5)
+        task.modify_data(can.Message(arbitration_id=0x0CF00400, data=[0, 125, 175], is_extended_id=True))
+        time.sleep(0.5)
+        task.modify_data(good)
+        time.sleep(2.5)
+        healed = [d for d in got["dm1"] if d[0] > lost[-1][0]] if lost else []
+        ca.send_request(0, 65227, 0x03)
+        time.sleep(2.0)
+        ca.send_request(0, 65235, 0x03)  # DM11
+        ca.send_request(0, 65253, 0x03)  # engine hours: not the TCU's
+        time.sleep(1.0)
+        ca.send_request(0, 65227, 0x03)
+        time.sleep(1.5)
+        task.stop()
+    finally:
+        bus.shutdown()
+        ca.stop()
+        ecu.disconnect()
+        tcu.send_signal(2)
+    tcu_err = tcu.communicate(timeout=20)[1]
+    lines = dump.stop()
+    (OUT / "j1939_dm.log").write_text("\n".join(lines) + "\n")
+    frames = []
+    for line in lines:
+        ts, _, frame = line.split(" ")
+        ident, _, data = frame.partition("#")
+        frames.append((float(ts.strip("()")), int(ident, 16), bytes.fromhex(data)))
+    bam = [t for t, i, d in frames if i == 0x1CECFF03 and d[0] == 0x20 and d[5:8] == b"\xca\xfe\x00"]
+    dt = [t for t, i, d in frames if i == 0x1CEBFF03]
+    rts = [d for t, i, d in frames if i == 0x1CECF903 and d[0] == 0x10]
+    cts = [d for t, i, d in frames if i == 0x1CEC03F9 and d[0] == 0x11]
+    acks = [d for t, i, d in frames if i == 0x18E8FF03]
+    summary = [l for l in tcu_err.splitlines() if "summary" in l and "J1939" in l]
+    gaps = [round((b - a) * 1e3) for a, b in zip(dt, dt[1:]) if b - a < 0.5]
+    print(f"\nj1939 DM: {len(got['dm1'])} DM1 read by can-j1939 ({len(bam)} by BAM, packets "
+          f"{min(gaps, default=0)}-{max(gaps, default=0)} ms apart); DM2 {got['dm2']}; RTS {len(rts)}, "
+          f"CTS from the tool {len(cts)}; acknowledgements {[a.hex() for a in acks]}")
+    for l in summary:
+        print(l.split("summary: ", 1)[-1])
+    assert lost, ("DM1 with two DTCs by BAM", got["dm1"])
+    _, lamps, dtcs = lost[-1]
+    assert dtcs == [(513, 9, 1), (520192, 9, 1)], dtcs
+    assert lamps["awl"] == j1939.DtcLamp.ON and lamps["mil"] == j1939.DtcLamp.OFF, lamps
+    assert bam and gaps and min(gaps) >= 45, ("BAM packets 50 ms apart at least", gaps)
+    assert any(d[2] == [(520192, 9, 1)] for d in healed), ("the engine healed", healed)
+    assert len(got["dm2"]) == 2, got["dm2"]
+    assert got["dm2"][0] == [(513, 9, 1), (513, 19, 1)], got["dm2"]
+    assert got["dm2"][1] == [], ("nothing previously active after DM11", got["dm2"])
+    assert rts and rts[0][:5] == bytes([0x10, 10, 0, 2, 0xFF]), rts
+    assert len(cts) >= 2, ("one packet per CTS", cts)
+    assert bytes([0, 0xFF, 0xFF, 0xFF, 0xF9, 0xD3, 0xFE, 0x00]) in acks, ("DM11 acknowledged", acks)
+    assert bytes([1, 0xFF, 0xFF, 0xFF, 0xF9, 0xE5, 0xFE, 0x00]) in acks, ("engine hours refused", acks)
+    assert any(" sent, 0 not sent whole" in l for l in summary), summary
+    assert any("J1939 transport: 0 groups received" in l for l in summary), ("its own BAMs not received", summary)
