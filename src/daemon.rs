@@ -993,6 +993,11 @@ fn cycle<P: Peer>(
             }
         }
         n.tick(now_s, &mut buf.frames, &mut buf.notes);
+        if let Some((_, responses)) = &buf.links.uds {
+            while let Some(resp) = n.take_diag_response() {
+                let _ = responses.send(resp);
+            }
+        }
         if let Some(state) = &buf.links.state
             && let Some(text) = n.take_state()
         {

@@ -5,6 +5,7 @@
 mod common;
 
 use common::{drv_controls, ecm_torque, setup};
+use tcu_emu::can::Peer;
 use tcu_emu::can::node::Node;
 use tcu_emu::dbc::FrameId;
 use tcu_emu::diag::dtc::status;
@@ -223,9 +224,26 @@ fn sessions_security_writes_and_negative_responses() {
         uds(&mut node, t, &[0x31, 0x03, 0x02, 0x01]),
         nrc(0x31, 0x24)
     );
+    // The self-test watches for 300 ms: NRC 0x78 at once, busy (0x21) to
+    // anything meanwhile, then its final response, unasked.
     assert_eq!(
         uds(&mut node, t, &[0x31, 0x01, 0x02, 0x01]),
-        Some(vec![0x71, 0x01, 0x02, 0x01, 0x00])
+        nrc(0x31, 0x78)
+    );
+    assert_eq!(uds(&mut node, t, &[0x3E, 0x00]), nrc(0x3E, 0x21));
+    run(&mut node, &db, t, t + 0.25, true, &mut k);
+    assert_eq!(node.take_diag_response(), None, "still running at 250 ms");
+    run(&mut node, &db, t + 0.25, t + 0.35, true, &mut k);
+    t += 0.35;
+    assert_eq!(
+        node.take_diag_response(),
+        Some(vec![0x71, 0x01, 0x02, 0x01, 0x00]),
+        "no DTC failed in 300 ms"
+    );
+    assert_eq!(
+        uds(&mut node, t, &[0x31, 0x03, 0x02, 0x01]),
+        Some(vec![0x71, 0x03, 0x02, 0x01, 0x00]),
+        "its result, asked again"
     );
     assert_eq!(
         uds(&mut node, t, &[0x31, 0x01, 0x0F, 0x0F]),
@@ -447,4 +465,50 @@ fn the_scheduler_timing_is_a_did() {
     assert_eq!(u32::from_be_bytes(word(1)), 12);
     assert_eq!(i32::from_be_bytes(word(2)), -2_500);
     assert_eq!(u32::from_be_bytes(word(3)), 166);
+}
+
+/// A routine longer than P2* / 2 is reminded of: NRC 0x78 again every
+/// P2* / 2 until its final response (here P2* = 200 ms: at 100 and 200 ms).
+/// With the suppress-positive-response bit the final response still comes.
+#[test]
+fn a_long_routine_repeats_its_pending_response() {
+    use std::collections::BTreeMap;
+    use std::sync::Arc;
+    use tcu_emu::can::mapping;
+    use tcu_emu::can::node::NodeSettings;
+    let (db, _) = setup();
+    let map = mapping::resolve(&db, &BTreeMap::new(), mapping::Scope::Tcu).expect("table");
+    let mut settings = NodeSettings::default();
+    settings.uds.p2_star_ms = 200;
+    let mut node = Node::new(Arc::clone(&db), &map, &settings).expect("node");
+    let mut k = 0;
+    run(&mut node, &db, 0.0, 1.5, true, &mut k);
+    unlock(&mut node, 1.5);
+    assert_eq!(
+        uds(&mut node, 1.5, &[0x31, 0x81, 0x02, 0x01]),
+        Some(vec![0x7F, 0x31, 0x78]),
+        "suppressed positive response, but pending"
+    );
+    let (mut at_ms, mut got): (Vec<i32>, Vec<Vec<u8>>) = (Vec::new(), Vec::new());
+    for ms in 1500..1900 {
+        let t = f64::from(ms) * 1e-3;
+        run(&mut node, &db, t, t + 0.001, true, &mut k);
+        if let Some(r) = node.take_diag_response() {
+            at_ms.push(ms - 1500);
+            got.push(r);
+        }
+    }
+    assert_eq!(
+        got,
+        [
+            vec![0x7F, 0x31, 0x78],
+            vec![0x7F, 0x31, 0x78],
+            vec![0x71, 0x01, 0x02, 0x01, 0x00]
+        ]
+    );
+    let want: [i32; 3] = [100, 200, 300];
+    assert!(
+        at_ms.iter().zip(want).all(|(a, w)| (a - w).abs() <= 1),
+        "reminders at 100 and 200 ms, the end at 300: {at_ms:?}"
+    );
 }

@@ -555,7 +555,7 @@ fn dm_history() -> (tcu_emu::can::Node, Sent, Sent) {
 }
 
 /// J1939-73's DM1 in memory: every second, and at once when the active DTCs
-/// change; by BAM (packets 50 ms apart) when longer than 8 bytes.
+/// change; by BAM (packets 60 ms apart) when longer than 8 bytes.
 #[test]
 fn j1939_dtcs_go_out_in_dm1_every_second_and_at_a_change() {
     use tcu_emu::can::j1939::transport::Transport;
@@ -589,7 +589,7 @@ fn j1939_dtcs_go_out_in_dm1_every_second_and_at_a_change() {
         .collect();
     assert_eq!(packets.len(), 2);
     assert!(
-        packets[0] - t_change >= 0.05 - 1e-6 && packets[1] - packets[0] >= 0.05 - 1e-6,
+        packets[0] - t_change >= 0.06 - 1e-6 && packets[1] - packets[0] >= 0.06 - 1e-6,
         "{t_change} {packets:?}"
     );
     // Its own frames, looped back, are not received.

@@ -231,6 +231,10 @@ pub struct Node {
     now_s: f64,
     /// The last self-test's result.
     self_test: Option<u8>,
+    /// A self-test running: when it ends, s, and whether a DTC failed so far.
+    self_test_run: Option<(f64, bool)>,
+    /// UDS responses the server sent unasked (a pending routine's), to send.
+    diag_out: Vec<Vec<u8>>,
     /// Frames an injected delay holds back, with their release time, s.
     delayed: Vec<(f64, Frame)>,
     /// Every injection command applied: (time, command), for the summary.
@@ -450,6 +454,8 @@ impl Node {
             comm_tx: true,
             now_s: 0.0,
             self_test: None,
+            self_test_run: None,
+            diag_out: Vec::new(),
             delayed: Vec::new(),
             injections: Vec::new(),
             timing: TimingFigures::default(),
@@ -794,8 +800,11 @@ impl Node {
             self.dtcs.failed(Dtc::PlantDiverged, snap);
         }
         self.watch_temperatures();
+        self.step_self_test(now_s);
         if let Some(mut server) = self.uds.take() {
-            server.poll(now_s, self);
+            if let Some(r) = server.poll(now_s, self) {
+                self.diag_out.push(r);
+            }
             self.take_uds_events(&mut server);
             self.uds = Some(server);
         }
@@ -1186,10 +1195,11 @@ impl Node {
         {
             let _ = writeln!(
                 s,
-                "UDS: {} requests, {} positive, {} negative, {} without response, {} wrong keys, {} lock-outs, {} S3 timeouts",
+                "UDS: {} requests, {} positive, {} negative, {} response pending, {} without response, {} wrong keys, {} lock-outs, {} S3 timeouts",
                 u.requests,
                 u.positive,
                 u.negative,
+                u.pending,
                 u.suppressed,
                 u.wrong_keys,
                 u.lockouts,
@@ -1395,6 +1405,10 @@ impl Peer for Node {
 
     fn on_diag(&mut self, now_s: f64, addressing: Addressing, req: &[u8]) -> Option<Vec<u8>> {
         self.on_diag_request(now_s, addressing, req)
+    }
+
+    fn take_diag_response(&mut self) -> Option<Vec<u8>> {
+        (!self.diag_out.is_empty()).then(|| self.diag_out.remove(0))
     }
 
     fn take_state(&mut self) -> Option<String> {

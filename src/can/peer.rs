@@ -85,6 +85,11 @@ pub trait Peer: Send + 'static {
     fn on_diag(&mut self, _now_s: f64, _addressing: Addressing, _req: &[u8]) -> Option<Vec<u8>> {
         None
     }
+    /// A diagnostic response the peer sends unasked (a routine's final
+    /// response after NRC 0x78, a reminder), to send now.
+    fn take_diag_response(&mut self) -> Option<Vec<u8>> {
+        None
+    }
     /// The state to persist, when it changed since the last call.
     fn take_state(&mut self) -> Option<String> {
         None

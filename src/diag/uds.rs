@@ -14,6 +14,12 @@
 //! with NRC 0x36 and seeds are refused (0x37) for `lockout_s`.
 //! Everything that changes the emulator (0x2E writes, 0x14 clears, 0x11
 //! resets, 0x31 routines) needs the unlocked extended session.
+//!
+//! A routine that takes longer than P2 answers NRC 0x78 (response pending)
+//! at once; the server repeats it every P2*/2 while the routine runs and
+//! sends the final response when [`Application::routine_result`] has it
+//! (even with the suppress-positive-response bit, as ISO 14229-1 wants
+//! after a 0x78). Meanwhile other requests get NRC 0x21 (busy, repeat).
 
 use automotive_diag::uds::{
     CommunicationLevel, DtcSettingType, DtcSubFunction, ResetType, RoutineControlType, UdsCommand,
@@ -81,13 +87,18 @@ pub trait Application {
     fn at_standstill(&self) -> bool;
     /// `CommunicationControl` of normal messages.
     fn set_communication(&mut self, rx: bool, tx: bool);
-    /// `RoutineControl` (already authorised): the status record, or an NRC.
+    /// `RoutineControl` (already authorised): the status record, or an NRC;
+    /// `RequestCorrectlyReceivedResponsePending` for a routine that runs on
+    /// (its status record then comes from [`Application::routine_result`]).
     fn routine(
         &mut self,
         control: RoutineControlType,
         id: u16,
         data: &[u8],
     ) -> Result<Vec<u8>, UdsError>;
+    /// The status record of routine `id` started with a pending response,
+    /// once it is done.
+    fn routine_result(&mut self, id: u16) -> Option<Vec<u8>>;
 }
 
 /// The DIDs that make up snapshot record 0x01, with their sizes in bytes.
@@ -168,6 +179,8 @@ pub struct UdsCounts {
     pub wrong_keys: u64,
     pub lockouts: u64,
     pub s3_timeouts: u64,
+    /// NRC 0x78 sent (the first and each reminder).
+    pub pending: u64,
 }
 
 /// Something the server did that the daemon logs.
@@ -188,6 +201,9 @@ pub struct Server {
     attempts: u8,
     locked_until_s: f64,
     rng: u32,
+    /// A routine answered with NRC 0x78: its sub-function and identifier,
+    /// and when the next reminder is due, s.
+    pending: Option<(u8, u16, f64)>,
     pub counts: UdsCounts,
     pub events: Vec<UdsEvent>,
 }
@@ -206,6 +222,7 @@ impl Server {
             attempts: 0,
             locked_until_s: f64::NEG_INFINITY,
             rng: seed | 1,
+            pending: None,
             counts: UdsCounts::default(),
             events: Vec::new(),
         }
@@ -247,14 +264,43 @@ impl Server {
         self.session = session;
     }
 
-    /// The S3 timer: call every tick.
-    pub fn poll(&mut self, now_s: f64, app: &mut dyn Application) {
+    fn reminder_s(&self) -> f64 {
+        f64::from(self.params.p2_star_ms) * 0.5e-3
+    }
+
+    /// The S3 timer and a pending routine: call every tick. Returns a
+    /// response to send unasked: a routine's final response, or another
+    /// NRC 0x78 while it runs.
+    pub fn poll(&mut self, now_s: f64, app: &mut dyn Application) -> Option<Vec<u8>> {
+        if let Some((sub, id, remind_s)) = self.pending {
+            // The tester waits: the session does not time out meanwhile.
+            self.last_request_s = now_s;
+            if let Some(status) = app.routine_result(id) {
+                self.pending = None;
+                self.counts.positive += 1;
+                let [hi, lo] = id.to_be_bytes();
+                let mut r = vec![0x71, sub, hi, lo];
+                r.extend(status);
+                return Some(r);
+            }
+            if now_s >= remind_s {
+                self.pending = Some((sub, id, now_s + self.reminder_s()));
+                self.counts.pending += 1;
+                return Some(vec![
+                    0x7F,
+                    0x31,
+                    UdsError::RequestCorrectlyReceivedResponsePending as u8,
+                ]);
+            }
+            return None;
+        }
         if self.session != UdsSessionType::Default && now_s - self.last_request_s > self.params.s3_s
         {
             self.counts.s3_timeouts += 1;
             self.events.push(UdsEvent::S3Timeout);
             self.enter(UdsSessionType::Default, app);
         }
+        None
     }
 
     /// Handles one request; `None`: no response (suppressed, or an NRC a
@@ -269,6 +315,10 @@ impl Server {
         self.counts.requests += 1;
         self.last_request_s = now_s;
         let &sid = req.first()?;
+        if self.pending.is_some() {
+            self.counts.negative += 1;
+            return Some(vec![0x7F, sid, UdsError::BusyRepeatRequest as u8]);
+        }
         let suppress = has_subfunction(sid) && req.get(1).is_some_and(|b| b & 0x80 != 0);
         match self.dispatch(now_s, req, app) {
             Ok(_) if suppress => {
@@ -278,6 +328,14 @@ impl Server {
             Ok(resp) => {
                 self.counts.positive += 1;
                 Some(resp)
+            }
+            Err(UdsError::RequestCorrectlyReceivedResponsePending) => {
+                self.counts.pending += 1;
+                Some(vec![
+                    0x7F,
+                    sid,
+                    UdsError::RequestCorrectlyReceivedResponsePending as u8,
+                ])
             }
             Err(nrc) => {
                 let quiet = addressing == Addressing::Functional
@@ -325,7 +383,7 @@ impl Server {
             UdsCommand::WriteDataByIdentifier => self.write_data(body, app),
             UdsCommand::SecurityAccess => self.security_access(now_s, body),
             UdsCommand::CommunicationControl => communication_control(body, app),
-            UdsCommand::RoutineControl => self.routine_control(body, app),
+            UdsCommand::RoutineControl => self.routine_control(now_s, body, app),
             UdsCommand::TesterPresent => match body {
                 [0x00 | 0x80] => Ok(vec![0x7E, 0x00]),
                 [_] => Err(UdsError::SubFunctionNotSupported),
@@ -474,7 +532,7 @@ impl Server {
         }
     }
 
-    fn routine_control(&mut self, body: &[u8], app: &mut dyn Application) -> Reply {
+    fn routine_control(&mut self, now_s: f64, body: &[u8], app: &mut dyn Application) -> Reply {
         if body.len() < 3 {
             return Err(UdsError::IncorrectMessageLengthOrInvalidFormat);
         }
@@ -483,7 +541,11 @@ impl Server {
             RoutineControlType::try_from(sub).map_err(|_| UdsError::SubFunctionNotSupported)?;
         let id = u16::from_be_bytes([body[1], body[2]]);
         self.need_unlocked()?;
-        let status = app.routine(control, id, &body[3..])?;
+        let status = app.routine(control, id, &body[3..]).inspect_err(|e| {
+            if *e == UdsError::RequestCorrectlyReceivedResponsePending {
+                self.pending = Some((sub, id, now_s + self.reminder_s()));
+            }
+        })?;
         let mut r = vec![0x71, sub, body[1], body[2]];
         r.extend(status);
         Ok(r)

@@ -353,7 +353,7 @@ def test_dm1_and_dm2_read_by_a_j1939_service_tool(candump, tmp_path):
     _, lamps, dtcs = lost[-1]
     assert dtcs == [(513, 9, 1), (520192, 9, 1)], dtcs
     assert lamps["awl"] == j1939.DtcLamp.ON and lamps["mil"] == j1939.DtcLamp.OFF, lamps
-    assert bam and gaps and min(gaps) >= 45, ("BAM packets 50 ms apart at least", gaps)
+    assert bam and gaps and min(gaps) >= 50, ("BAM packets 50 ms apart at least (J1939-21)", gaps)
     assert any(d[2] == [(520192, 9, 1)] for d in healed), ("the engine healed", healed)
     assert len(got["dm2"]) == 2, got["dm2"]
     assert got["dm2"][0] == [(513, 9, 1), (513, 19, 1)], got["dm2"]

@@ -136,6 +136,21 @@ def test_a_whole_session_with_udsoncan(daemon_factory, tmp_path):
         # Write a schedule parameter and read it back.
         c.write_data_by_identifier(0x0201, (125, 280))
         assert c.read_data_by_identifier(0x0201).service_data.values[0x0201] == (125, 280)
+        # The self-test watches the DTCs for 300 ms, longer than P2 (50 ms):
+        # NRC 0x78 on the wire, then its result (0x01: the driver controls,
+        # never sent here, are failing); udsoncan waits P2* for it.
+        with can.Bus(interface="socketcan", channel=IFACE,
+                     can_filters=[{"can_id": 0x7E9, "can_mask": 0x7FF}]) as watch:
+            t0 = time.monotonic()
+            r = c.start_routine(0x0201)
+            took = time.monotonic() - t0
+            seen = []
+            while (m := watch.recv(0.2)) is not None:
+                seen.append(bytes(m.data[:4]))
+        print(f"\nself-test: {took * 1e3:.0f} ms, response frames {[s.hex() for s in seen]}")
+        assert r.positive and r.service_data.routine_status_record == b"\x01", r
+        assert took >= 0.3, took
+        assert bytes([0x03, 0x7F, 0x31, 0x78]) in seen, seen
         # TesterPresent keeps the session past S3 (2 s).
         for _ in range(4):
             time.sleep(0.8)

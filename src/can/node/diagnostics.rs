@@ -9,9 +9,14 @@ use crate::diag::uds::{Application, did};
 use crate::diag::{Dtc, DtcMemory};
 use crate::tcu::core::Output;
 
-/// `RoutineControl` 0x0201: self-test; its result is 0x00 when no DTC is
-/// failed now, 0x01 otherwise.
+/// `RoutineControl` 0x0201: self-test. It watches every DTC for
+/// [`SELF_TEST_S`] (longer than P2: the start is answered with NRC 0x78,
+/// then the final response); its result is 0x00 when no DTC failed in that
+/// time, 0x01 otherwise.
 pub const ROUTINE_SELF_TEST: u16 = 0x0201;
+
+/// How long the self-test watches, s.
+pub const SELF_TEST_S: f64 = 0.3;
 
 /// `RoutineControl` 0x0301: fault injection. Start with an ASCII command
 /// line of `can::inject` as its option record; stop ends every injection.
@@ -64,6 +69,28 @@ impl Node {
         (did::UPSHIFT_BASE + 1..=did::UPSHIFT_BASE + UPSHIFT_DIDS)
             .contains(&id)
             .then(|| usize::from(id - did::UPSHIFT_BASE - 1))
+    }
+}
+
+impl Node {
+    fn any_failed(&self) -> bool {
+        self.dtcs
+            .iter()
+            .any(|(_, r)| r.status & status::TEST_FAILED != 0)
+    }
+
+    /// A running self-test watches the DTCs; its result once its time is up.
+    pub(super) fn step_self_test(&mut self, now_s: f64) {
+        let Some((end_s, failed)) = self.self_test_run else {
+            return;
+        };
+        let failed = failed || self.any_failed();
+        if now_s + 1e-9 >= end_s {
+            self.self_test = Some(u8::from(failed));
+            self.self_test_run = None;
+        } else {
+            self.self_test_run = Some((end_s, failed));
+        }
     }
 }
 
@@ -211,13 +238,9 @@ impl Application for Node {
         }
         match control {
             RoutineControlType::StartRoutine => {
-                let failed = self
-                    .dtcs
-                    .iter()
-                    .any(|(_, r)| r.status & status::TEST_FAILED != 0);
-                let result = u8::from(failed);
-                self.self_test = Some(result);
-                Ok(vec![result])
+                self.self_test = None;
+                self.self_test_run = Some((self.now_s + SELF_TEST_S, self.any_failed()));
+                Err(UdsError::RequestCorrectlyReceivedResponsePending)
             }
             RoutineControlType::RequestRoutineResult => self
                 .self_test
@@ -225,5 +248,11 @@ impl Application for Node {
                 .ok_or(UdsError::RequestSequenceError),
             RoutineControlType::StopRoutine => Err(UdsError::SubFunctionNotSupported),
         }
+    }
+
+    fn routine_result(&mut self, id: u16) -> Option<Vec<u8>> {
+        (id == ROUTINE_SELF_TEST && self.self_test_run.is_none())
+            .then_some(self.self_test?)
+            .map(|r| vec![r])
     }
 }
