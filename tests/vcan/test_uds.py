@@ -4,6 +4,7 @@ Python (ecm_sim). Also the DTC memory across a SIGKILL and a restart."""
 import json
 import signal
 import struct
+import subprocess
 import time
 
 import can
@@ -231,6 +232,17 @@ def test_functional_requests_and_the_dtc_memory_across_sigkill(daemon_factory, t
     with connect() as c:
         dtc = next(x for x in c.get_dtc_by_status_mask(0xFF).service_data.dtcs if x.id == U0100)
         assert dtc.status.confirmed and dtc.status.test_failed_since_last_clear
+    # The interface down for a second, then up: the daemon runs on, its DTC
+    # memory is whole and its ISO-TP sockets answer again.
+    subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
+    time.sleep(1.0)
+    assert d2.proc.poll() is None, "the daemon died with the interface down"
+    subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+    time.sleep(0.5)
+    with connect() as c:
+        dtcs = c.get_dtc_by_status_mask(0xFF).service_data.dtcs
+        dtc = next(x for x in dtcs if x.id == U0100)
+        assert dtc.status.confirmed and dtc.status.test_failed_since_last_clear, dtcs
     # A corrupt file is set aside and replaced, the daemon runs on.
     code, err = d2.stop()
     assert code == 0, err
