@@ -49,6 +49,9 @@
 //!
 //! [signals]                    # logical name = "MESSAGE.SIGNAL" ("" removes)
 //! gear_actual = "TCU_Status.GearActual"
+//!
+//! [substitute]                 # logical input = value while its message is lost or refused
+//! engine_torque_max_nm = 200.0
 //! ```
 
 use std::collections::BTreeMap;
@@ -76,6 +79,9 @@ struct RawConfig {
     daemon: RawDaemon,
     #[serde(default)]
     signals: BTreeMap<String, String>,
+    /// Logical input -> value while its message is faulty.
+    #[serde(default)]
+    substitute: BTreeMap<String, f64>,
     #[serde(default)]
     diag: RawDiag,
     /// The plant (gearbox and driveline), `DrivelineParams`.
@@ -431,6 +437,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         dtc: defaults.dtc,
         uds: defaults.uds,
         vin: defaults.vin,
+        substitutes: resolve_substitutes(&raw.substitute, &invalid)?,
         core,
     };
     let interface = o
@@ -458,6 +465,31 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         conversions: BTreeMap::new(),
         diag,
     })
+}
+
+/// The `[substitute]` table: logical inputs and finite values.
+fn resolve_substitutes(
+    table: &BTreeMap<String, f64>,
+    invalid: &dyn Fn(String) -> ConfigError,
+) -> Result<Vec<(crate::tcu::Input, f64)>, ConfigError> {
+    use crate::tcu::Input;
+    table
+        .iter()
+        .map(|(key, &x)| {
+            let input = Input::ALL.iter().find(|i| i.key() == key).ok_or_else(|| {
+                let inputs: Vec<&str> = Input::ALL.iter().map(|i| i.key()).collect();
+                invalid(format!(
+                    "substitute.{key}: not an input of the TCU (inputs: {})",
+                    inputs.join(", ")
+                ))
+            })?;
+            if x.is_finite() {
+                Ok((*input, x))
+            } else {
+                Err(invalid(format!("substitute.{key} = {x}: must be finite")))
+            }
+        })
+        .collect()
 }
 
 /// The `[daemon]` table, checked: control period (ms), timer, whether the
@@ -588,11 +620,33 @@ mod tests {
                 "[daemon]\nplant_builds = \"later\"\n",
                 "daemon.plant_builds",
             ),
+            (
+                "[substitute]\ngear_actual = 1.0\n",
+                "substitute.gear_actual",
+            ),
         ] {
             let raw = parse(Path::new("c.toml"), body).expect("parses");
             let e = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect_err(body);
             assert!(e.to_string().contains(field), "{e}");
         }
+    }
+
+    #[test]
+    fn substitutes_are_inputs_with_values() {
+        use crate::tcu::Input;
+        let raw = parse(
+            Path::new("c.toml"),
+            "[substitute]\nengine_torque_max_nm = 200.0\nbrake_pressed = 1\n",
+        )
+        .expect("parses");
+        let s = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect("ok");
+        assert_eq!(
+            s.node.substitutes,
+            [
+                (Input::BrakePressed, 1.0),
+                (Input::EngineTorqueMaxNm, 200.0)
+            ]
+        );
     }
 
     #[test]

@@ -512,3 +512,54 @@ fn a_long_routine_repeats_its_pending_response() {
         "reminders at 100 and 200 ms, the end at 300: {at_ms:?}"
     );
 }
+
+/// `[substitute]`: while `ECM_Limits` is lost (fault confirmed), the engine's
+/// maximum torque reads the substitute; healed, the frames' value again.
+#[test]
+fn a_lost_message_gives_its_substitute_values() {
+    use std::collections::BTreeMap;
+    use std::sync::Arc;
+    use tcu_emu::can::mapping;
+    use tcu_emu::can::node::NodeSettings;
+    use tcu_emu::dbc::Value;
+    use tcu_emu::tcu::Input;
+    let (db, _) = setup();
+    let map = mapping::resolve(&db, &BTreeMap::new(), mapping::Scope::Tcu).expect("table");
+    let settings = NodeSettings {
+        substitutes: vec![(Input::EngineTorqueMaxNm, 123.0)],
+        ..NodeSettings::default()
+    };
+    let mut node = Node::new(Arc::clone(&db), &map, &settings).expect("node");
+    let limits = |c: u8| {
+        common::protected(
+            &db,
+            "ECM_Limits",
+            0x1118,
+            &[
+                ("Counter", Value::Int(i128::from(c))),
+                ("EngineTorqueMax", Value::Float(300.0)),
+            ],
+        )
+    };
+    let mut k = 0;
+    let mut read = Vec::new();
+    for ms in 0..3000u16 {
+        let t = f64::from(ms) * 1e-3;
+        // ECM_Limits every 100 ms, except from 1.0 to 2.0 s.
+        if ms % 100 == 0 && !(1000..2000).contains(&ms) {
+            node.on_frame(
+                t,
+                FrameId::standard(0x118),
+                &limits(((ms / 100) % 15) as u8),
+            );
+        }
+        run(&mut node, &db, t, t + 0.001, true, &mut k);
+        if ms % 250 == 0 {
+            read.push((ms, node.input(Input::EngineTorqueMaxNm)));
+        }
+    }
+    let at = |ms: u16| read.iter().find(|(m, _)| *m == ms).and_then(|r| r.1);
+    assert_eq!(at(750), Some(300.0), "{read:?}");
+    assert_eq!(at(1750), Some(123.0), "lost: the substitute");
+    assert_eq!(at(2750), Some(300.0), "healed: the frames' value");
+}

@@ -55,6 +55,12 @@ pub struct NodeSettings {
     pub uds: UdsParams,
     /// `ReadDataByIdentifier` 0xF190: 17 ASCII characters. Default `TCUEMU00000000001`.
     pub vin: String,
+    /// Substitute values (AUTOSAR COM's timeout substitution): while the
+    /// message that carries an input has a confirmed receive fault, the
+    /// input reads this value instead of the last received one. Default
+    /// none (the last value is held; the engine's and driver's reactions
+    /// are the fault table's).
+    pub substitutes: Vec<(Input, f64)>,
     pub core: CoreParams,
 }
 
@@ -70,6 +76,7 @@ impl Default for NodeSettings {
             dtc: DtcParams::default(),
             uds: UdsParams::default(),
             vin: DEFAULT_VIN.into(),
+            substitutes: Vec::new(),
             core: CoreParams::default(),
         }
     }
@@ -128,6 +135,8 @@ struct RxMessage {
     last_log_s: f64,
     stats: MessageStats,
     sup: Supervisor,
+    /// The substitute values of its inputs, while a fault is confirmed.
+    substitutes: Vec<(Input, f64)>,
 }
 
 struct TxMessage {
@@ -359,11 +368,15 @@ impl Node {
                     last_log_s: f64::NEG_INFINITY,
                     stats: MessageStats::default(),
                     sup: Supervisor::new(timeout_s),
+                    substitutes: Vec::new(),
                 });
                 rx_by_id.insert(key(m.id), rx.len() - 1);
                 rx.len() - 1
             };
             rx[slot].inputs.push((r.signal, *input, r.conv));
+            if let Some(&(_, x)) = settings.substitutes.iter().find(|(i, _)| i == input) {
+                rx[slot].substitutes.push((*input, x));
+            }
         }
         Ok((rx, rx_by_id))
     }
@@ -745,6 +758,11 @@ impl Node {
                     .notes
                     .push(Note::new(Level::Info, format!("rx {name}: fault healed"))),
                 _ => {}
+            }
+            if rx.sup.fault().is_some() {
+                for &(input, x) in &rx.substitutes {
+                    self.inputs.set(input, x);
+                }
             }
         }
         let snap = self.snapshot();
