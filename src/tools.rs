@@ -10,7 +10,7 @@ use serde_json::{Map, Value as Json, json};
 use crate::can::protection::Protection;
 use crate::dbc::candump::{format_cansend, parse_line};
 use crate::dbc::codec::decode_raw;
-use crate::dbc::{CodecError, Database, EncodeOptions, Message, SignalKind, Value};
+use crate::dbc::{CodecError, Database, DecodeBuf, EncodeOptions, Message, SignalKind, Value};
 
 fn json_number(v: Value) -> Json {
     match v {
@@ -75,33 +75,187 @@ pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
     Json::Object(obj)
 }
 
+/// Appends one scalar or string as JSON (`serde_json`'s own formatting: the
+/// bytes [`decode_line`] gives).
+fn put_json<T: serde::Serialize + ?Sized>(out: &mut Vec<u8>, v: &T) {
+    // Writing into a Vec cannot fail; a value that cannot be JSON is null.
+    if serde_json::to_writer(&mut *out, v).is_err() {
+        out.extend_from_slice(b"null");
+    }
+}
+
+fn put_value(out: &mut Vec<u8>, v: Value) {
+    match v {
+        Value::Int(i) => {
+            if let Ok(x) = i64::try_from(i) {
+                put_json(out, &x);
+            } else if let Ok(x) = u64::try_from(i) {
+                put_json(out, &x);
+            } else {
+                put_json(out, &(i as f64));
+            }
+        }
+        Value::Float(x) => put_json(out, &x),
+    }
+}
+
+/// What [`write_decoded`] keeps from line to line: the decode buffer and
+/// each message's signal names as JSON keys (`"Name":`), made at first use.
+#[derive(Default)]
+pub struct DecodeScratch {
+    buf: DecodeBuf,
+    keys: Vec<Option<Vec<Vec<u8>>>>,
+}
+
+impl DecodeScratch {
+    fn keys(&mut self, db: &Database, index: usize) -> &[Vec<u8>] {
+        if self.keys.len() < db.messages.len() {
+            self.keys.resize(db.messages.len(), None);
+        }
+        self.keys[index].get_or_insert_with(|| {
+            db.messages[index]
+                .signals
+                .iter()
+                .map(|s| {
+                    let mut k = Vec::new();
+                    put_json(&mut k, s.name.as_str());
+                    k.push(b':');
+                    k
+                })
+                .collect()
+        })
+    }
+}
+
+/// [`decode_line`]'s JSON, byte for byte, appended to `out` without building
+/// a JSON tree.
+pub fn write_decoded(
+    db: &Database,
+    line: &str,
+    choices: bool,
+    scratch: &mut DecodeScratch,
+    out: &mut Vec<u8>,
+) {
+    let frame = match parse_line(line) {
+        Ok(f) => f,
+        Err(e) => {
+            out.extend_from_slice(br#"{"t":null,"id":null,"message":null,"signals":{},"error":"#);
+            put_json(out, &e.to_string());
+            out.push(b'}');
+            return;
+        }
+    };
+    out.extend_from_slice(br#"{"t":"#);
+    match frame.t {
+        Some(t) => put_json(out, &t),
+        None => out.extend_from_slice(b"null"),
+    }
+    out.extend_from_slice(br#","id":"#);
+    put_json(out, &frame.id.raw);
+    if frame.id.extended {
+        out.extend_from_slice(br#","extended":true"#);
+    }
+    let Some(index) = db.message_index(frame.id) else {
+        out.extend_from_slice(br#","message":null,"signals":{},"error":"#);
+        put_json(out, &format!("unknown frame ID {}", frame.id));
+        out.push(b'}');
+        return;
+    };
+    let msg = &db.messages[index];
+    out.extend_from_slice(br#","message":"#);
+    put_json(out, msg.name.as_str());
+    let result = if frame.remote {
+        Err("remote frame: no data".to_string())
+    } else {
+        msg.decode_into(&frame.data, &mut scratch.buf)
+            .map_err(|e| e.to_string())
+    };
+    out.extend_from_slice(br#","signals":{"#);
+    match result {
+        Ok(()) => {
+            let values = std::mem::take(&mut scratch.buf.values);
+            let keys = scratch.keys(db, index);
+            for (k, &(i, v)) in values.iter().enumerate() {
+                if k > 0 {
+                    out.push(b',');
+                }
+                let s = &msg.signals[i];
+                out.extend_from_slice(&keys[i]);
+                let named = choices
+                    .then(|| decode_raw(&frame.data, s))
+                    .and_then(|raw| s.choice_name(raw as i64));
+                match named {
+                    Some(n) => put_json(out, n),
+                    None => put_value(out, v),
+                }
+            }
+            scratch.buf.values = values;
+            out.extend_from_slice(b"}}");
+        }
+        Err(e) => {
+            out.extend_from_slice(br#"},"error":"#);
+            put_json(out, &e);
+            out.push(b'}');
+        }
+    }
+}
+
 /// `dbc decode`: every input line gets exactly one output line, in order.
+/// The output of whatever input has arrived is written (and flushed) at
+/// once: a live `candump` pipe sees each frame as it comes, a file is
+/// written in large blocks.
 pub fn decode_stream(
     db: &Database,
-    input: impl BufRead,
+    mut input: impl BufRead,
     mut out: impl Write,
     choices: bool,
 ) -> std::io::Result<()> {
-    let mut input = input;
-    let mut raw = Vec::new();
     let mut number = 0usize;
-    loop {
-        raw.clear();
-        if input.read_until(b'\n', &mut raw)? == 0 {
-            return Ok(());
-        }
+    let mut scratch = DecodeScratch::default();
+    let (mut carry, mut lines) = (Vec::new(), Vec::with_capacity(1 << 16));
+    let mut one = |raw: &[u8], lines: &mut Vec<u8>| {
         number += 1;
-        let bytes = raw.strip_suffix(b"\n").unwrap_or(&raw);
-        let bytes = bytes.strip_suffix(b"\r").unwrap_or(bytes);
-        let json = match std::str::from_utf8(bytes) {
-            Err(e) => bad_line(
-                number,
-                &format!("invalid UTF-8 at byte {}", e.valid_up_to()),
-            ),
-            Ok(line) if line.trim().is_empty() => bad_line(number, "empty line"),
-            Ok(line) => decode_line(db, line, choices),
-        };
-        writeln!(out, "{json}")?;
+        let bytes = raw.strip_suffix(b"\r").unwrap_or(raw);
+        match std::str::from_utf8(bytes) {
+            Err(e) => {
+                let j = bad_line(
+                    number,
+                    &format!("invalid UTF-8 at byte {}", e.valid_up_to()),
+                );
+                put_json(lines, &j);
+            }
+            Ok(line) if line.trim().is_empty() => put_json(lines, &bad_line(number, "empty line")),
+            Ok(line) => write_decoded(db, line, choices, &mut scratch, lines),
+        }
+        lines.push(b'\n');
+    };
+    loop {
+        let chunk = input.fill_buf()?;
+        if chunk.is_empty() {
+            if !carry.is_empty() {
+                one(&carry, &mut lines);
+            }
+            out.write_all(&lines)?;
+            return out.flush();
+        }
+        let n = chunk.len();
+        let mut start = 0;
+        while let Some(k) = chunk[start..].iter().position(|&b| b == b'\n') {
+            let end = start + k;
+            if carry.is_empty() {
+                one(&chunk[start..end], &mut lines);
+            } else {
+                carry.extend_from_slice(&chunk[start..end]);
+                one(&carry, &mut lines);
+                carry.clear();
+            }
+            start = end + 1;
+        }
+        carry.extend_from_slice(&chunk[start..]);
+        input.consume(n);
+        out.write_all(&lines)?;
+        out.flush()?;
+        lines.clear();
     }
 }
 
@@ -262,6 +416,7 @@ pub fn show(db: &Database, markdown: bool) -> String {
 mod tests {
     use super::*;
     use crate::can::protection::E2eSettings;
+    use crate::dbc::FrameId;
     use std::path::Path;
 
     fn db() -> Database {
@@ -297,6 +452,72 @@ mod tests {
                 .expect("error")
                 .contains("2 bytes")
         );
+    }
+
+    /// Lines cut across the reader's buffer come out whole and in order.
+    #[test]
+    fn lines_across_read_chunks_are_whole() {
+        let db = db();
+        let input = b"(1.5) vcan0 120#0000000000000000\n\nvcan0 110#00\r\nvcan0 120#00\xff00\nlast"
+            .to_vec();
+        let mut whole = Vec::new();
+        decode_stream(&db, input.as_slice(), &mut whole, false).expect("io");
+        for capacity in [1, 3, 7, 16] {
+            let mut cut = Vec::new();
+            let reader = std::io::BufReader::with_capacity(capacity, input.as_slice());
+            decode_stream(&db, reader, &mut cut, false).expect("io");
+            assert_eq!(cut, whole, "capacity {capacity}");
+        }
+        assert_eq!(String::from_utf8(whole).expect("utf8").lines().count(), 5);
+    }
+
+    /// The direct writer gives [`decode_line`]'s bytes, for every kind of
+    /// line: frames of every message with random payloads and lengths,
+    /// unknown and extended IDs, remote frames, garbage; with and without
+    /// value-table names.
+    #[test]
+    fn the_direct_writer_is_byte_for_byte_the_json_tree() {
+        let db = db();
+        let mut x = 0x2545_F491_u32;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x
+        };
+        let mut scratch = DecodeScratch::default();
+        let mut lines = vec![
+            "garbage".to_string(),
+            "(1.0) vcan0 7FF#R".to_string(),
+            "(2.0) vcan0 1ABCDEF0#0102".to_string(),
+            "vcan0 110#R".to_string(),
+        ];
+        for k in 0..2000 {
+            let m = &db.messages[next() as usize % db.messages.len()];
+            let len = if k % 7 == 0 {
+                next() as usize % 9
+            } else {
+                m.size
+            };
+            let bytes: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+            let data = format_cansend(FrameId::standard(0), &bytes, false)[4..].to_string();
+            lines.push(format!(
+                "({k}.{:06}) vcan0 {:03X}#{data}",
+                next() % 1_000_000,
+                m.id.raw
+            ));
+        }
+        for line in &lines {
+            for choices in [false, true] {
+                let mut out = Vec::new();
+                write_decoded(&db, line, choices, &mut scratch, &mut out);
+                assert_eq!(
+                    String::from_utf8(out).expect("utf8"),
+                    decode_line(&db, line, choices).to_string(),
+                    "{line}"
+                );
+            }
+        }
     }
 
     /// Issue 14: invalid UTF-8 and blank lines each get an error line with

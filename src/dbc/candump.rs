@@ -49,7 +49,37 @@ fn parse_id(text: &str) -> Result<FrameId, ParseError> {
     }
 }
 
+/// Hex digits (dots between them allowed, as cansend takes) to bytes: the
+/// common case straight from the bytes; anything odd goes to
+/// [`parse_hex_checked`] for its exact error.
 fn parse_hex(text: &str) -> Result<Vec<u8>, ParseError> {
+    let nibble = |b: u8| match b {
+        b'0'..=b'9' => Some(b - b'0'),
+        b'a'..=b'f' => Some(b - b'a' + 10),
+        b'A'..=b'F' => Some(b - b'A' + 10),
+        _ => None,
+    };
+    let mut out = Vec::with_capacity(text.len() / 2);
+    let mut high = None;
+    for &b in text.as_bytes() {
+        if b == b'.' {
+            continue;
+        }
+        let Some(n) = nibble(b) else {
+            return parse_hex_checked(text);
+        };
+        match high.take() {
+            None => high = Some(n),
+            Some(h) => out.push((h << 4) | n),
+        }
+    }
+    if high.is_some() {
+        return parse_hex_checked(text);
+    }
+    Ok(out)
+}
+
+fn parse_hex_checked(text: &str) -> Result<Vec<u8>, ParseError> {
     let clean: String = text.chars().filter(|c| *c != '.').collect();
     // Found by fuzzing (fuzz/fuzz_targets/candump.rs): a multi-byte
     // character cut in two by the pairs below panicked.
@@ -97,6 +127,27 @@ pub fn parse_cansend(text: &str) -> Result<(FrameId, Vec<u8>, bool, bool), Parse
     Ok((id, bytes, false, false))
 }
 
+/// The log form (`IFACE ID#DATA`) and bare cansend text, without collecting
+/// the words; `None` for the default form.
+fn parse_short(t: Option<f64>, rest: &str) -> Option<Result<DumpFrame, ParseError>> {
+    let mut it = rest.split_whitespace();
+    let (interface, frame) = match (it.next(), it.next()) {
+        (Some(frame), None) => (None, frame),
+        (Some(iface), Some(frame)) if frame.contains('#') => (Some(iface.to_string()), frame),
+        _ => return None,
+    };
+    Some(
+        parse_cansend(frame).map(|(id, data, fd, remote)| DumpFrame {
+            t,
+            interface,
+            id,
+            data,
+            fd,
+            remote,
+        }),
+    )
+}
+
 /// Parses one candump line (either form).
 pub fn parse_line(line: &str) -> Result<DumpFrame, ParseError> {
     let mut rest = line.trim();
@@ -111,6 +162,9 @@ pub fn parse_line(line: &str) -> Result<DumpFrame, ParseError> {
                 .map_err(|_| err(format!("bad timestamp {ts:?}")))?,
         );
         rest = tail.trim_start();
+    }
+    if let Some(quick) = parse_short(t, rest) {
+        return quick;
     }
     let words: Vec<&str> = rest.split_whitespace().collect();
     match words.as_slice() {

@@ -61,25 +61,52 @@ pub struct EncodeOptions {
     pub fill_missing: bool,
 }
 
-/// Reads a signal's raw bits (right-aligned).
-fn extract(data: &[u8], s: &Signal) -> u64 {
-    let mut raw = 0u64;
+/// A payload (up to 64 bytes) copied into a zeroed buffer 16 bytes longer,
+/// so that every signal reads a fixed 16-byte window without a bounds case.
+struct Padded([u8; 80]);
+
+impl Padded {
+    fn of(data: &[u8]) -> Self {
+        let mut p = [0u8; 80];
+        let n = data.len().min(64);
+        p[..n].copy_from_slice(&data[..n]);
+        Self(p)
+    }
+
+    fn window(&self, first: usize) -> [u8; 16] {
+        let mut w = [0u8; 16];
+        w.copy_from_slice(&self.0[first..first + 16]);
+        w
+    }
+}
+
+/// Reads a signal's raw bits (right-aligned), a 16-byte window at a time:
+/// a signal of up to 64 bits spans at most 9 bytes.
+fn extract_padded(p: &Padded, s: &Signal) -> u64 {
+    let size = u32::from(s.size);
+    if size == 0 {
+        return 0;
+    }
+    let start = usize::from(s.start_bit).min(511);
     match s.byte_order {
         ByteOrder::LittleEndian => {
-            for i in (0..s.size).rev() {
-                let pos = usize::from(s.start_bit + i);
-                raw = (raw << 1) | u64::from((data[pos / 8] >> (pos % 8)) & 1);
-            }
+            // Bit b of byte n is bit 8n + b of the payload, least significant first.
+            let w = u128::from_le_bytes(p.window(start / 8));
+            let v = w >> (start % 8);
+            (v & ((1u128 << size) - 1)) as u64
         }
         ByteOrder::BigEndian => {
-            let mut pos = usize::from(s.start_bit);
-            for _ in 0..s.size {
-                raw = (raw << 1) | u64::from((data[pos / 8] >> (pos % 8)) & 1);
-                pos = if pos % 8 == 0 { pos + 15 } else { pos - 1 };
-            }
+            // The start bit is the most significant; counted from the first
+            // byte's bit 7 down, the signal's bits are consecutive.
+            let msb = 8 * (start / 8) + 7 - start % 8;
+            let w = u128::from_be_bytes(p.window(msb / 8));
+            ((w << (msb % 8)) >> (128 - size)) as u64
         }
     }
-    raw
+}
+
+fn extract(data: &[u8], s: &Signal) -> u64 {
+    extract_padded(&Padded::of(data), s)
 }
 
 /// Writes a signal's raw bits, clearing what was there.
@@ -128,7 +155,11 @@ pub fn decode_raw(data: &[u8], s: &Signal) -> i128 {
 /// Physical value of one signal (no length or multiplexing check: see `decode`).
 #[must_use]
 pub fn decode_signal(data: &[u8], s: &Signal) -> Value {
-    let bits = extract(data, s);
+    physical(s, extract(data, s))
+}
+
+/// Physical value of a signal's raw bits.
+fn physical(s: &Signal, bits: u64) -> Value {
     match s.kind {
         SignalKind::Float32 => {
             Value::Float(f64::from(f32::from_bits(bits as u32)) * s.factor + s.offset)
@@ -207,12 +238,30 @@ pub fn encode_signal(s: &Signal, value: Value, opts: EncodeOptions) -> Result<u6
     }
 }
 
+/// Reused buffers of [`Message::decode_into`]: once grown to the largest
+/// message, decoding into it allocates nothing.
+#[derive(Clone, Debug, Default)]
+pub struct DecodeBuf {
+    /// The decoded signals, `(signal index, value)`, in DBC order.
+    pub values: Vec<(usize, Value)>,
+    /// Presence of each signal while multiplexing is resolved.
+    state: Vec<Option<bool>>,
+}
+
 impl Message {
     /// Which signals are present in this payload (multiplexing resolved).
     #[must_use]
     pub fn active(&self, data: &[u8]) -> Vec<bool> {
+        let mut state = Vec::new();
+        self.resolve_active(data, &mut state);
+        state.into_iter().map(|s| s.unwrap_or(false)).collect()
+    }
+
+    /// Fills `state` with each signal's presence (`None`: not present).
+    fn resolve_active(&self, data: &[u8], state: &mut Vec<Option<bool>>) {
         let n = self.signals.len();
-        let mut state: Vec<Option<bool>> = vec![None; n];
+        state.clear();
+        state.resize(n, None);
         // Signals without a condition are always present; others follow their
         // multiplexor's activity and raw value. Resolution depth <= n (no cycles at load).
         for _ in 0..=n {
@@ -239,7 +288,6 @@ impl Message {
         }
         // A multiplexor value that selects none of the defined branches is
         // legal (cantools agrees): only the unconditional signals are present.
-        state.into_iter().map(|s| s.unwrap_or(false)).collect()
     }
 
     fn check_length(&self, data: &[u8]) -> Result<(), CodecError> {
@@ -261,15 +309,30 @@ impl Message {
 
     /// Decodes every present signal, in DBC order: `(signal index, value)`.
     pub fn decode(&self, data: &[u8]) -> Result<Vec<(usize, Value)>, CodecError> {
+        let mut buf = DecodeBuf::default();
+        self.decode_into(data, &mut buf)?;
+        Ok(buf.values)
+    }
+
+    /// [`Message::decode`] into `buf.values` (cleared first): no allocation
+    /// on success once `buf` has grown.
+    pub fn decode_into(&self, data: &[u8], buf: &mut DecodeBuf) -> Result<(), CodecError> {
         self.check_length(data)?;
-        let active = self.active(data);
-        Ok(self
-            .signals
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| active[*i])
-            .map(|(i, s)| (i, decode_signal(data, s)))
-            .collect())
+        buf.values.clear();
+        let padded = Padded::of(data);
+        let decode = |s| physical(s, extract_padded(&padded, s));
+        if self.signals.iter().all(|s| s.mux.is_none()) {
+            buf.values
+                .extend(self.signals.iter().enumerate().map(|(i, s)| (i, decode(s))));
+            return Ok(());
+        }
+        self.resolve_active(data, &mut buf.state);
+        for (i, s) in self.signals.iter().enumerate() {
+            if buf.state[i] == Some(true) {
+                buf.values.push((i, decode(s)));
+            }
+        }
+        Ok(())
     }
 
     /// Encodes values given by signal index. Every signal that the multiplexors

@@ -335,6 +335,12 @@ impl Database {
         self.by_id.get(&id).map(|&i| &self.messages[i])
     }
 
+    /// The index in `messages` of the message with this ID.
+    #[must_use]
+    pub fn message_index(&self, id: FrameId) -> Option<usize> {
+        self.by_id.get(&id).copied()
+    }
+
     #[must_use]
     pub fn message_by_name(&self, name: &str) -> Option<&Message> {
         self.messages.iter().find(|m| m.name == name)

@@ -16,7 +16,7 @@ pub mod database;
 pub mod error;
 
 pub use bits::ByteOrder;
-pub use codec::{EncodeOptions, Value};
+pub use codec::{DecodeBuf, EncodeOptions, Value};
 pub use database::{Database, FrameId, Message, MuxCondition, Signal, SignalKind};
 pub use error::{CodecError, LoadError};
 

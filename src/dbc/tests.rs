@@ -302,3 +302,46 @@ fn empty_files_duplicate_names_and_odd_lengths_are_diagnosed() {
     let fd = format!("{head}BO_ 16 M: 64 A\n");
     assert!(Database::parse_strict(Path::new("d.dbc"), &fd).is_ok());
 }
+
+/// The codec's windowed bit extraction against a bit-by-bit walk of
+/// `bits::bit_positions` (the DBC's numbering), for every start bit, size
+/// and byte order that fits a 64-byte payload, on random payloads.
+#[test]
+fn windowed_extraction_matches_the_bit_walk() {
+    let base = db().message_by_name("Intel").expect("Intel").signals[0].clone();
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let mut checked = 0;
+    for order in [bits::ByteOrder::LittleEndian, bits::ByteOrder::BigEndian] {
+        for size in 1..=64u16 {
+            for start in 0..512u16 {
+                let positions = bits::bit_positions(order, start, size);
+                if positions.iter().any(|&p| p >= 512) {
+                    continue;
+                }
+                let data: Vec<u8> = (0..64).map(|_| next() as u8).collect();
+                let mut want = 0u64;
+                for &p in &positions {
+                    want = (want << 1) | u64::from((data[usize::from(p / 8)] >> (p % 8)) & 1);
+                }
+                let mut s = base.clone();
+                s.byte_order = order;
+                s.start_bit = start;
+                s.size = size;
+                s.kind = SignalKind::Integer { signed: false };
+                assert_eq!(
+                    codec::decode_raw(&data, &s),
+                    i128::from(want),
+                    "{order:?} {start}|{size}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 50_000, "{checked}");
+}
