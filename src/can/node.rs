@@ -18,7 +18,7 @@ use crate::can::j1939::{self, AddressClaim, J1939Settings, Requester};
 use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::{Level, Note, Peer};
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
-use crate::dbc::{Database, EncodeOptions, FrameId, Value};
+use crate::dbc::{Database, DecodeBuf, EncodeOptions, FrameId, Value};
 use crate::diag::dtc::{Snapshot, StoreError};
 use crate::diag::supervision::{Change, Refusal};
 use crate::diag::uds::{Addressing, UdsEvent};
@@ -250,6 +250,8 @@ pub struct Node {
     injections: Vec<(f64, String)>,
     /// The scheduler's timing, as it last told it.
     timing: TimingFigures,
+    /// Decoded signals of the last received frame (reused: no allocation).
+    decode_buf: DecodeBuf,
 }
 
 /// J1939 diagnostic counts, for the summary.
@@ -472,6 +474,7 @@ impl Node {
             delayed: Vec::new(),
             injections: Vec::new(),
             timing: TimingFigures::default(),
+            decode_buf: DecodeBuf::default(),
         })
     }
 
@@ -556,40 +559,37 @@ impl Node {
                     break 'check Drop::Counter(status);
                 }
             }
-            match msg.decode(data) {
-                Err(e) => {
-                    rx.stats.dropped_decode += 1;
-                    rx.sup.refused(Refusal::Decode);
-                    Drop::Decode(e.to_string())
-                }
-                Ok(values) => {
-                    rx.stats.received += 1;
-                    rx.last_rx_s = Some(now_s);
-                    rx.sup.valid(now_s);
-                    let mut reference = None;
-                    for (sig, input, conv) in &rx.inputs {
-                        if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
-                            let x = conv.from_bus(v.as_f64());
-                            let sane = plausible(*input, x, &self.inputs);
-                            if !sane.is_finite() {
-                                rx.stats.clamped += 1;
-                                continue;
-                            }
-                            if (sane - x).abs() > 0.0 {
-                                rx.stats.clamped += 1;
-                            }
-                            self.inputs.set(*input, sane);
-                            if *input == Input::EngineReferenceTorqueNm {
-                                reference = Some(sane);
-                            }
-                        }
+            if let Err(e) = msg.decode_into(data, &mut self.decode_buf) {
+                rx.stats.dropped_decode += 1;
+                rx.sup.refused(Refusal::Decode);
+                break 'check Drop::Decode(e.to_string());
+            }
+            let values = &self.decode_buf.values;
+            rx.stats.received += 1;
+            rx.last_rx_s = Some(now_s);
+            rx.sup.valid(now_s);
+            let mut reference = None;
+            for (sig, input, conv) in &rx.inputs {
+                if let Some((_, v)) = values.iter().find(|(i, _)| i == sig) {
+                    let x = conv.from_bus(v.as_f64());
+                    let sane = plausible(*input, x, &self.inputs);
+                    if !sane.is_finite() {
+                        rx.stats.clamped += 1;
+                        continue;
                     }
-                    if let Some(r) = reference {
-                        self.set_reference(r, j1939::source(id_raw));
+                    if (sane - x).abs() > 0.0 {
+                        rx.stats.clamped += 1;
                     }
-                    return RxOutcome::Accepted;
+                    self.inputs.set(*input, sane);
+                    if *input == Input::EngineReferenceTorqueNm {
+                        reference = Some(sane);
+                    }
                 }
             }
+            if let Some(r) = reference {
+                self.set_reference(r, j1939::source(id_raw));
+            }
+            return RxOutcome::Accepted;
         };
         let log = now_s - rx.last_log_s >= 1.0;
         if log {
