@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The DBC codec figures of scripts/bench.sh, against cantools on the same
 frames: random payloads of a DBC's real messages (seeded), as a candump log;
-cantools' Message.decode in-process, `python -m cantools decode` and
+cantools' Message.decode in-process (numbers, as ours: decode_choices=False), `python -m cantools decode` and
 `tcu-emu dbc decode` end to end (CPU time of the process, output to
 /dev/null). Prints one JSON object.
 
@@ -62,12 +62,12 @@ def main():
         t0 = time.process_time()
         for m, d in sample:
             try:
-                m.decode(d)
+                m.decode(d, decode_choices=False)
             except Exception:
                 refused += 1
         best = min(best, time.process_time() - t0)
     ours_cpu = child_cpu_s([binary, "dbc", "decode", dbc], log)
-    theirs_cpu = child_cpu_s([sys.executable, "-m", "cantools", "decode", "--single-line", "--no-strict", dbc], log)
+    theirs_cpu = child_cpu_s([sys.executable, "-m", "cantools", "decode", "--single-line", "--no-strict", "--no-decode-choices", dbc], log)
     print(json.dumps({
         "frames": len(frames),
         "cantools_inprocess_ns_per_frame": best / len(sample) * 1e9,

@@ -245,6 +245,21 @@ def _gear_sequence(codes):
     return seq
 
 
+def _accounting(frames, tcu_err, ecm_err):
+    """For each 10 ms message: (frames its sender reports sent, frames
+    candump saw, late cycles or None) from the summaries."""
+    import re
+    out = {}
+    for name, err in (("TCU_Status", tcu_err), ("TCU_Speeds", tcu_err), ("TCU_TorqueRequest", tcu_err),
+                      ("ECM_Torque", ecm_err)):
+        line = next(l for l in err.splitlines() if "summary" in l and re.search(rf"(tx )?{name}: sent", l))
+        sent = int(re.search(r"sent (\d+)", line)[1])
+        late = re.search(r"late (\d+)", line)
+        wire = sum(1 for _, i, _ in frames if i == DB.get_message_by_name(name).frame_id)
+        out[name] = (sent, wire, int(late[1]) if late else None)
+    return out
+
+
 def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path):
     """tcu-emu run + tcu-emu ecm + tcu-emu drive on vcan0: the TCU reaches 6th
     and comes back to 1st, seen in candump decoded by cantools; torque
@@ -268,7 +283,7 @@ def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path
     for p in (tcu, ecm):
         p.send_signal(2)
     tcu_err = tcu.communicate(timeout=20)[1]
-    ecm.communicate(timeout=20)
+    ecm_err = ecm.communicate(timeout=20)[1]
     lines = dump.stop()
     assert drv.returncode == 0, drv.stderr[-2000:]
     (OUT / "loop.log").write_text("\n".join(lines) + "\n")
@@ -305,3 +320,14 @@ def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path
     confirmed = [l for l in tcu_err.splitlines() if "fault confirmed" in l]
     print(f"limp-home entries: {len(limp)}; receive faults confirmed: {len(confirmed)}")
     assert not limp and not confirmed, limp + confirmed
+    # Every frame accounted for (issue 13): what each process reports sent
+    # against what candump (running before and after both) received, and
+    # the TCU's late cycles.
+    counts = _accounting(frames, tcu_err, ecm_err)
+    print("frames sent / on the wire (candump) / late: " +
+          ", ".join(f"{n} {s} / {w} / {l}" for n, (s, w, l) in counts.items()))
+    for name, (sent, wire, late) in counts.items():
+        assert wire == sent, (name, sent, wire)
+        if late is not None:
+            # Goal 0 (issue 13), not met under QEMU/TCG; a regression guard.
+            assert late <= 0.25 * sent, (name, late, sent)

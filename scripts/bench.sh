@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The benchmark suite (issue 13): release builds, one table of figure, ours,
+# peer, ratio, goal (scripts/bench_table.py). Not a test: nothing here
+# fails on a missed goal; the table says which are met.
+#
+# Host rows: the DBC codec against cantools on the same random frames of
+# opendbc's vw_mqb.dbc (dbc/tcu.dbc when opendbc is not installed), in-process
+# and end to end, with heap allocations counted; the daemon's tick (`cargo
+# bench --bench tick`); the physics' real-time factors (`benches/model.rs`).
+# VM rows (QEMU/TCG, `scripts/vcan.sh vm`; `--no-vm` skips them): TCU_Status's
+# period against can-utils' cangen in the same run, and a load run.
+#
+# Usage: scripts/bench.sh [--no-vm]     Figures and the table: target/bench/
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=target/bench
+mkdir -p "$out"
+vm=1
+[ "${1:-}" = "--no-vm" ] && vm=0
+py=.venv/bin/python
+[ -x "$py" ] || { echo "bench: run scripts/setup.sh first (.venv)" >&2; exit 1; }
+cargo build --release -j 2 >&2
+dbc=$($py -c 'import opendbc, os; print(os.path.join(os.path.dirname(opendbc.__file__), "dbc", "vw_mqb.dbc"))' 2>/dev/null || true)
+if [ -z "$dbc" ] || [ ! -f "$dbc" ]; then
+  echo "bench: opendbc not installed: the codec rows use dbc/tcu.dbc" >&2
+  dbc=dbc/tcu.dbc
+fi
+basename "$dbc" > "$out/codec_dbc.txt"
+echo "== codec: cantools and tcu-emu dbc decode on the same frames" >&2
+$py scripts/bench_codec.py "$dbc" "$out/codec.log" 200000 target/release/tcu-emu > "$out/codec_peer.json" 2>/dev/null
+echo "== codec: in-process decode_into, allocations counted" >&2
+cargo bench -j 2 --bench codec -- "$dbc" "$out/codec.log" 2>/dev/null > "$out/codec_ours.json"
+echo "== the daemon's tick" >&2
+cargo bench -j 2 --bench tick 2>/dev/null > "$out/tick.txt"
+echo "== physics" >&2
+cargo bench -j 2 --bench model -- exact 2>/dev/null > "$out/model.txt"
+cargo bench -j 2 --bench model -- cruise 2>/dev/null >> "$out/model.txt"
+rm -f "$out/vm.json"
+if [ "$vm" = 1 ]; then
+  echo "== the VM: cycle timing against cangen, load (about 3 min)" >&2
+  rm -f target/vm-out/bench_vm.json
+  scripts/vcan.sh vm "scripts/vcan.sh up vcan0 && .venv/bin/python scripts/bench_vm.py target/release/tcu-emu dbc/tcu.dbc > target/vm-out/bench_vm.json" >&2 || true
+  cp target/vm-out/bench_vm.json "$out/vm.json" 2>/dev/null || echo "bench: the VM figures did not come" >&2
+fi
+{
+  echo "$(date -u +%Y-%m-%d), $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')"
+  echo
+  $py scripts/bench_table.py "$out"
+} | tee "$out/table.md"

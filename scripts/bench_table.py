@@ -1,0 +1,107 @@
+#!/usr/bin/env python3
+"""Prints scripts/bench.sh's table from the figures it left in a folder:
+figure, ours, peer, ratio, goal, met. A figure that was not measured says so.
+
+Usage: bench_table.py DIR"""
+import json
+import pathlib
+import re
+import sys
+
+
+def load_json(path):
+    try:
+        text = path.read_text().strip().splitlines()
+        return json.loads(text[-1]) if text else None
+    except (OSError, ValueError):
+        return None
+
+
+def main():
+    d = pathlib.Path(sys.argv[1])
+    rows = []
+
+    def row(figure, ours, peer="-", ratio="-", goal="-", met="-"):
+        rows.append((figure, ours, peer, ratio, goal, met))
+
+    peer, ours = load_json(d / "codec_peer.json"), load_json(d / "codec_ours.json")
+    dbc = (d / "codec_dbc.txt").read_text().strip() if (d / "codec_dbc.txt").exists() else "?"
+    if peer and ours:
+        r = peer["cantools_inprocess_ns_per_frame"] / ours["ns_per_frame"]
+        row(f"DBC decode in-process, ns/frame ({ours['frames']:,} random frames of {dbc})",
+            f"{ours['ns_per_frame']:.0f}", f"{peer['cantools_inprocess_ns_per_frame']:.0f} (cantools Message.decode)",
+            f"{r:.0f}x", ">= 100x", "yes" if r >= 100 else "no")
+        a = ours["allocations_per_frame"]
+        row("heap allocations per decoded frame (counting allocator)", f"{a:.4f}", "-", "-", "0",
+            "yes" if a == 0 else "no")
+        r = peer["cli_cantools_ns_per_frame"] / peer["cli_ours_ns_per_frame"]
+        row("`dbc decode` end to end, CPU ns/frame (start-up included)", f"{peer['cli_ours_ns_per_frame']:.0f}",
+            f"{peer['cli_cantools_ns_per_frame']:.0f} (python -m cantools decode)", f"{r:.0f}x", ">= 50x",
+            "yes" if r >= 50 else "no")
+    else:
+        row("DBC codec", "not measured")
+    tick = (d / "tick.txt").read_text() if (d / "tick.txt").exists() else ""
+    m = re.search(r"all cycles:\n  tick cost: mean ([\d.]+) us, p50 ([\d.]+) us, p99 ([\d.]+) us, "
+                  r"p99.9 ([\d.]+) us, max ([\d.]+) us", tick)
+    if m:
+        mean, _, p99, p999, mx = (float(x) for x in m.groups())
+        row("daemon tick (node + strategy + plant), mean, us", f"{mean:.2f}", "-", "-", "<= 10", "yes" if mean <= 10 else "no")
+        row("daemon tick, p99.9, us", f"{p999:.1f}", "-", "-", "<= 20", "yes" if p999 <= 20 else "no")
+        row("daemon tick, max, us", f"{mx:.0f}", "-", "-", "<= 100", "yes" if mx <= 100 else "no")
+    else:
+        row("daemon tick", "not measured")
+    model = (d / "model.txt").read_text() if (d / "model.txt").exists() else ""
+    for name in ("exact, cold cache, no ledger", "exact, warm cache, no ledger"):
+        m = re.search(re.escape(name) + r": [\d.]+ s wall = +(\d+)x real time(?:[^\n]*median (\d+)x)?", model)
+        if m:
+            row(f"60 s drive, {name}: real-time factor", f"{m.group(1)}x", "not built (scipy Radau reference)",
+                "-", ">= 10,000x the reference", "not measured")
+    m = re.search(r"steady cruise[^:]*: (\d+)x real time", model)
+    if m:
+        row("steady cruise in 4th: real-time factor", f"{m.group(1)}x")
+    vm = load_json(d / "vm.json")
+    if vm:
+        c = vm["cycle"]
+        ours_p99, theirs_p99 = c["tcu_status"]["p99_dev_ms"], c["cangen"]["p99_dev_ms"]
+        row("VM: TCU_Status period, p99 of abs(period - 10 ms), ms (p99.9, max)",
+            f"{ours_p99} ({c['tcu_status']['p999_dev_ms']}, {c['tcu_status']['max_dev_ms']})",
+            f"{theirs_p99} ({c['cangen']['p999_dev_ms']}, {c['cangen']['max_dev_ms']}) cangen -g 10",
+            f"{ours_p99 / theirs_p99:.1f}" if theirs_p99 else "-", "<= cangen's", "yes" if ours_p99 <= theirs_p99 else "no")
+        row("VM: TCU_Status late cycles in the same run", str(c["tcu_late"]), "-", "-", "0", "yes" if c["tcu_late"] == 0 else "no")
+        L = vm["load"]
+        late = sum(v or 0 for v in L["tcu_late"].values())
+        row(f"VM load ({L['foreign_frames_per_s']:,} foreign frames/s for {L['seconds']} s): TCU cycles late",
+            str(late), "-", "-", "0", "yes" if late == 0 else "no")
+        sent, got, dropped = L["ecm_torque_sent"], L["ecm_torque_received"], L["ecm_torque_dropped"]
+        lost = None if sent is None or got is None else sent - got - (dropped or 0)
+        row("VM load: ECM_Torque frames lost (ECM sent - TCU received - dropped)", str(lost),
+            f"kernel: rx_dropped {L['kernel']['rx_dropped']}, tx_dropped {L['kernel']['tx_dropped']}", "-", "0",
+            "yes" if lost == 0 else "no")
+        rss = L["tcu_peak_rss_kib"] / 1024
+        row("VM load: the TCU's CPU time, s (of the run)", f"{L['tcu_cpu_s']} ({L['run_s']} s)")
+        row("VM load: the TCU's peak RSS, MiB", f"{rss:.1f}", "-", "-", "< 20", "yes" if rss < 20 else "no")
+    else:
+        row("VM figures (cycle timing against cangen, load)", "not measured")
+    lat = vm.get("latency") if vm else None
+    if lat:
+        row(f"VM: reaction latency, a DRV_Controls selector change to TCU_Status, ms ({lat['n']} changes; p99, max)",
+            f"{lat['median_ms']} ({lat['p99_ms']}, {lat['max_ms']})", "-", "-",
+            "within one 10 ms cycle", "yes" if lat["max_ms"] <= 10 else "no")
+    else:
+        row("VM: reaction latency", "not measured")
+    sc = vm.get("scale") if vm else None
+    if sc:
+        holding = [s["instances"] for s in sc if all(x == 0 for x in s["late"])]
+        detail = "; ".join(f"{s['instances']}: late {s['late']}, CPU {s['tcu_cpu_s']} s of {s['seconds']} s" for s in sc)
+        row("VM: scale, the most instances (TCU + ECM, each on its vcan) with no late cycle", str(max(holding, default=0)),
+            detail, "-", "-", "-")
+    else:
+        row("VM: scale", "not measured")
+    print("| figure | ours | peer | ratio | goal | met |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print("| " + " | ".join(r) + " |")
+
+
+if __name__ == "__main__":
+    main()
