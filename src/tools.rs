@@ -5,78 +5,14 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::io::{BufRead, Write};
 
-use serde_json::{Map, Value as Json, json};
+use serde_json::{Value as Json, json};
 
 use crate::can::protection::Protection;
 use crate::dbc::candump::{format_cansend, parse_line};
 use crate::dbc::codec::decode_raw;
 use crate::dbc::{CodecError, Database, DecodeBuf, EncodeOptions, Message, SignalKind, Value};
 
-fn json_number(v: Value) -> Json {
-    match v {
-        Value::Int(i) => i64::try_from(i)
-            .map(Json::from)
-            .or_else(|_| u64::try_from(i).map(Json::from))
-            .unwrap_or_else(|_| json!(i as f64)),
-        Value::Float(x) => serde_json::Number::from_f64(x).map_or(Json::Null, Json::Number),
-    }
-}
-
-/// Decodes one candump line to its JSON object.
-#[must_use]
-pub fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
-    let frame = match parse_line(line) {
-        Ok(f) => f,
-        Err(e) => {
-            return json!({"t": null, "id": null, "message": null, "signals": {}, "error": e.to_string()});
-        }
-    };
-    let mut obj = Map::new();
-    obj.insert("t".into(), frame.t.map_or(Json::Null, |t| json!(t)));
-    obj.insert("id".into(), json!(frame.id.raw));
-    if frame.id.extended {
-        obj.insert("extended".into(), json!(true));
-    }
-    let Some(msg) = db.message_by_id(frame.id) else {
-        obj.insert("message".into(), Json::Null);
-        obj.insert("signals".into(), json!({}));
-        obj.insert(
-            "error".into(),
-            json!(format!("unknown frame ID {}", frame.id)),
-        );
-        return Json::Object(obj);
-    };
-    obj.insert("message".into(), json!(msg.name));
-    let result = if frame.remote {
-        Err("remote frame: no data".to_string())
-    } else {
-        msg.decode(&frame.data).map_err(|e| e.to_string())
-    };
-    match result {
-        Ok(values) => {
-            let mut sigs = Map::new();
-            for (i, v) in values {
-                let s = &msg.signals[i];
-                let named = choices
-                    .then(|| crate::dbc::codec::decode_raw(&frame.data, s))
-                    .and_then(|raw| s.choice_name(raw as i64));
-                sigs.insert(
-                    s.name.clone(),
-                    named.map_or_else(|| json_number(v), |n| json!(n)),
-                );
-            }
-            obj.insert("signals".into(), Json::Object(sigs));
-        }
-        Err(e) => {
-            obj.insert("signals".into(), json!({}));
-            obj.insert("error".into(), json!(e));
-        }
-    }
-    Json::Object(obj)
-}
-
-/// Appends one scalar or string as JSON (`serde_json`'s own formatting: the
-/// bytes [`decode_line`] gives).
+/// Appends one scalar or string as JSON (`serde_json`'s own formatting).
 fn put_json<T: serde::Serialize + ?Sized>(out: &mut Vec<u8>, v: &T) {
     // Writing into a Vec cannot fail; a value that cannot be JSON is null.
     if serde_json::to_writer(&mut *out, v).is_err() {
@@ -127,8 +63,8 @@ impl DecodeScratch {
     }
 }
 
-/// [`decode_line`]'s JSON, byte for byte, appended to `out` without building
-/// a JSON tree.
+/// One candump line's JSON object, appended to `out` without building a
+/// JSON tree: `{"t":..,"id":..[,"extended":true],"message":..,"signals":{..}[,"error":..]}`.
 pub fn write_decoded(
     db: &Database,
     line: &str,
@@ -417,7 +353,71 @@ mod tests {
     use super::*;
     use crate::can::protection::E2eSettings;
     use crate::dbc::FrameId;
+    use serde_json::Map;
     use std::path::Path;
+
+    fn json_number(v: Value) -> Json {
+        match v {
+            Value::Int(i) => i64::try_from(i)
+                .map(Json::from)
+                .or_else(|_| u64::try_from(i).map(Json::from))
+                .unwrap_or_else(|_| json!(i as f64)),
+            Value::Float(x) => serde_json::Number::from_f64(x).map_or(Json::Null, Json::Number),
+        }
+    }
+
+    /// One candump line to its JSON tree: the reference the direct writer
+    /// ([`write_decoded`]) is checked against, byte for byte.
+    fn decode_line(db: &Database, line: &str, choices: bool) -> Json {
+        let frame = match parse_line(line) {
+            Ok(f) => f,
+            Err(e) => {
+                return json!({"t": null, "id": null, "message": null, "signals": {}, "error": e.to_string()});
+            }
+        };
+        let mut obj = Map::new();
+        obj.insert("t".into(), frame.t.map_or(Json::Null, |t| json!(t)));
+        obj.insert("id".into(), json!(frame.id.raw));
+        if frame.id.extended {
+            obj.insert("extended".into(), json!(true));
+        }
+        let Some(msg) = db.message_by_id(frame.id) else {
+            obj.insert("message".into(), Json::Null);
+            obj.insert("signals".into(), json!({}));
+            obj.insert(
+                "error".into(),
+                json!(format!("unknown frame ID {}", frame.id)),
+            );
+            return Json::Object(obj);
+        };
+        obj.insert("message".into(), json!(msg.name));
+        let result = if frame.remote {
+            Err("remote frame: no data".to_string())
+        } else {
+            msg.decode(&frame.data).map_err(|e| e.to_string())
+        };
+        match result {
+            Ok(values) => {
+                let mut sigs = Map::new();
+                for (i, v) in values {
+                    let s = &msg.signals[i];
+                    let named = choices
+                        .then(|| crate::dbc::codec::decode_raw(&frame.data, s))
+                        .and_then(|raw| s.choice_name(raw as i64));
+                    sigs.insert(
+                        s.name.clone(),
+                        named.map_or_else(|| json_number(v), |n| json!(n)),
+                    );
+                }
+                obj.insert("signals".into(), Json::Object(sigs));
+            }
+            Err(e) => {
+                obj.insert("signals".into(), json!({}));
+                obj.insert("error".into(), json!(e));
+            }
+        }
+        Json::Object(obj)
+    }
 
     fn db() -> Database {
         Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc"))

@@ -180,8 +180,7 @@ impl AddressClaim {
         match pgn(raw) {
             PGN_REQUEST => {
                 let asks = data.len() >= 3
-                    && u32::from(data[0]) | (u32::from(data[1]) << 8) | (u32::from(data[2]) << 16)
-                        == PGN_ADDRESS_CLAIMED;
+                    && pgn_from_bytes([data[0], data[1], data[2]]) == PGN_ADDRESS_CLAIMED;
                 let to_us = destination(raw).is_some_and(|d| d == ours || d == GLOBAL);
                 if asks && to_us {
                     if let Claim::Lost { .. } = self.state {
@@ -244,6 +243,12 @@ impl AddressClaim {
 /// The three bytes of a PGN in a request or an announcement, low first.
 fn pgn_bytes(pgn: u32) -> [u8; 3] {
     [pgn as u8, (pgn >> 8) as u8, (pgn >> 16) as u8]
+}
+
+/// The PGN of three bytes, low first (the inverse of `pgn_bytes`).
+#[must_use]
+pub fn pgn_from_bytes(b: [u8; 3]) -> u32 {
+    u32::from(b[0]) | (u32::from(b[1]) << 8) | (u32::from(b[2]) << 16)
 }
 
 pub mod dm;

@@ -620,8 +620,7 @@ impl Node {
         if id.extended && j1939::pgn(id.raw) == j1939::PGN_REQUEST {
             let to = j1939::destination(id.raw);
             if data.len() >= 3 && to.is_some_and(|d| d == ours || d == j1939::GLOBAL) {
-                let pgn =
-                    u32::from(data[0]) | (u32::from(data[1]) << 8) | (u32::from(data[2]) << 16);
+                let pgn = j1939::pgn_from_bytes([data[0], data[1], data[2]]);
                 self.on_request(j1939::source(id.raw), to == Some(ours), pgn);
             }
             return Err(RxOutcome::Accepted);

@@ -146,6 +146,11 @@ fn raw_integer(s: &Signal, bits: u64) -> i128 {
     }
 }
 
+/// A multiplexor's raw value, from the padded payload.
+fn mux_raw(p: &Padded, s: &Signal) -> i64 {
+    raw_integer(s, extract_padded(p, s)) as i64
+}
+
 /// The raw value used for multiplexer selection and value tables.
 #[must_use]
 pub fn decode_raw(data: &[u8], s: &Signal) -> i128 {
@@ -253,12 +258,12 @@ impl Message {
     #[must_use]
     pub fn active(&self, data: &[u8]) -> Vec<bool> {
         let mut state = Vec::new();
-        self.resolve_active(data, &mut state);
+        self.resolve_active(&Padded::of(data), &mut state);
         state.into_iter().map(|s| s.unwrap_or(false)).collect()
     }
 
     /// Fills `state` with each signal's presence (`None`: not present).
-    fn resolve_active(&self, data: &[u8], state: &mut Vec<Option<bool>>) {
+    fn resolve_active(&self, p: &Padded, state: &mut Vec<Option<bool>>) {
         let n = self.signals.len();
         state.clear();
         state.resize(n, None);
@@ -273,8 +278,7 @@ impl Message {
                 let v = match &self.signals[i].mux {
                     None => Some(true),
                     Some(c) => state[c.multiplexor].map(|mux_active| {
-                        mux_active
-                            && c.selects(decode_raw(data, &self.signals[c.multiplexor]) as i64)
+                        mux_active && c.selects(mux_raw(p, &self.signals[c.multiplexor]))
                     }),
                 };
                 if v.is_some() {
@@ -326,7 +330,7 @@ impl Message {
                 .extend(self.signals.iter().enumerate().map(|(i, s)| (i, decode(s))));
             return Ok(());
         }
-        self.resolve_active(data, &mut buf.state);
+        self.resolve_active(&padded, &mut buf.state);
         for (i, s) in self.signals.iter().enumerate() {
             if buf.state[i] == Some(true) {
                 buf.values.push((i, decode(s)));

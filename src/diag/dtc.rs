@@ -193,6 +193,14 @@ pub struct DtcRecord {
     pub snapshot: Option<Snapshot>,
 }
 
+impl DtcRecord {
+    /// testFailed: the fault is present now.
+    #[must_use]
+    pub fn failing(&self) -> bool {
+        self.status & status::TEST_FAILED != 0
+    }
+}
+
 impl Default for DtcRecord {
     fn default() -> Self {
         Self {
@@ -291,6 +299,12 @@ impl DtcMemory {
     /// Every DTC with its record, in table order.
     pub fn iter(&self) -> impl Iterator<Item = (&'static DtcDef, &DtcRecord)> {
         DTCS.iter().zip(&self.records)
+    }
+
+    /// Whether any DTC is failing now.
+    #[must_use]
+    pub fn any_failing(&self) -> bool {
+        self.records.iter().any(DtcRecord::failing)
     }
 
     /// A qualified failure; `snapshot` is taken if none is stored.
@@ -419,7 +433,7 @@ impl DtcMemory {
     /// ones); the failing ones keep their record.
     pub fn clear_inactive(&mut self) {
         for r in &mut self.records {
-            if r.status & status::TEST_FAILED == 0 {
+            if !r.failing() {
                 *r = DtcRecord::default();
             }
         }

@@ -55,7 +55,7 @@ impl List {
     }
 
     fn holds(self, r: &DtcRecord) -> bool {
-        let failing = r.status & status::TEST_FAILED != 0;
+        let failing = r.failing();
         match self {
             Self::Active => failing,
             Self::PreviouslyActive => {
@@ -87,9 +87,7 @@ pub fn dtc_bytes(spn: u32, fmi: u8, occurrences: u8) -> [u8; 4] {
 /// The message of a list: lamps, flashing, DTCs (at least 8 bytes).
 #[must_use]
 pub fn payload(memory: &DtcMemory, list: List) -> Vec<u8> {
-    let amber = memory
-        .iter()
-        .any(|(d, r)| d.warning && r.status & status::TEST_FAILED != 0);
+    let amber = memory.iter().any(|(d, r)| d.warning && r.failing());
     let mut data = vec![if amber { AMBER_ON } else { 0 }, 0xFF];
     for (spn, fmi, oc) in dtcs(memory, list) {
         data.extend_from_slice(&dtc_bytes(spn, fmi, oc));

@@ -15,7 +15,9 @@
 use crate::bus::Frame;
 use crate::dbc::FrameId;
 
-use super::{GLOBAL, PGN_TP_CM, PGN_TP_DT, destination, id, pgn, pgn_bytes, source};
+use super::{
+    GLOBAL, PGN_TP_CM, PGN_TP_DT, destination, id, pgn, pgn_bytes, pgn_from_bytes, source,
+};
 
 /// TP.CM control bytes (J1939-21).
 const CM_RTS: u8 = 0x10;
@@ -252,7 +254,7 @@ impl Transport {
     ) {
         let size = usize::from(data[1]) | (usize::from(data[2]) << 8);
         let packets = data[3];
-        let group = u32::from(data[5]) | (u32::from(data[6]) << 8) | (u32::from(data[7]) << 16);
+        let group = pgn_from_bytes([data[5], data[6], data[7]]);
         let start = match data[0] {
             CM_BAM => !connection,
             CM_RTS => connection,

@@ -4,7 +4,6 @@
 use automotive_diag::uds::{ResetType, RoutineControlType, UdsError};
 
 use super::Node;
-use crate::diag::dtc::status;
 use crate::diag::uds::{Application, did};
 use crate::diag::{Dtc, DtcMemory};
 use crate::tcu::core::Output;
@@ -73,18 +72,12 @@ impl Node {
 }
 
 impl Node {
-    fn any_failed(&self) -> bool {
-        self.dtcs
-            .iter()
-            .any(|(_, r)| r.status & status::TEST_FAILED != 0)
-    }
-
     /// A running self-test watches the DTCs; its result once its time is up.
     pub(super) fn step_self_test(&mut self, now_s: f64) {
         let Some((end_s, failed)) = self.self_test_run else {
             return;
         };
-        let failed = failed || self.any_failed();
+        let failed = failed || self.dtcs.any_failing();
         if now_s + 1e-9 >= end_s {
             self.self_test = Some(u8::from(failed));
             self.self_test_run = None;
@@ -239,7 +232,7 @@ impl Application for Node {
         match control {
             RoutineControlType::StartRoutine => {
                 self.self_test = None;
-                self.self_test_run = Some((self.now_s + SELF_TEST_S, self.any_failed()));
+                self.self_test_run = Some((self.now_s + SELF_TEST_S, self.dtcs.any_failing()));
                 Err(UdsError::RequestCorrectlyReceivedResponsePending)
             }
             RoutineControlType::RequestRoutineResult => self
