@@ -252,8 +252,19 @@ fn bind_control(path: &std::path::Path) -> std::io::Result<tokio::net::UnixListe
             let _ = std::fs::remove_file(path);
         }
     }
-    let listener = tokio::net::UnixListener::bind(path)?;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))?;
+    // Bound under a temporary name, made owner-only, then renamed: the
+    // socket is never seen at its path with the umask's mode.
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(format!(".{}.tmp", std::process::id()));
+    let tmp = std::path::PathBuf::from(tmp);
+    let _ = std::fs::remove_file(&tmp);
+    let listener = tokio::net::UnixListener::bind(&tmp)?;
+    let placed = std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(0o600))
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(e) = placed {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
     Ok(listener)
 }
 
@@ -1120,6 +1131,38 @@ mod tests {
         assert_eq!(e.kind(), std::io::ErrorKind::PermissionDenied);
         assert!(e.to_string().contains("mode 777"), "{e}");
         std::fs::remove_dir(&dir).expect("rm");
+    }
+
+    #[test]
+    fn the_control_socket_appears_owner_only() {
+        let dir = std::env::temp_dir().join(format!("tcu-emu-sock-{}", std::process::id()));
+        let path = dir.join("run/tcu.sock");
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("runtime");
+        let _guard = rt.enter();
+        let listener = bind_control(&path).expect("bind");
+        let mode = std::fs::metadata(&path)
+            .expect("socket")
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o600);
+        let left: Vec<_> = std::fs::read_dir(path.parent().expect("dir"))
+            .expect("list")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(
+            left,
+            vec![std::ffi::OsString::from("tcu.sock")],
+            "no temporary left"
+        );
+        assert_eq!(
+            bind_control(&path).expect_err("taken").kind(),
+            std::io::ErrorKind::AddrInUse
+        );
+        drop(listener);
+        std::fs::remove_dir_all(&dir).expect("rm");
     }
 
     #[test]
