@@ -35,7 +35,12 @@ case "${1:-}" in
     export PATH="$PWD/.venv/bin:$PATH"
     mkdir -p target/vm-out
     # TCG, not KVM: KVM hangs on this class of machine. The VM's exit status is CMD's.
-    exec vng --disable-kvm --cpus 2 -m 2G --run "$kernel" --user root \
+    # The guest's clock from the TSC (TCG derives it from the host's monotonic
+    # clock): on the emulated HPET it picks by itself, every clock_gettime is
+    # a system call and an emulated device read (about a quarter of the
+    # scheduler's system time). VNG_APPEND adds kernel options.
+    exec vng --disable-kvm --cpus 2 -m 2G --append "clocksource=tsc tsc=reliable ${VNG_APPEND:-}" \
+      --run "$kernel" --user root \
       --rwdir "$PWD/target/vm-out" --exec "cd '$PWD' && $*"
     ;;
   *) echo "usage: $0 probe | up [IF] | vm CMD..." >&2; exit 2 ;;

@@ -19,7 +19,8 @@
 //! timeout_cycles = 5.0         # a peer is missing after this many cycle times
 //!
 //! [daemon]
-//! control_period_ms = 1        # core step and scheduler tick, ms
+//! control_period_ms = 1        # core step, ms
+//! wake_period_ms = 10          # scheduler wake-up, a multiple of the step (default: see Settings)
 //! timer = "thread"             # "thread" (clock_nanosleep) or "tokio"
 //! plant_builds = "worker"      # the plant's matrix builds: "worker" thread or "inline" in the tick
 //! realtime_priority = 50       # SCHED_FIFO priority 1..99 of the scheduler thread (default: none)
@@ -120,6 +121,7 @@ struct RawNode {
 #[serde(deny_unknown_fields)]
 struct RawDaemon {
     control_period_ms: Option<f64>,
+    wake_period_ms: Option<f64>,
     timer: Option<String>,
     plant_builds: Option<String>,
     realtime_priority: Option<u8>,
@@ -283,8 +285,15 @@ pub struct Settings {
     pub node: NodeSettings,
     /// Logical name -> `MESSAGE.SIGNAL` overrides of the default table.
     pub signals: BTreeMap<String, String>,
-    /// Core step and scheduler tick, s. Default 0.001.
+    /// The core's control step, s. Default 0.001.
     pub control_period_s: f64,
+    /// How often the scheduler wakes, s: at each wake-up it runs the
+    /// control steps since the last one, takes the received frames before
+    /// the last of them and sends what is due. A whole multiple of
+    /// `control_period_s`. `None` (the default): the longest period that
+    /// divides every transmit cycle, at most 10 ms
+    /// ([`crate::timing::steps_per_wake`]).
+    pub wake_period_s: Option<f64>,
     pub timer: TimerKind,
     /// The plant's matrix builds run on a worker thread (`true`, the
     /// default) or inline in the tick that needs them.
@@ -387,8 +396,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         message,
     };
     let defaults = NodeSettings::default();
-    let (control_period_ms, timer, builds_on_worker, realtime_priority) =
-        resolve_daemon(&raw.daemon, &invalid)?;
+    let sched = resolve_daemon(&raw.daemon, &invalid)?;
     let timeout_cycles = raw.node.timeout_cycles.unwrap_or(defaults.timeout_cycles);
     if !(timeout_cycles.is_finite() && timeout_cycles >= 1.0) {
         return Err(invalid(format!(
@@ -455,10 +463,11 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
             .unwrap_or_else(|| PathBuf::from("dbc/tcu.dbc")),
         node,
         signals: raw.signals,
-        control_period_s: control_period_ms * 1e-3,
-        timer,
-        builds_on_worker,
-        realtime_priority,
+        control_period_s: sched.control_period_ms * 1e-3,
+        wake_period_s: sched.wake_period_ms.map(|w| w * 1e-3),
+        timer: sched.timer,
+        builds_on_worker: sched.builds_on_worker,
+        realtime_priority: sched.realtime_priority,
         warm_up: raw.daemon.warm_up.unwrap_or(false),
         engine,
         contract: None,
@@ -494,15 +503,34 @@ fn resolve_substitutes(
 
 /// The `[daemon]` table, checked: control period (ms), timer, whether the
 /// plant's builds go to a worker, the scheduler's priority.
+/// The `[daemon]` table, checked.
+struct Scheduling {
+    control_period_ms: f64,
+    wake_period_ms: Option<f64>,
+    timer: TimerKind,
+    builds_on_worker: bool,
+    realtime_priority: Option<u8>,
+}
+
 fn resolve_daemon(
     d: &RawDaemon,
     invalid: &dyn Fn(String) -> ConfigError,
-) -> Result<(f64, TimerKind, bool, Option<u8>), ConfigError> {
+) -> Result<Scheduling, ConfigError> {
     let control_period_ms = d.control_period_ms.unwrap_or(1.0);
     if !(0.1..=100.0).contains(&control_period_ms) {
         return Err(invalid(format!(
             "daemon.control_period_ms = {control_period_ms}: must be within 0.1..=100"
         )));
+    }
+    if let Some(w) = d.wake_period_ms {
+        let steps = w / control_period_ms;
+        if !(w <= 100.0 && steps.is_finite() && steps >= 1.0 - 1e-9)
+            || (steps - steps.round()).abs() > 1e-6
+        {
+            return Err(invalid(format!(
+                "daemon.wake_period_ms = {w}: must be a whole multiple of control_period_ms ({control_period_ms}) and at most 100"
+            )));
+        }
     }
     let timer = match d.timer.as_deref().unwrap_or("thread") {
         "thread" => TimerKind::Thread,
@@ -528,12 +556,13 @@ fn resolve_daemon(
             "daemon.realtime_priority = {p}: must be within 1..=99"
         )));
     }
-    Ok((
+    Ok(Scheduling {
         control_period_ms,
+        wake_period_ms: d.wake_period_ms,
         timer,
         builds_on_worker,
         realtime_priority,
-    ))
+    })
 }
 
 /// The `[node]` keys of E2E protection, checked.
@@ -621,6 +650,14 @@ mod tests {
                 "daemon.plant_builds",
             ),
             (
+                "[daemon]\nwake_period_ms = 2.5\n",
+                "daemon.wake_period_ms",
+            ),
+            (
+                "[daemon]\ncontrol_period_ms = 2\nwake_period_ms = 1\n",
+                "daemon.wake_period_ms",
+            ),
+            (
                 "[substitute]\ngear_actual = 1.0\n",
                 "substitute.gear_actual",
             ),
@@ -653,13 +690,15 @@ mod tests {
     fn the_daemons_timing_settings() {
         let s = load(None, &Overrides::default()).expect("defaults");
         assert!(s.builds_on_worker && !s.warm_up && s.realtime_priority.is_none());
+        assert_eq!(s.wake_period_s, None, "chosen from the transmit cycles");
         let raw = parse(
             Path::new("c.toml"),
-            "[daemon]\nrealtime_priority = 50\nplant_builds = \"inline\"\nwarm_up = true\n",
+            "[daemon]\nrealtime_priority = 50\nplant_builds = \"inline\"\nwarm_up = true\nwake_period_ms = 5\n",
         )
         .expect("parses");
         let s = resolve(raw, Path::new("c.toml"), &Overrides::default()).expect("ok");
         assert_eq!(s.realtime_priority, Some(50));
+        assert!(s.wake_period_s.is_some_and(|w| (w - 0.005).abs() < 1e-12));
         assert!(!s.builds_on_worker && s.warm_up);
     }
 

@@ -139,6 +139,7 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
     for (name, period) in node.tx_messages() {
         info!("transmitting {name} every {:.0} ms", period * 1e3);
     }
+    let steps_per_wake = wake_steps(settings, &node);
     node.start_schedule(0.0);
     if let Some(path) = &settings.diag.state_file {
         restore_state(&mut node, path);
@@ -147,8 +148,39 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         uds_ids: settings.diag.uds_ids,
         state_file: settings.diag.state_file.clone(),
         control_socket: settings.diag.control_socket.clone(),
+        steps_per_wake,
     };
     run_services(node, settings, &services)
+}
+
+/// Control steps per scheduler wake-up: the configured wake period, or the
+/// longest one (at most 10 ms) that divides every transmit cycle.
+fn wake_steps(settings: &Settings, node: &Node) -> u32 {
+    let step_s = settings.control_period_s;
+    let periods: Vec<f64> = node.tx_messages().map(|(_, p)| p).collect();
+    let steps = match settings.wake_period_s {
+        Some(w) => {
+            let steps = ((w / step_s).round() as u32).max(1);
+            for (name, p) in node.tx_messages() {
+                let n = p / (step_s * f64::from(steps));
+                if (n - n.round()).abs() > 1e-6 {
+                    warn!(
+                        "{name}'s cycle {:.1} ms is not a multiple of the wake period {:.1} ms: it goes out up to one wake period late",
+                        p * 1e3,
+                        w * 1e3
+                    );
+                }
+            }
+            steps
+        }
+        None => crate::timing::steps_per_wake(step_s, &periods, crate::timing::MAX_AUTO_WAKE_S),
+    };
+    info!(
+        "the scheduler wakes every {:.1} ms and runs {steps} control step(s) of {:.3} ms",
+        step_s * f64::from(steps) * 1e3,
+        step_s * 1e3
+    );
+    steps
 }
 
 /// Reads the DTC memory; a corrupt file is kept aside and replaced.
@@ -202,6 +234,8 @@ pub struct Services {
     pub state_file: Option<std::path::PathBuf>,
     /// The fault injection socket.
     pub control_socket: Option<std::path::PathBuf>,
+    /// The peer's steps per scheduler wake-up (0 and 1: one).
+    pub steps_per_wake: u32,
 }
 
 /// A fault injection command and where its reply goes.
@@ -393,7 +427,9 @@ pub fn run_services<P: Peer>(
     let iface = settings.interface.clone();
     // The bench peers tick at their messages' cycles: on an emulated CPU
     // their wake-ups every control period would take it from the TCU.
-    let period_s = peer.tick_period_s().unwrap_or(settings.control_period_s);
+    let step_s = peer.tick_period_s().unwrap_or(settings.control_period_s);
+    let steps = services.steps_per_wake.max(1);
+    let period_s = step_s * f64::from(steps);
     let timer = settings.timer;
     let interface = |e: &std::io::Error| DaemonError::Interface {
         iface: iface.clone(),
@@ -442,11 +478,6 @@ pub fn run_services<P: Peer>(
             )
         }
     };
-    info!(
-        "receiving {} message IDs on {iface}; timer {timer:?}, control period {:.3} ms",
-        rx_ids.len(),
-        period_s * 1e3
-    );
     let builds = start_builds(&mut peer, settings)?;
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
@@ -503,6 +534,14 @@ pub fn run_services<P: Peer>(
         }
     });
 
+    // The last line of the start-up, once every socket is open: tools
+    // and tests wait for it.
+    info!(
+        "receiving {} message IDs on {iface}; timer {timer:?}, control period {:.3} ms, wake-up every {:.3} ms",
+        rx_ids.len(),
+        step_s * 1e3,
+        period_s * 1e3
+    );
     let result = rt.block_on(async {
         let rx_task = rx_socket.map(|socket| {
             tokio::spawn(receive_loop(
@@ -527,7 +566,7 @@ pub fn run_services<P: Peer>(
                         thread_scheduler(
                             &node,
                             (tx, polled),
-                            (period_s, builds, links),
+                            (Stepping { step_s, steps }, builds, links),
                             origin,
                             &stop,
                         )
@@ -543,7 +582,7 @@ pub fn run_services<P: Peer>(
             TimerKind::Tokio => tokio::spawn(tokio_scheduler(
                 Arc::clone(&node),
                 tx,
-                (period_s, builds, links),
+                (Stepping { step_s, steps }, builds, links),
                 origin,
                 stop_rx.clone(),
             )),
@@ -858,6 +897,27 @@ fn spawn_builder(
     Ok(Builds { jobs, built })
 }
 
+/// The scheduler's grid: control steps of `step_s`, `steps` of them per
+/// wake-up.
+#[derive(Clone, Copy, Debug)]
+struct Stepping {
+    step_s: f64,
+    steps: u32,
+}
+
+impl Stepping {
+    fn wake_s(self) -> f64 {
+        self.step_s * f64::from(self.steps)
+    }
+
+    /// The node time of the first wake-up at or after `since_s`: a whole
+    /// number of wake periods, so that cycles that are multiples of the
+    /// wake period fall due on wake-ups.
+    fn first_wake_s(self, since_s: f64) -> f64 {
+        (since_s / self.wake_s() - 1e-9).ceil().max(0.0) * self.wake_s()
+    }
+}
+
 /// Buffers of the scheduler, reused every cycle, and its timing account.
 struct Cycle {
     frames: Vec<Frame>,
@@ -871,10 +931,14 @@ struct Cycle {
     told_slow: bool,
     /// When the peer was last told the timing figures, s.
     told_timing_s: f64,
+    stepping: Stepping,
+    /// The node time of the last wake-up, s.
+    last_wake_s: Option<f64>,
 }
 
 impl Cycle {
-    fn new(period_s: f64, builds: Option<Builds>, links: Links) -> Self {
+    fn new(stepping: Stepping, builds: Option<Builds>, links: Links) -> Self {
+        let period_s = stepping.wake_s();
         Self {
             frames: Vec::new(),
             notes: Vec::new(),
@@ -885,7 +949,23 @@ impl Cycle {
             overrun_log: Throttle(None),
             told_slow: false,
             told_timing_s: f64::NEG_INFINITY,
+            stepping,
+            last_wake_s: None,
         }
+    }
+
+    /// The control steps this wake-up runs: those since the last wake-up,
+    /// at most one wake period of them (after a stall the rest is dropped,
+    /// as the plant drops it: a slow host falls behind instead of piling up
+    /// a catch-up), at least one.
+    fn steps_due(&mut self, now_s: f64) -> u32 {
+        let Stepping { step_s, steps } = self.stepping;
+        let n = self.last_wake_s.map_or(1, |last| {
+            let n = ((now_s - last) / step_s).round().max(1.0);
+            if n >= f64::from(steps) { steps } else { n as u32 }
+        });
+        self.last_wake_s = Some(now_s);
+        n
     }
 
     /// Accounts for one tick at `now_s` (the peer's time); logs an overrun
@@ -966,8 +1046,11 @@ impl PolledRx {
     }
 }
 
-/// One scheduler cycle: take the waiting frames (when the scheduler
-/// receives), step the peer, send what is due, log its notes.
+/// One scheduler cycle at the wake-up `now_s`: the control steps since the
+/// last wake-up but the last one, then the waiting frames (when the
+/// scheduler receives), requests and built matrices, the last step, and
+/// the sends of what is due and the notes. Frames count from the wake-up
+/// that takes them, as a COM main function samples its receive buffers.
 fn cycle<P: Peer>(
     node: &Mutex<P>,
     (sink, rx): (&mut dyn FrameSink, Option<&mut PolledRx>),
@@ -977,8 +1060,13 @@ fn cycle<P: Peer>(
 ) {
     buf.frames.clear();
     buf.notes.clear();
+    let steps = buf.steps_due(now_s);
     {
         let mut n = lock(node);
+        for i in (1..steps).rev() {
+            let t = now_s - f64::from(i) * buf.stepping.step_s;
+            n.tick(t, &mut buf.frames, &mut buf.notes);
+        }
         if let Some(rx) = rx {
             rx.drain(&mut *n, now_s, &mut buf.notes);
         }
@@ -1040,7 +1128,7 @@ fn cycle<P: Peer>(
 fn thread_scheduler<P: Peer>(
     node: &Mutex<P>,
     (mut sink, mut rx): (SocketTx, Option<PolledRx>),
-    (period_s, builds, links): (f64, Option<Builds>, Links),
+    (stepping, builds, links): (Stepping, Option<Builds>, Links),
     origin: Instant,
     stop: &watch::Receiver<bool>,
 ) -> TickWatch {
@@ -1048,11 +1136,14 @@ fn thread_scheduler<P: Peer>(
         warn!("cannot set timer slack: {e}");
     }
     let clock = ClockId::CLOCK_MONOTONIC;
-    let t0 = clock_gettime(clock).unwrap_or_else(|_| TimeSpec::new(0, 0));
-    // The node's time 0 is `origin`; the clock_gettime base is taken right after it.
-    let offset_s = since(origin);
-    let tick_ns = (period_s * 1e9).round() as i64;
-    let mut buf = Cycle::new(period_s, builds, links);
+    let base = clock_gettime(clock).unwrap_or_else(|_| TimeSpec::new(0, 0));
+    // The node's time 0 is `origin`; the clock_gettime base is taken right
+    // after it. The first wake-up is on the wake grid.
+    let since_s = since(origin);
+    let offset_s = stepping.first_wake_s(since_s);
+    let t0 = base + TimeSpec::from_duration(Duration::from_secs_f64((offset_s - since_s).max(0.0)));
+    let tick_ns = (stepping.wake_s() * 1e9).round() as i64;
+    let mut buf = Cycle::new(stepping, builds, links);
     let mut down = Throttle(None);
     let mut k: i64 = 0;
     let secs = |a: TimeSpec, b: TimeSpec| (a - b).num_nanoseconds() as f64 * 1e-9;
@@ -1085,14 +1176,16 @@ fn thread_scheduler<P: Peer>(
 async fn tokio_scheduler<P: Peer>(
     node: Arc<Mutex<P>>,
     mut sink: SocketTx,
-    (period_s, builds, links): (f64, Option<Builds>, Links),
+    (stepping, builds, links): (Stepping, Option<Builds>, Links),
     origin: Instant,
     mut stop: watch::Receiver<bool>,
 ) -> TickWatch {
-    let start = tokio::time::Instant::now();
-    let offset_s = since(origin);
-    let period = Duration::from_secs_f64(period_s);
-    let mut buf = Cycle::new(period_s, builds, links);
+    let base = tokio::time::Instant::now();
+    let since_s = since(origin);
+    let offset_s = stepping.first_wake_s(since_s);
+    let start = base + Duration::from_secs_f64((offset_s - since_s).max(0.0));
+    let period = Duration::from_secs_f64(stepping.wake_s());
+    let mut buf = Cycle::new(stepping, builds, links);
     let mut down = Throttle(None);
     let mut k: u32 = 0;
     loop {
@@ -1131,6 +1224,30 @@ mod tests {
         assert_eq!(e.kind(), std::io::ErrorKind::PermissionDenied);
         assert!(e.to_string().contains("mode 777"), "{e}");
         std::fs::remove_dir(&dir).expect("rm");
+    }
+
+    #[test]
+    fn a_wake_up_runs_the_steps_since_the_last_one() {
+        let stepping = Stepping {
+            step_s: 1e-3,
+            steps: 10,
+        };
+        assert!((stepping.first_wake_s(0.0123) - 0.02).abs() < 1e-12);
+        assert!((stepping.first_wake_s(0.02) - 0.02).abs() < 1e-12, "on the grid already");
+        let mut c = Cycle::new(stepping, None, Links::default());
+        assert_eq!(c.steps_due(0.02), 1, "the first wake-up steps once");
+        assert_eq!(c.steps_due(0.03), 10);
+        assert_eq!(c.steps_due(0.07), 10, "after a stall: one wake period, the rest dropped");
+        assert_eq!(c.steps_due(0.070_000_000_1), 1, "at least one");
+        let mut one = Cycle::new(
+            Stepping {
+                step_s: 0.01,
+                steps: 1,
+            },
+            None,
+            Links::default(),
+        );
+        assert_eq!((one.steps_due(0.0), one.steps_due(0.05)), (1, 1));
     }
 
     #[test]

@@ -104,6 +104,39 @@ impl Histogram {
     }
 }
 
+/// The longest wake period the scheduler picks by itself, s.
+pub const MAX_AUTO_WAKE_S: f64 = 0.010;
+
+/// How many control steps the scheduler runs per wake-up: the largest
+/// count whose wake period (`step_s` times it) divides every transmit
+/// cycle in `periods_s` and is at most `max_wake_s`; 1 when there is none.
+/// Cyclic frames are then due only on wake-ups, and the host wakes the
+/// scheduler once per wake period instead of once per control step.
+#[must_use]
+pub fn steps_per_wake(step_s: f64, periods_s: &[f64], max_wake_s: f64) -> u32 {
+    fn gcd(a: u64, b: u64) -> u64 {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+    let max_steps = (max_wake_s / step_s + 1e-9).floor().max(1.0) as u64;
+    let mut g = 0u64;
+    for &p in periods_s {
+        let n = p / step_s;
+        if !(n.is_finite() && n >= 0.5) || (n - n.round()).abs() > 1e-6 {
+            // A cycle that is not a whole number of steps: no common wake.
+            return 1;
+        }
+        g = gcd(g, n.round() as u64);
+    }
+    if g == 0 {
+        return u32::try_from(max_steps).unwrap_or(1);
+    }
+    (1..=max_steps.min(g))
+        .rev()
+        .find(|d| g % d == 0)
+        .and_then(|d| u32::try_from(d).ok())
+        .unwrap_or(1)
+}
+
 /// Why a tick overran its period.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Overrun {
@@ -275,6 +308,26 @@ impl TickWatch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_wake_period_divides_every_cycle_and_is_capped() {
+        // tcu.dbc: 10 ms and 100 ms at a 1 ms step: 10 steps per wake.
+        assert_eq!(steps_per_wake(1e-3, &[0.01, 0.01, 0.1], MAX_AUTO_WAKE_S), 10);
+        // A 20/50 ms contract: gcd 10 ms.
+        assert_eq!(steps_per_wake(1e-3, &[0.02, 0.05], MAX_AUTO_WAKE_S), 10);
+        // 20/100 ms: gcd 20 ms, capped at 10 ms (a divisor of 20).
+        assert_eq!(steps_per_wake(1e-3, &[0.02, 0.1], MAX_AUTO_WAKE_S), 10);
+        // 15 ms: the largest divisor of 15 within 10 ms is 5.
+        assert_eq!(steps_per_wake(1e-3, &[0.015, 0.03], MAX_AUTO_WAKE_S), 5);
+        // 7 and 10 ms: only a single step divides both.
+        assert_eq!(steps_per_wake(1e-3, &[0.007, 0.01], MAX_AUTO_WAKE_S), 1);
+        // A cycle that is not a whole number of steps: every step wakes.
+        assert_eq!(steps_per_wake(1e-3, &[0.0105], MAX_AUTO_WAKE_S), 1);
+        // A 2 ms step: 5 steps make 10 ms.
+        assert_eq!(steps_per_wake(2e-3, &[0.01, 0.1], MAX_AUTO_WAKE_S), 5);
+        // A step longer than the cap: one step per wake.
+        assert_eq!(steps_per_wake(0.02, &[0.02], MAX_AUTO_WAKE_S), 1);
+    }
 
     #[test]
     fn quantiles_are_within_a_bucket_and_the_maximum_is_exact() {

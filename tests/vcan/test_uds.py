@@ -121,7 +121,9 @@ def test_a_whole_session_with_udsoncan(daemon_factory, tmp_path):
         # The scheduler's own timing, as a DID (issue 13).
         ticks, overruns, margin_us, trail_us = c.read_data_by_identifier(0x0120).service_data.values[0x0120]
         print(f"\nDID 0x0120: {ticks} ticks, {overruns} overruns, worst margin {margin_us} us, trail {trail_us} us")
-        assert ticks > 1000 and overruns <= ticks
+        # Wake-ups every 10 ms (tcu.dbc's cycles) for at least 3.6 s; the
+        # figures are a second old at most.
+        assert ticks >= 200 and overruns <= ticks, (ticks, overruns)
         # Extended session: writes need security (NRC 0x33).
         r = c.change_session(DiagnosticSessionControl.Session.extendedDiagnosticSession)
         assert r.service_data.p2_server_max == 0.05 and r.service_data.p2_star_server_max == 5.0
