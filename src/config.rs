@@ -287,9 +287,9 @@ pub struct Settings {
     pub signals: BTreeMap<String, String>,
     /// The core's control step, s. Default 0.001.
     pub control_period_s: f64,
-    /// How often the scheduler wakes, s: at each wake-up it runs the
-    /// control steps since the last one, takes the received frames before
-    /// the last of them and sends what is due. A whole multiple of
+    /// How often the scheduler wakes, s: at each wake-up it takes the
+    /// received frames, runs the control steps since the last one and
+    /// sends what is due. A whole multiple of
     /// `control_period_s`. `None` (the default): the longest period that
     /// divides every transmit cycle, at most 10 ms
     /// ([`crate::timing::steps_per_wake`]).
@@ -649,10 +649,7 @@ mod tests {
                 "[daemon]\nplant_builds = \"later\"\n",
                 "daemon.plant_builds",
             ),
-            (
-                "[daemon]\nwake_period_ms = 2.5\n",
-                "daemon.wake_period_ms",
-            ),
+            ("[daemon]\nwake_period_ms = 2.5\n", "daemon.wake_period_ms"),
             (
                 "[daemon]\ncontrol_period_ms = 2\nwake_period_ms = 1\n",
                 "daemon.wake_period_ms",

@@ -156,14 +156,14 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
 /// Control steps per scheduler wake-up: the configured wake period, or the
 /// longest one (at most 10 ms) that divides every transmit cycle.
 fn wake_steps(settings: &Settings, node: &Node) -> u32 {
-    let step_s = settings.control_period_s;
+    let control_s = settings.control_period_s;
     let periods: Vec<f64> = node.tx_messages().map(|(_, p)| p).collect();
-    let steps = match settings.wake_period_s {
+    let per_wake = match settings.wake_period_s {
         Some(w) => {
-            let steps = ((w / step_s).round() as u32).max(1);
+            let n = ((w / control_s).round() as u32).max(1);
             for (name, p) in node.tx_messages() {
-                let n = p / (step_s * f64::from(steps));
-                if (n - n.round()).abs() > 1e-6 {
+                let cycles = p / (control_s * f64::from(n));
+                if (cycles - cycles.round()).abs() > 1e-6 {
                     warn!(
                         "{name}'s cycle {:.1} ms is not a multiple of the wake period {:.1} ms: it goes out up to one wake period late",
                         p * 1e3,
@@ -171,16 +171,16 @@ fn wake_steps(settings: &Settings, node: &Node) -> u32 {
                     );
                 }
             }
-            steps
+            n
         }
-        None => crate::timing::steps_per_wake(step_s, &periods, crate::timing::MAX_AUTO_WAKE_S),
+        None => crate::timing::steps_per_wake(control_s, &periods, crate::timing::MAX_AUTO_WAKE_S),
     };
     info!(
-        "the scheduler wakes every {:.1} ms and runs {steps} control step(s) of {:.3} ms",
-        step_s * f64::from(steps) * 1e3,
-        step_s * 1e3
+        "the scheduler wakes every {:.1} ms and runs {per_wake} control step(s) of {:.3} ms",
+        control_s * f64::from(per_wake) * 1e3,
+        control_s * 1e3
     );
-    steps
+    per_wake
 }
 
 /// Reads the DTC memory; a corrupt file is kept aside and replaced.
@@ -428,8 +428,8 @@ pub fn run_services<P: Peer>(
     // The bench peers tick at their messages' cycles: on an emulated CPU
     // their wake-ups every control period would take it from the TCU.
     let step_s = peer.tick_period_s().unwrap_or(settings.control_period_s);
-    let steps = services.steps_per_wake.max(1);
-    let period_s = step_s * f64::from(steps);
+    let per_wake = services.steps_per_wake.max(1);
+    let period_s = step_s * f64::from(per_wake);
     let timer = settings.timer;
     let interface = |e: &std::io::Error| DaemonError::Interface {
         iface: iface.clone(),
@@ -566,7 +566,14 @@ pub fn run_services<P: Peer>(
                         thread_scheduler(
                             &node,
                             (tx, polled),
-                            (Stepping { step_s, steps }, builds, links),
+                            (
+                                Stepping {
+                                    step_s,
+                                    steps: per_wake,
+                                },
+                                builds,
+                                links,
+                            ),
                             origin,
                             &stop,
                         )
@@ -582,7 +589,14 @@ pub fn run_services<P: Peer>(
             TimerKind::Tokio => tokio::spawn(tokio_scheduler(
                 Arc::clone(&node),
                 tx,
-                (Stepping { step_s, steps }, builds, links),
+                (
+                    Stepping {
+                        step_s,
+                        steps: per_wake,
+                    },
+                    builds,
+                    links,
+                ),
                 origin,
                 stop_rx.clone(),
             )),
@@ -962,7 +976,11 @@ impl Cycle {
         let Stepping { step_s, steps } = self.stepping;
         let n = self.last_wake_s.map_or(1, |last| {
             let n = ((now_s - last) / step_s).round().max(1.0);
-            if n >= f64::from(steps) { steps } else { n as u32 }
+            if n >= f64::from(steps) {
+                steps
+            } else {
+                n as u32
+            }
         });
         self.last_wake_s = Some(now_s);
         n
@@ -1046,11 +1064,13 @@ impl PolledRx {
     }
 }
 
-/// One scheduler cycle at the wake-up `now_s`: the control steps since the
-/// last wake-up but the last one, then the waiting frames (when the
-/// scheduler receives), requests and built matrices, the last step, and
-/// the sends of what is due and the notes. Frames count from the wake-up
-/// that takes them, as a COM main function samples its receive buffers.
+/// One scheduler cycle at the wake-up `now_s`: the waiting frames (when the
+/// scheduler receives), requests and built matrices, then the control
+/// steps since the last wake-up, the sends of what is due and the notes.
+/// Frames count from the first of those steps, as a COM main function
+/// samples its receive buffers: a stall of the scheduler itself never
+/// makes a peer look late (its frames wait in the socket, and are seen
+/// before any step judges their timeout).
 fn cycle<P: Peer>(
     node: &Mutex<P>,
     (sink, rx): (&mut dyn FrameSink, Option<&mut PolledRx>),
@@ -1061,14 +1081,11 @@ fn cycle<P: Peer>(
     buf.frames.clear();
     buf.notes.clear();
     let steps = buf.steps_due(now_s);
+    let first_s = now_s - f64::from(steps - 1) * buf.stepping.step_s;
     {
         let mut n = lock(node);
-        for i in (1..steps).rev() {
-            let t = now_s - f64::from(i) * buf.stepping.step_s;
-            n.tick(t, &mut buf.frames, &mut buf.notes);
-        }
         if let Some(rx) = rx {
-            rx.drain(&mut *n, now_s, &mut buf.notes);
+            rx.drain(&mut *n, first_s, &mut buf.notes);
         }
         if let Some(b) = &buf.builds {
             // A bounded number per tick (the warm-up sends hundreds at once).
@@ -1078,20 +1095,23 @@ fn cycle<P: Peer>(
         }
         if let Some((requests, responses)) = &buf.links.uds {
             for (addressing, req) in requests.try_iter().take(DIAG_REQUESTS_PER_TICK) {
-                if let Some(resp) = n.on_diag(now_s, addressing, &req) {
+                if let Some(resp) = n.on_diag(first_s, addressing, &req) {
                     let _ = responses.send(resp);
                 }
             }
         }
         if let Some(commands) = &buf.links.control {
             for (line, reply) in commands.try_iter().take(DIAG_REQUESTS_PER_TICK) {
-                let _ = reply.send(match n.inject(now_s, &line) {
+                let _ = reply.send(match n.inject(first_s, &line) {
                     Ok(r) => format!("ok: {}", r.trim_end().replace('\n', "; ")),
                     Err(e) => format!("error: {e}"),
                 });
             }
         }
-        n.tick(now_s, &mut buf.frames, &mut buf.notes);
+        for i in (0..steps).rev() {
+            let t = now_s - f64::from(i) * buf.stepping.step_s;
+            n.tick(t, &mut buf.frames, &mut buf.notes);
+        }
         if let Some((_, responses)) = &buf.links.uds {
             while let Some(resp) = n.take_diag_response() {
                 let _ = responses.send(resp);
@@ -1233,11 +1253,18 @@ mod tests {
             steps: 10,
         };
         assert!((stepping.first_wake_s(0.0123) - 0.02).abs() < 1e-12);
-        assert!((stepping.first_wake_s(0.02) - 0.02).abs() < 1e-12, "on the grid already");
+        assert!(
+            (stepping.first_wake_s(0.02) - 0.02).abs() < 1e-12,
+            "on the grid already"
+        );
         let mut c = Cycle::new(stepping, None, Links::default());
         assert_eq!(c.steps_due(0.02), 1, "the first wake-up steps once");
         assert_eq!(c.steps_due(0.03), 10);
-        assert_eq!(c.steps_due(0.07), 10, "after a stall: one wake period, the rest dropped");
+        assert_eq!(
+            c.steps_due(0.07),
+            10,
+            "after a stall: one wake period, the rest dropped"
+        );
         assert_eq!(c.steps_due(0.070_000_000_1), 1, "at least one");
         let mut one = Cycle::new(
             Stepping {

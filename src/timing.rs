@@ -132,7 +132,7 @@ pub fn steps_per_wake(step_s: f64, periods_s: &[f64], max_wake_s: f64) -> u32 {
     }
     (1..=max_steps.min(g))
         .rev()
-        .find(|d| g % d == 0)
+        .find(|d| g.is_multiple_of(*d))
         .and_then(|d| u32::try_from(d).ok())
         .unwrap_or(1)
 }
@@ -312,7 +312,10 @@ mod tests {
     #[test]
     fn the_wake_period_divides_every_cycle_and_is_capped() {
         // tcu.dbc: 10 ms and 100 ms at a 1 ms step: 10 steps per wake.
-        assert_eq!(steps_per_wake(1e-3, &[0.01, 0.01, 0.1], MAX_AUTO_WAKE_S), 10);
+        assert_eq!(
+            steps_per_wake(1e-3, &[0.01, 0.01, 0.1], MAX_AUTO_WAKE_S),
+            10
+        );
         // A 20/50 ms contract: gcd 10 ms.
         assert_eq!(steps_per_wake(1e-3, &[0.02, 0.05], MAX_AUTO_WAKE_S), 10);
         // 20/100 ms: gcd 20 ms, capped at 10 ms (a divisor of 20).

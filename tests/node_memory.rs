@@ -337,3 +337,47 @@ fn a_tx_node_the_dbc_lacks_is_refused() {
     };
     assert!(Node::new(Arc::clone(&db), &map, &settings).is_ok());
 }
+
+/// The TCU alone for 2 s (its plant's engine runs down: no engine torque
+/// while the engine ECU is silent), then the simulated engine ECU starts:
+/// it finds the engine stopped, cranks it to idle, and the TCU leaves
+/// limp-home. Before the start crank, the engine ECU took the stopped
+/// engine for a stall and the closed loop stayed dead.
+#[test]
+fn an_engine_ecu_that_comes_late_cranks_the_stopped_engine() {
+    use tcu_emu::can::Peer as _;
+    let settings =
+        tcu_emu::config::load(None, &tcu_emu::config::Overrides::default()).expect("defaults");
+    let mut node = tcu_emu::daemon::build_node(&settings).expect("node");
+    let mut ecm = tcu_emu::daemon::build_ecm(&settings).expect("ecm");
+    node.start_schedule(0.0);
+    let (mut out, mut notes) = (Vec::new(), Vec::new());
+    let mut before = None;
+    for k in 0..6000 {
+        let now_s = f64::from(k) * 1e-3;
+        out.clear();
+        if now_s >= 2.0 {
+            ecm.tick(now_s, &mut out, &mut notes);
+        }
+        tcu_emu::can::Peer::tick(&mut node, now_s, &mut out, &mut notes);
+        for f in &out {
+            let _ = tcu_emu::can::Peer::on_frame(&mut node, now_s, f);
+            let _ = ecm.on_frame(now_s, f);
+        }
+        notes.clear();
+        if k == 1999 {
+            before = Some((
+                node.core().output(Output::EngineSpeedRpm),
+                node.core().output(Output::LimpHome),
+            ));
+        }
+    }
+    let (rpm_before, limp_before) = before.expect("sampled");
+    assert!(
+        rpm_before < 450.0 && limp_before > 0.5,
+        "{rpm_before} rpm, limp {limp_before}"
+    );
+    let rpm = node.core().output(Output::EngineSpeedRpm);
+    assert!((700.0..900.0).contains(&rpm), "idling again: {rpm} rpm");
+    assert!(node.core().output(Output::LimpHome) < 0.5, "limp-home left");
+}

@@ -723,6 +723,7 @@ impl Node {
         PeerHealth {
             engine_missing: engine.is_some(),
             engine_fault: engine.map(Fault::describe),
+            engine_silent: self.missing(now_s, self.engine_slot),
             driver_missing: self.confirmed(self.driver_slot).is_some(),
             gear_request_missing: self.missing(now_s, self.gear_request_slot),
         }

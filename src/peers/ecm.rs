@@ -53,6 +53,8 @@ pub struct EcmPeer {
     step_period_s: f64,
     next_step_s: f64,
     speed_rad_s: f64,
+    /// The plant's engine speed has been received at least once.
+    speed_seen: bool,
     pedal_pct: f64,
     mode: f64,
     limit_nm: f64,
@@ -124,6 +126,7 @@ impl EcmPeer {
             step_period_s,
             next_step_s: 0.0,
             speed_rad_s: idle,
+            speed_seen: false,
             pedal_pct: 0.0,
             mode: 0.0,
             limit_nm: 0.0,
@@ -161,7 +164,10 @@ impl Peer for EcmPeer {
         for (sig, field) in &rx.fields {
             let v = get(*sig);
             match field {
-                Rx::EngineSpeed => self.speed_rad_s = v * RAD_S_PER_RPM,
+                Rx::EngineSpeed => {
+                    self.speed_rad_s = v * RAD_S_PER_RPM;
+                    self.speed_seen = true;
+                }
                 Rx::Pedal => self.pedal_pct = v,
                 Rx::Mode => self.mode = v,
                 Rx::Limit => self.limit_nm = v,
@@ -197,6 +203,11 @@ impl Peer for EcmPeer {
         let r = self
             .engine
             .step(dt, self.speed_rad_s, self.pedal_pct, request);
+        if !self.speed_seen {
+            // The speed is assumed (idle) until the plant tells it: the start
+            // ends on the plant's speed, cranking an engine found stopped.
+            self.engine.starting = true;
+        }
         for t in &mut self.tx {
             let values = t.fields.iter().map(|(_, i)| value(*i, &r)).collect();
             t.send_if_due(&self.db, now_s, values, (out, notes, &mut self.counts));

@@ -40,6 +40,11 @@ pub struct EngineParams {
     pub intervention_time_constant_s: f64,
     /// Below this speed a running engine stalls, rpm. Default 450.
     pub stall_rpm: f64,
+    /// Torque of the start: an engine ECU that starts while the engine
+    /// turns below `stall_rpm` (the plant's engine ran down before its
+    /// frames came) cranks it with this torque until it reaches
+    /// `stall_rpm`, then idles, N m. Default 60.
+    pub starter_torque_nm: f64,
     /// Friction and pumping losses reported as `EngineTorqueLoss` (the
     /// paper's `b_c`): at zero speed, N m. Default 13.4, as the plant's
     /// `engine_friction_nm` (see `DrivelineParams` for the origin).
@@ -74,6 +79,7 @@ impl Default for EngineParams {
             torque_time_constant_s: 0.07,
             intervention_time_constant_s: 0.02,
             stall_rpm: 450.0,
+            starter_torque_nm: 60.0,
             friction_nm: 13.4,
             friction_nm_s_rad: 0.078,
             kickdown_pct: 95.0,
@@ -128,6 +134,7 @@ impl EngineParams {
                 self.intervention_time_constant_s,
             ),
             ("engine.stall_rpm", self.stall_rpm),
+            ("engine.starter_torque_nm", self.starter_torque_nm),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(EngineError {
@@ -153,6 +160,8 @@ pub struct Engine {
     /// Combustion torque produced now, N m.
     pub torque_nm: f64,
     pub running: bool,
+    /// Starting: cranking until the engine first reaches `stall_rpm`.
+    pub starting: bool,
     idle_integral_nm: f64,
 }
 
@@ -176,6 +185,7 @@ impl Engine {
             params,
             torque_nm: 0.0,
             running: true,
+            starting: true,
             idle_integral_nm: 0.0,
         }
     }
@@ -202,7 +212,10 @@ impl Engine {
         } else {
             0.0
         };
-        if self.running && rpm < p.stall_rpm {
+        if self.starting && rpm >= p.stall_rpm {
+            self.starting = false;
+        }
+        if self.running && !self.starting && rpm < p.stall_rpm {
             self.running = false;
         }
         let mut target = 0.0;
@@ -236,6 +249,10 @@ impl Engine {
                 }
             }
             target = target.clamp(0.0, max);
+            if self.starting {
+                target = target.max(p.starter_torque_nm);
+                tau = p.intervention_time_constant_s;
+            }
         }
         self.torque_nm += (target - self.torque_nm) * (dt_s / tau).min(1.0);
         if !self.running {
@@ -290,9 +307,29 @@ mod tests {
     #[test]
     fn stalls_below_minimum_speed() {
         let mut e = Engine::new(EngineParams::default());
+        let r = e.step(0.001, 800.0 / RPM_PER_RAD_S, 0.0, TorqueRequest::None);
+        assert!(r.running && !e.starting, "started at idle");
         let r = e.step(0.001, 300.0 / RPM_PER_RAD_S, 50.0, TorqueRequest::None);
         assert!(!r.running);
         assert!(r.torque_actual_nm.abs() < f64::EPSILON);
+    }
+
+    #[test]
+    fn an_engine_found_stopped_at_start_is_cranked_to_idle() {
+        // The engine's crankshaft alone: J = 0.2 kg m2 against the losses.
+        let mut e = Engine::new(EngineParams::default());
+        let (j_kg_m2, dt_s) = (0.2, 0.001);
+        let mut w = 0.0;
+        let mut peak = 0.0_f64;
+        for _ in 0..3000 {
+            let r = e.step(dt_s, w, 0.0, TorqueRequest::None);
+            assert!(r.running, "cranking is not a stall");
+            peak = peak.max(r.torque_actual_nm);
+            w = (w + (r.torque_actual_nm - r.torque_loss_nm) / j_kg_m2 * dt_s).max(0.0);
+        }
+        let rpm = w * RPM_PER_RAD_S;
+        assert!(!e.starting && (700.0..900.0).contains(&rpm), "{rpm} rpm");
+        assert!(peak >= 59.0, "the starter's torque: {peak}");
     }
 
     #[test]

@@ -147,11 +147,18 @@ impl InputSet {
 
 /// Health of the CAN peers, given by the daemon from frame arrival times.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+#[allow(clippy::struct_excessive_bools)] // independent verdicts, one per peer and kind
 pub struct PeerHealth {
     /// The engine ECU's torque message is lost or refused (a confirmed fault).
     pub engine_missing: bool,
     /// What is wrong with it, for the log.
     pub engine_fault: Option<&'static str>,
+    /// No frame of the engine ECU's torque message has been accepted within
+    /// its timeout (not debounced): the plant has no engine torque to
+    /// apply. While it is false the plant applies the last accepted report,
+    /// whatever the diagnosis: the TCU's limp-home does not stop the
+    /// engine on the bench.
+    pub engine_silent: bool,
     /// The driver controls frame has not arrived within its timeout.
     pub driver_missing: bool,
     /// The gear request's frame (TC1) has not arrived within its timeout.
@@ -304,8 +311,9 @@ impl Tcu {
         self.last_now_s = Some(now_s);
         let get = |i: Input, d: f64| inputs.get(i).unwrap_or(d);
         let flag = |i: Input| inputs.get(i).is_some_and(|v| v > 0.5);
-        // A silent engine ECU is a stopped engine for the plant and the strategy.
-        let engine_torque = if limp {
+        // A silent engine ECU is a stopped engine for the plant; in
+        // limp-home the strategy trusts no engine torque.
+        let engine_torque = if health.engine_silent {
             0.0
         } else {
             get(Input::EngineTorqueActualNm, 0.0)
@@ -334,7 +342,7 @@ impl Tcu {
             paddle_down: flag(Input::PaddleDown),
             pedal_pct: get(Input::AcceleratorPedalPct, 0.0),
             kickdown: flag(Input::Kickdown),
-            engine_torque_nm: engine_torque,
+            engine_torque_nm: if limp { 0.0 } else { engine_torque },
             driver_demand_nm: get(Input::EngineTorqueDriverDemandNm, 0.0),
             engine_loss_nm: get(Input::EngineTorqueLossNm, 0.0),
             // A contract without the signal: running while the engine ECU is present.
@@ -613,6 +621,33 @@ mod tests {
         };
         let ev = tcu.step(0.05, &inputs, lost);
         assert_eq!(changes(&ev), [Selector::D]);
+    }
+
+    #[test]
+    fn the_plant_keeps_the_engine_torque_in_limp_home_until_the_ecu_is_silent() {
+        // The engine at idle in neutral, its ECU reporting 30 N m: limp-home
+        // (a confirmed fault, still healing) leaves the plant's engine
+        // running on that torque; a silent ECU leaves it none.
+        let run = |silent: bool| {
+            let mut tcu = Tcu::new(CoreParams::default()).expect("core");
+            let mut inputs = InputSet::default();
+            inputs.set(Input::EngineTorqueActualNm, 30.0);
+            let health = PeerHealth {
+                engine_missing: true,
+                engine_silent: silent,
+                ..PeerHealth::default()
+            };
+            for k in 0..=500 {
+                tcu.step(f64::from(k) * 1e-3, &inputs, health);
+            }
+            tcu.output(Output::EngineSpeedRpm)
+        };
+        let (healing, silent) = (run(false), run(true));
+        assert!(healing > 700.0, "the engine runs on: {healing} rpm");
+        assert!(
+            silent < healing - 200.0,
+            "no torque: {silent} rpm against {healing}"
+        );
     }
 
     #[test]

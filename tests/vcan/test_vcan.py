@@ -285,8 +285,11 @@ def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path
     tcu_err = tcu.communicate(timeout=20)[1]
     ecm_err = ecm.communicate(timeout=20)[1]
     lines = dump.stop()
-    assert drv.returncode == 0, drv.stderr[-2000:]
     (OUT / "loop.log").write_text("\n".join(lines) + "\n")
+    # The daemons' logs, for a failure's post-mortem.
+    for name, text in (("loop_tcu.log", tcu_err), ("loop_ecm.log", ecm_err), ("loop_drive.log", drv.stderr)):
+        (OUT / name).write_text(text)
+    assert drv.returncode == 0, drv.stderr[-2000:]
     frames = parse_log(lines)
     st = DB.get_message_by_name("TCU_Status")
     req = DB.get_message_by_name("TCU_TorqueRequest")
