@@ -6,7 +6,7 @@
 //! Abort on a sequence error) are reassembled.
 //!
 //! Sending ([`Transport::send`]): to the global address as a broadcast
-//! (a BAM announcement, then the packets 60 ms apart, within J1939-21's 50..200 ms);
+//! (a BAM announcement, then the packets 100 ms apart, within J1939-21's 50..200 ms);
 //! to one node by the connection mode (RTS, the packets each CTS asks for,
 //! until its End of Message Acknowledgement; Abort after T3 without an
 //! answer, T4 after a CTS that holds). One group at a time per destination;
@@ -37,9 +37,10 @@ const T2_S: f64 = 1.25;
 const T3_S: f64 = 1.25;
 const T4_S: f64 = 1.05;
 /// A broadcast's packets are this far apart, s: J1939-21 wants 50..200 ms
-/// on the wire; 10 ms above the least for the scheduler's jitter (in the
-/// QEMU/TCG VM, 50 ms apart in ticks measured 44..53 ms on the wire).
-pub const BAM_INTERVAL_S: f64 = 0.06;
+/// on the wire; the middle leaves 50 ms each way for the scheduler's
+/// jitter (in the QEMU/TCG VM on a loaded host, 60 ms apart in the node's
+/// time measured 49..71 ms on the wire).
+pub const BAM_INTERVAL_S: f64 = 0.1;
 /// Groups waiting to be sent; more are dropped (counted).
 const MAX_QUEUED: usize = 8;
 /// The largest parameter group the transport carries, bytes.
@@ -626,7 +627,7 @@ mod tests {
     }
 
     #[test]
-    fn a_broadcast_goes_out_as_bam_with_packets_60_ms_apart() {
+    fn a_broadcast_goes_out_as_bam_with_packets_100_ms_apart() {
         let mut tp = Transport::new(3);
         let d: Vec<u8> = (1..=10).collect();
         assert!(tp.send(GLOBAL, 0xFECA, d.clone()));
@@ -635,12 +636,12 @@ mod tests {
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].id.raw, 0x1CEC_FF03, "TP.CM to all from 0x03");
         assert_eq!(out[0].data, [CM_BAM, 10, 0, 2, 0xFF, 0xCA, 0xFE, 0x00]);
-        tp.poll(0.059, &mut out);
-        assert_eq!(out.len(), 1, "no packet before 60 ms");
-        tp.poll(0.06, &mut out);
-        tp.poll(0.10, &mut out);
-        assert_eq!(out.len(), 2, "the next one 60 ms after");
-        tp.poll(0.12, &mut out);
+        tp.poll(0.099, &mut out);
+        assert_eq!(out.len(), 1, "no packet before 100 ms");
+        tp.poll(0.1, &mut out);
+        tp.poll(0.19, &mut out);
+        assert_eq!(out.len(), 2, "the next one 100 ms after");
+        tp.poll(0.2, &mut out);
         assert_eq!(out[1].id.raw, 0x1CEB_FF03);
         assert_eq!(out[1].data, [1, 1, 2, 3, 4, 5, 6, 7]);
         assert_eq!(out[2].data, [2, 8, 9, 10, 0xFF, 0xFF, 0xFF, 0xFF]);
