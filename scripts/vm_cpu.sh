@@ -10,7 +10,7 @@ out="${TMPDIR:-/tmp}/tcu-vm-cpu"
 mkdir -p "$out"
 cs=/sys/devices/system/clocksource/clocksource0
 ticks() { awk '{print $14 + $15}' "$1"; }
-sched() { for t in /proc/"$1"/task/*; do [ "$(cat "$t/comm")" = tcu-scheduler ] && ticks "$t/stat"; done; }
+sched() { for t in /proc/"$1"/task/*; do if [ "$(cat "$t/comm")" = tcu-scheduler ]; then ticks "$t/stat"; fi; done; }
 hz=$(getconf CLK_TCK)
 echo "| clock source | wake period | TCU scheduler thread | TCU process | ECM process | TCU_Status late |"
 echo "|---|---|---|---|---|---|"
