@@ -1070,7 +1070,9 @@ impl PolledRx {
 /// Frames count from the first of those steps, as a COM main function
 /// samples its receive buffers: a stall of the scheduler itself never
 /// makes a peer look late (its frames wait in the socket, and are seen
-/// before any step judges their timeout).
+/// before any step judges their timeout). Diagnostic requests and
+/// injections count from the wake-up itself, no earlier than they came:
+/// a timed routine never answers before its time on the clock.
 fn cycle<P: Peer>(
     node: &Mutex<P>,
     (sink, rx): (&mut dyn FrameSink, Option<&mut PolledRx>),
@@ -1095,14 +1097,14 @@ fn cycle<P: Peer>(
         }
         if let Some((requests, responses)) = &buf.links.uds {
             for (addressing, req) in requests.try_iter().take(DIAG_REQUESTS_PER_TICK) {
-                if let Some(resp) = n.on_diag(first_s, addressing, &req) {
+                if let Some(resp) = n.on_diag(now_s, addressing, &req) {
                     let _ = responses.send(resp);
                 }
             }
         }
         if let Some(commands) = &buf.links.control {
             for (line, reply) in commands.try_iter().take(DIAG_REQUESTS_PER_TICK) {
-                let _ = reply.send(match n.inject(first_s, &line) {
+                let _ = reply.send(match n.inject(now_s, &line) {
                     Ok(r) => format!("ok: {}", r.trim_end().replace('\n', "; ")),
                     Err(e) => format!("error: {e}"),
                 });
