@@ -182,7 +182,10 @@ def test_j1939_skin_closed_loop_with_a_j1939_engine(candump, tmp_path):
     # is 5 of its 20 ms cycles): the TCU waits 10 cycles before it calls
     # the engine missing. The jitter is measured and printed.
     cfg = tmp_path / "tcu.toml"
-    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() + "\n[node]\ntimeout_cycles = 10\n")
+    # The TCU's scheduler above the Python engine's SCHED_FIFO 20 (it takes
+    # about a quarter of a vCPU, waking every 10 ms).
+    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() +
+                   "\n[node]\ntimeout_cycles = 10\n[daemon]\nrealtime_priority = 30\n")
     dump = candump("j1939.log")
     filters = [{"can_id": 0x0000_0000, "can_mask": 0x03FF_FF00, "extended": True},  # TSC1 to 0x00
                {"can_id": 0x00EE_0000, "can_mask": 0x03FF_0000, "extended": True},  # address claims
@@ -316,7 +319,12 @@ def test_dm1_and_dm2_read_by_a_j1939_service_tool(candump, tmp_path):
     tcu = sp.Popen([BIN, "run", "--can", IFACE, "--skin", SKIN, "--config", cfg], stderr=sp.PIPE, text=True)
     bus = can.Bus(interface="socketcan", channel=IFACE)
     try:
-        time.sleep(4.0)
+        # Both DTCs in a DM1 (by BAM) within 4 s of the start, or up to 12 s
+        # where the TCU starts slowly (a loaded host: 4.5 s in one run).
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 12.0 and (time.monotonic() - t0 < 4.0 or
+                                                 not any(len(d[2]) == 2 for d in got["dm1"])):
+            time.sleep(0.1)
         lost = [d for d in got["dm1"] if len(d[2]) == 2]
         good = can.Message(arbitration_id=0x0CF00400, data=[0, 125, 175, 0, 0x19, 0, 0, 125], is_extended_id=True)
         task = bus.send_periodic(good, 0.02)

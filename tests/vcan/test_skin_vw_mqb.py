@@ -107,7 +107,10 @@ def test_vw_mqb_skin_closed_loop_with_opendbc_engine(candump, tmp_path):
     # is 5 of its 20 ms cycles): the TCU waits 10 cycles before it calls
     # the engine missing. The jitter is measured and printed.
     cfg = tmp_path / "tcu.toml"
-    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() + "\n[node]\ntimeout_cycles = 10\n")
+    # The TCU's scheduler above the Python engine's SCHED_FIFO 20 (it takes
+    # about a quarter of a vCPU, waking every 10 ms).
+    cfg.write_text((ROOT / "scripts" / "vm-plant.toml").read_text() +
+                   "\n[node]\ntimeout_cycles = 10\n[daemon]\nrealtime_priority = 30\n")
     dump = candump("vw_mqb.log")
     tcu = sp.Popen([BIN, "run", "--can", IFACE, "--skin", SKIN, "--config", cfg], stderr=sp.PIPE, text=True,
                    env=ENV)
