@@ -157,23 +157,22 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
 /// longest one (at most 10 ms) that divides every transmit cycle.
 fn wake_steps(settings: &Settings, node: &Node) -> u32 {
     let control_s = settings.control_period_s;
-    let periods: Vec<f64> = node.tx_messages().map(|(_, p)| p).collect();
-    let per_wake = match settings.wake_period_s {
-        Some(w) => {
-            let n = ((w / control_s).round() as u32).max(1);
-            for (name, p) in node.tx_messages() {
-                let cycles = p / (control_s * f64::from(n));
-                if (cycles - cycles.round()).abs() > 1e-6 {
-                    warn!(
-                        "{name}'s cycle {:.1} ms is not a multiple of the wake period {:.1} ms: it goes out up to one wake period late",
-                        p * 1e3,
-                        w * 1e3
-                    );
-                }
+    let per_wake = if let Some(w) = settings.wake_period_s {
+        let n = ((w / control_s).round() as u32).max(1);
+        for (name, p) in node.tx_messages() {
+            let cycles = p / (control_s * f64::from(n));
+            if (cycles - cycles.round()).abs() > 1e-6 {
+                warn!(
+                    "{name}'s cycle {:.1} ms is not a multiple of the wake period {:.1} ms: it goes out up to one wake period late",
+                    p * 1e3,
+                    w * 1e3
+                );
             }
-            n
         }
-        None => crate::timing::steps_per_wake(control_s, &periods, crate::timing::MAX_AUTO_WAKE_S),
+        n
+    } else {
+        let periods: Vec<f64> = node.tx_messages().map(|(_, p)| p).collect();
+        crate::timing::steps_per_wake(control_s, &periods, crate::timing::MAX_AUTO_WAKE_S)
     };
     info!(
         "the scheduler wakes every {:.1} ms and runs {per_wake} control step(s) of {:.3} ms",
@@ -930,6 +929,14 @@ impl Stepping {
     fn first_wake_s(self, since_s: f64) -> f64 {
         (since_s / self.wake_s() - 1e-9).ceil().max(0.0) * self.wake_s()
     }
+
+    /// The first wake-up after now, with `origin` as the node's time 0: its
+    /// node time, and how long from now it is.
+    fn first_wake(self, origin: Instant) -> (f64, Duration) {
+        let since_s = since(origin);
+        let at_s = self.first_wake_s(since_s);
+        (at_s, Duration::from_secs_f64((at_s - since_s).max(0.0)))
+    }
 }
 
 /// Buffers of the scheduler, reused every cycle, and its timing account.
@@ -1160,10 +1167,9 @@ fn thread_scheduler<P: Peer>(
     let clock = ClockId::CLOCK_MONOTONIC;
     let base = clock_gettime(clock).unwrap_or_else(|_| TimeSpec::new(0, 0));
     // The node's time 0 is `origin`; the clock_gettime base is taken right
-    // after it. The first wake-up is on the wake grid.
-    let since_s = since(origin);
-    let offset_s = stepping.first_wake_s(since_s);
-    let t0 = base + TimeSpec::from_duration(Duration::from_secs_f64((offset_s - since_s).max(0.0)));
+    // before the first wake-up's delay. The first wake-up is on the wake grid.
+    let (offset_s, delay) = stepping.first_wake(origin);
+    let t0 = base + TimeSpec::from_duration(delay);
     let tick_ns = (stepping.wake_s() * 1e9).round() as i64;
     let mut buf = Cycle::new(stepping, builds, links);
     let mut down = Throttle(None);
@@ -1203,9 +1209,8 @@ async fn tokio_scheduler<P: Peer>(
     mut stop: watch::Receiver<bool>,
 ) -> TickWatch {
     let base = tokio::time::Instant::now();
-    let since_s = since(origin);
-    let offset_s = stepping.first_wake_s(since_s);
-    let start = base + Duration::from_secs_f64((offset_s - since_s).max(0.0));
+    let (offset_s, delay) = stepping.first_wake(origin);
+    let start = base + delay;
     let period = Duration::from_secs_f64(stepping.wake_s());
     let mut buf = Cycle::new(stepping, builds, links);
     let mut down = Throttle(None);
