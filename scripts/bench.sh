@@ -6,7 +6,9 @@
 # Host rows: the DBC codec against cantools on the same random frames of
 # opendbc's vw_mqb.dbc (dbc/tcu.dbc when opendbc is not installed), in-process
 # and end to end, with heap allocations counted; the daemon's tick (`cargo
-# bench --bench tick`); the physics' real-time factors (`benches/model.rs`).
+# bench --bench tick`); the physics' real-time factors (`benches/model.rs`),
+# and the gearbox rig against an independent scipy reference on the same
+# scenarios (`scripts/bench_reference.py`).
 # VM rows (QEMU/TCG, `scripts/vcan.sh vm`; `--no-vm` skips them): TCU_Status's
 # period against can-utils' cangen in the same run, and a load run.
 #
@@ -35,6 +37,8 @@ cargo bench -j 2 --bench tick 2>/dev/null > "$out/tick.txt"
 echo "== physics" >&2
 cargo bench -j 2 --bench model -- exact 2>/dev/null > "$out/model.txt"
 cargo bench -j 2 --bench model -- cruise 2>/dev/null >> "$out/model.txt"
+echo "== physics against scipy on the gearbox rig (about 1 min)" >&2
+$py scripts/bench_reference.py target/release/tcu-emu exact substep > "$out/reference.json"
 rm -f "$out/vm.json"
 if [ "$vm" = 1 ]; then
   echo "== the VM: cycle timing against cangen, load (about 3 min)" >&2

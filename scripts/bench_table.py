@@ -54,11 +54,28 @@ def main():
     for name in ("exact, cold cache, no ledger", "exact, warm cache, no ledger"):
         m = re.search(re.escape(name) + r": [\d.]+ s wall = +(\d+)x real time(?:[^\n]*median (\d+)x)?", model)
         if m:
-            row(f"60 s drive, {name}: real-time factor", f"{m.group(1)}x", "not built (scipy Radau reference)",
-                "-", ">= 10,000x the reference", "not measured")
+            row(f"60 s drive, {name}: real-time factor", f"{m.group(1)}x", "-", "-", "-", "-")
     m = re.search(r"steady cruise[^:]*: (\d+)x real time", model)
     if m:
         row("steady cruise in 4th: real-time factor", f"{m.group(1)}x")
+    ref = load_json(d / "reference.json")
+    if ref:
+        for r in ref["rows"]:
+            sim = r["simulated_s"]
+            for integ in ref["integrators"]:
+                ours_s = r[f"ours_{integ}_cpu_s"]
+                for peer, key in (("event-driven exact stick/slip (DOP853)", "event_driven_cpu_s"),
+                                  ("Radau IIA, smoothed sgn", "radau_cpu_s")):
+                    ratio = r[key] / ours_s
+                    extra = (f", max speed error {r['radau_max_speed_error_rad_s']:.2g} rad/s"
+                             if key == "radau_cpu_s" else f", {r['event_driven_events']} events")
+                    row(f"gearbox rig `{r['scenario']}` ({sim} s), `{integ}`: CPU s, process with CSV, "
+                        f"against scipy on the same output times",
+                        f"{ours_s:.4f} ({sim / ours_s:.1f}x real time)",
+                        f"{r[key]:.2f} ({peer}{extra})", f"{ratio:.0f}x", ">= 10,000x",
+                        "yes" if ratio >= 10_000 else "no")
+    else:
+        row("physics against a Python reference (scipy)", "not measured")
     vm = load_json(d / "vm.json")
     if vm:
         c = vm["cycle"]

@@ -29,7 +29,8 @@ fi
 # autosar-e2e and opendbc: the reference implementations the E2E profiles are checked against.
 # udsoncan + can-isotp: the UDS client the diagnostics are checked against.
 # can-j1939: a J1939 stack in Python (MIT) that reads the DM1/DM2 diagnostics.
-py_pkgs=(python-can==4.6.1 cantools==45.1.0 pytest matplotlib autosar-e2e==1.0.0 opendbc==0.3.1 udsoncan==1.26.1 can-isotp==2.0.7 can-j1939==2.0.12)
+# scipy (BSD): the independent gearbox reference (tests/python/gearbox_ref.py).
+py_pkgs=(python-can==4.6.1 cantools==45.1.0 pytest matplotlib autosar-e2e==1.0.0 opendbc==0.3.1 udsoncan==1.26.1 can-isotp==2.0.7 can-j1939==2.0.12 scipy==1.17.1)
 [ "$need_vm" = 1 ] && py_pkgs+=(virtme-ng)
 .venv/bin/pip install -q --disable-pip-version-check "${py_pkgs[@]}"
 echo "setup: ok (vm needed: $need_vm)" >&2

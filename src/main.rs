@@ -151,11 +151,19 @@ fn simulate_scenario(
     if !quiet {
         eprintln!();
     }
+    let pieces = if s.exact_pieces + s.fine_pieces > 0 {
+        format!(
+            ", {} exact pieces and {} redone by the fine method",
+            s.exact_pieces, s.fine_pieces
+        )
+    } else {
+        String::new()
+    };
     eprintln!(
-        "{} rows, {:.4} s simulated in {wall:.3} s ({:.2}x real time), {} events, energy residual {:.3e} J of {:.3e} J",
+        "{} rows, {:.4} s simulated in {wall:.3} s ({} real time), {} events{pieces}, energy residual {:.3e} J of {:.3e} J",
         s.rows,
         s.simulated_s,
-        s.simulated_s / wall.max(1e-9),
+        sim::scenario::realtime_factor(s.simulated_s, wall),
         s.events,
         s.energy_residual_j,
         s.energy_scale_j

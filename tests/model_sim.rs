@@ -14,10 +14,22 @@ use std::path::Path;
 use tcu_emu::sim::scenario as sim;
 
 fn run(name: &str) -> (String, sim::Summary) {
+    run_with(name, None)
+}
+
+/// A shipped scenario, with the gearbox rig's integrator set if `integrator`.
+fn run_with(name: &str, integrator: Option<&str>) -> (String, sim::Summary) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/scenarios")
         .join(name);
-    let text = std::fs::read_to_string(&path).expect("scenario");
+    let mut text = std::fs::read_to_string(&path).expect("scenario");
+    if let Some(i) = integrator {
+        assert!(text.contains("\n[gearbox_rig]\n"));
+        text = text.replace(
+            "\n[gearbox_rig]\n",
+            &format!("\n[gearbox_rig]\nintegrator = \"{i}\"\n"),
+        );
+    }
     let sc = sim::parse(&path, &text).expect("valid scenario");
     let mut out = Vec::new();
     let s = sim::run(&sc, &mut out, &mut |_| {}).expect("runs");
@@ -26,34 +38,74 @@ fn run(name: &str) -> (String, sim::Summary) {
 
 #[test]
 fn gearbox_rig_scenarios() {
-    for name in [
+    for (name, integrator) in [
         "locked_run_up.toml",
         "sync_1_2.toml",
         "backlash_reversal.toml",
-    ] {
-        let (csv, s) = run(name);
+    ]
+    .into_iter()
+    .flat_map(|n| [(n, "substep"), (n, "exact")])
+    {
+        let (csv, s) = run_with(name, Some(integrator));
         let header: Vec<&str> = csv.lines().next().expect("header").split(',').collect();
         let gears = ["1", "2", "3", "4", "5", "6", "R"];
         let mut want = vec!["t".to_string(), "w_p".into()];
         want.extend(gears.iter().map(|g| format!("w_{g}")));
         want.push("w_s".into());
-        for p in ["theta", "f", "v", "F"] {
+        for p in ["theta", "f", "v", "F", "stuck"] {
             want.extend(gears.iter().map(|g| format!("{p}_{g}")));
         }
+        want.extend(
+            [
+                "energy_j",
+                "input_j",
+                "viscous_j",
+                "mesh_damping_j",
+                "friction_j",
+                "energy_residual_j",
+                "sync_events",
+                "contact_events",
+            ]
+            .map(String::from),
+        );
         assert_eq!(header, want, "{name}");
         assert!(s.diverged.is_none());
         assert!(s.rows > 900, "{name}: {} rows", s.rows);
-        for line in csv.lines().skip(1) {
-            assert_eq!(line.split(',').count(), want.len());
-            assert!(
-                line.split(',')
-                    .all(|x| x.parse::<f64>().is_ok_and(f64::is_finite)),
-                "{name}: {line}"
-            );
+        if integrator == "exact" {
+            assert!(s.exact_pieces > s.fine_pieces, "{name}: {s:?}");
+        } else {
+            assert_eq!(s.exact_pieces + s.fine_pieces, 0, "{name}");
         }
+        let col = |h: &str| want.iter().position(|x| x == h).expect("column");
+        let mut counted = 0.0;
+        let mut last: Vec<f64> = Vec::new();
+        for line in csv.lines().skip(1) {
+            let row: Vec<f64> = line
+                .split(',')
+                .map(|x| x.parse().expect("number"))
+                .collect();
+            assert_eq!(row.len(), want.len());
+            assert!(row.iter().all(|x| x.is_finite()), "{name}: {line}");
+            // A stuck synchronizer's slip is exactly 0.
+            for g in gears {
+                if row[col(&format!("stuck_{g}"))] == 1.0 {
+                    assert_eq!(row[col(&format!("v_{g}"))], 0.0, "{name}: {line}");
+                }
+            }
+            counted += row[col("sync_events")] + row[col("contact_events")];
+            last = row;
+        }
+        // The event columns count every event of the run (none after the last row).
+        assert_eq!(counted as usize, s.events, "{name}");
+        let r = last[col("energy_residual_j")];
+        assert!(
+            (r - s.energy_residual_j).abs() <= 1e-3 * s.energy_residual_j.abs() + 1e-12,
+            "{name}: {r} vs {}",
+            s.energy_residual_j
+        );
         assert!(
             s.energy_residual_j.abs() < 2e-5 * s.energy_scale_j,
-            "{name}: residual {} of {}",
+            "{name} ({integrator}): residual {} of {}",
             s.energy_residual_j,
             s.energy_scale_j
         );

@@ -26,7 +26,7 @@ use crate::model::{
     Driveline, DrivelineParams, Gearbox, GearboxInputs, GearboxParams, GearboxState,
 };
 use crate::sim::error::SimError;
-use crate::solver::{Solver, SolverParams};
+use crate::solver::{GearboxExact, Integrator, Solver, SolverParams};
 use crate::units::KMH_PER_M_S;
 
 /// A profile whose points do not hold: `field` is its key.
@@ -103,8 +103,16 @@ struct RawScenario {
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct GearboxRig {
-    /// Integration step, s (default: the resolving step of the meshes, at most 1e-5).
+    /// `substep` (default): the fine method throughout; `exact`: exact
+    /// pieces between events, the fine method for the pieces in which
+    /// something changes (at a CSV row every 1e-4 s the pieces are short and
+    /// the fine method is as fast: docs/performance.md).
+    integrator: Option<Integrator>,
+    /// Step of the fine method, s (default: the resolving step of the meshes, at most 1e-5).
     step_s: Option<f64>,
+    /// Exact method: the largest piece, in radians of the stiffest mesh's
+    /// oscillation (default 3; pieces are also cut at every CSV row).
+    event_step_rad: Option<f64>,
     /// Extra inertia on the secondary shaft (the vehicle seen there), kg m^2.
     #[serde(default)]
     extra_secondary_inertia_kg_m2: f64,
@@ -151,6 +159,8 @@ pub enum Scenario {
         duration_s: f64,
         output_interval_s: f64,
         step_s: f64,
+        /// Fine steps per piece of the exact method (1: the fine method throughout).
+        piece_steps: usize,
         w0: DVector<f64>,
         theta0: DVector<f64>,
         c_p: Profile,
@@ -258,10 +268,28 @@ pub fn parse(path: &Path, text: &str) -> Result<Scenario, SimError> {
                     "gearbox_rig.step_s = {step_s}: must be in (0, 1e-3]"
                 )));
             }
+            let output_interval_s = raw.output_interval_s.unwrap_or(1e-4).max(step_s);
+            let every = ((output_interval_s / step_s).round() as usize).max(1);
+            let event_rad = r.event_step_rad.unwrap_or(3.0);
+            if !(event_rad > 0.0 && event_rad <= 4.0) {
+                return Err(err(format!(
+                    "gearbox_rig.event_step_rad = {event_rad}: must be in (0, 4]"
+                )));
+            }
+            // The longest piece within `event_rad` that divides the row interval.
+            let cap = ((gearbox.step_for(1.0, event_rad) / step_s).floor() as usize).max(1);
+            let piece_steps = match r.integrator.unwrap_or(Integrator::Substep) {
+                Integrator::Exact => (1..=cap.min(every))
+                    .rev()
+                    .find(|d| every.is_multiple_of(*d))
+                    .unwrap_or(1),
+                Integrator::Substep => 1,
+            };
             Ok(Scenario::Gearbox {
                 duration_s: raw.duration_s,
-                output_interval_s: raw.output_interval_s.unwrap_or(1e-4).max(step_s),
+                output_interval_s,
                 step_s,
+                piece_steps,
                 gearbox,
                 w0,
                 theta0,
@@ -330,6 +358,25 @@ pub struct Summary {
     pub energy_scale_j: f64,
     pub events: usize,
     pub diverged: Option<String>,
+    /// Gearbox rig, exact method: pieces done in one product, and pieces
+    /// redone with the fine method.
+    pub exact_pieces: u64,
+    pub fine_pieces: u64,
+}
+
+/// `simulated_s / wall_s` as "N.NNx", with three significant digits
+/// below 100x (a rig slower than real time reads "0.0417x", not "0x").
+#[must_use]
+pub fn realtime_factor(simulated_s: f64, wall_s: f64) -> String {
+    let f = simulated_s / wall_s.max(1e-9);
+    if f >= 100.0 {
+        format!("{f:.0}x")
+    } else if f > 0.0 {
+        let decimals = (2 - f.log10().floor() as i32).clamp(0, 9) as usize;
+        format!("{f:.decimals$}x")
+    } else {
+        "0x".into()
+    }
 }
 
 #[allow(clippy::too_many_lines)] // two rigs
@@ -345,6 +392,7 @@ pub fn run(
             duration_s,
             output_interval_s,
             step_s,
+            piece_steps,
             w0,
             theta0,
             c_p,
@@ -357,9 +405,22 @@ pub fn run(
             let mut header = vec!["t".to_string(), "w_p".into()];
             header.extend(names.iter().map(|g| format!("w_{g}")));
             header.push("w_s".into());
-            for prefix in ["theta", "f", "v", "F"] {
+            for prefix in ["theta", "f", "v", "F", "stuck"] {
                 header.extend(names.iter().map(|g| format!("{prefix}_{g}")));
             }
+            header.extend(
+                [
+                    "energy_j",
+                    "input_j",
+                    "viscous_j",
+                    "mesh_damping_j",
+                    "friction_j",
+                    "energy_residual_j",
+                    "sync_events",
+                    "contact_events",
+                ]
+                .map(String::from),
+            );
             writeln!(out, "{}", header.join(","))?;
             let mut st = GearboxState::new(gb, w0, theta0);
             let e0 = st.energy(gb);
@@ -372,10 +433,31 @@ pub fn run(
                 c_s_nm: 0.0,
                 capacity_nm: vec![0.0; n],
             };
+            // Inputs at time t (the integrators sample them mid-step).
+            let fill = |t: f64, u: &mut GearboxInputs| {
+                u.c_p_nm = c_p.at(t);
+                u.c_s_nm = c_s.at(t);
+                for i in 0..n {
+                    u.capacity_nm[i] = capacity[i]
+                        .as_ref()
+                        .map_or(gb.params.sync_drag_nm, |p| p.at(t));
+                }
+            };
+            let mut exact = (*piece_steps > 1).then(|| GearboxExact::new(*step_s, *piece_steps));
+            let per_piece = *piece_steps;
+            // Where a profile bends: a piece across one is not linear in its inputs.
+            let mut breaks: Vec<f64> = [c_p, c_s]
+                .into_iter()
+                .chain(capacity.iter().flatten())
+                .flat_map(|p| p.0.iter().map(|x| x.0))
+                .collect();
+            breaks.sort_by(f64::total_cmp);
+            let (mut sync_events, mut contact_events) = (0usize, 0usize);
             let mut row = String::new();
-            for k in 0..=steps {
-                let t = k as f64 * step_s;
+            let mut k = 0;
+            loop {
                 if k % every == 0 {
+                    let t = k as f64 * step_s;
                     row.clear();
                     let w = st.w(gb);
                     let _ = write!(row, "{t:.7}");
@@ -388,32 +470,63 @@ pub fn run(
                     for x in st.slips().iter().chain(st.sync_torque_nm.iter()) {
                         let _ = write!(row, ",{x:.9e}");
                     }
+                    for &stuck in &st.stuck {
+                        let _ = write!(row, ",{}", u8::from(stuck));
+                    }
+                    let l = st.ledger;
+                    let e = st.energy(gb);
+                    let residual =
+                        e - e0 - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j);
+                    let _ = write!(
+                        row,
+                        ",{e:.9e},{:.9e},{:.9e},{:.9e},{:.9e},{residual:.3e},{sync_events},{contact_events}",
+                        l.input_j, l.viscous_j, l.mesh_damping_j, l.friction_j
+                    );
+                    (sync_events, contact_events) = (0, 0);
                     writeln!(out, "{row}")?;
                     s.rows += 1;
                     if s.rows % 200 == 0 {
                         progress(t / duration_s);
                     }
                 }
-                if k == steps {
+                if k >= steps {
                     break;
-                }
-                u.c_p_nm = c_p.at(t);
-                u.c_s_nm = c_s.at(t);
-                for i in 0..n {
-                    u.capacity_nm[i] = capacity[i]
-                        .as_ref()
-                        .map_or(gb.params.sync_drag_nm, |p| p.at(t));
                 }
                 ev.clear();
-                gb.step(&mut st, &u, *step_s, &mut ev);
+                let t = k as f64 * step_s;
+                match exact.as_mut() {
+                    // Whole pieces; the fine method for a remainder at the end.
+                    Some(ex) if k + per_piece <= steps => {
+                        let t1 = (k + per_piece) as f64 * step_s;
+                        let from = breaks.partition_point(|&b| b <= t);
+                        let smooth = breaks.get(from).is_none_or(|&b| b >= t1);
+                        ex.step(gb, &mut st, &mut u, &fill, smooth, &mut ev);
+                        k += per_piece;
+                    }
+                    _ => {
+                        fill(t + 0.5 * step_s, &mut u);
+                        gb.step(&mut st, &u, *step_s, &mut ev);
+                        k += 1;
+                    }
+                }
                 s.events += ev.len();
-                if let Some(crate::model::Event::Diverged { what }) = ev
-                    .iter()
-                    .find(|e| matches!(e, crate::model::Event::Diverged { .. }))
-                {
-                    s.diverged = Some(what.clone());
+                for e in &ev {
+                    match e {
+                        crate::model::Event::SyncLocked { .. }
+                        | crate::model::Event::SyncReleased { .. } => sync_events += 1,
+                        crate::model::Event::ContactChanged { .. } => contact_events += 1,
+                        crate::model::Event::Diverged { what } => {
+                            s.diverged = Some(what.clone());
+                        }
+                    }
+                }
+                if s.diverged.is_some() {
                     break;
                 }
+            }
+            if let Some(ex) = &exact {
+                s.exact_pieces = ex.stats.exact_pieces;
+                s.fine_pieces = ex.stats.fine_pieces;
             }
             s.simulated_s = st.t_s;
             let l = st.ledger;
@@ -550,6 +663,14 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn realtime_factors_keep_three_digits() {
+        assert_eq!(realtime_factor(1.0, 1.0 / 1234.4), "1234x");
+        assert_eq!(realtime_factor(1.0, 1.0 / 3.9567), "3.96x");
+        assert_eq!(realtime_factor(0.15, 3.6), "0.0417x");
+        assert_eq!(realtime_factor(0.0, 1.0), "0x");
+    }
 
     #[test]
     fn profiles_interpolate_and_hold() {

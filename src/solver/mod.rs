@@ -11,17 +11,21 @@
 //!   matrices of a piece, the inputs a control period holds.
 //! - `quiet`: whole 1 ms periods in one product where an energy bound
 //!   proves that nothing changes inside them.
+//! - [`rig`]: the same exact pieces for the gearbox alone (the rig of
+//!   `simulate --scenario`).
 //!
 //! Pure: no clock, no I/O. The trajectory depends only on the inputs and
 //! the settings, never on timing.
 
 pub mod exact;
 mod quiet;
+pub mod rig;
 mod system;
 
 use serde::Deserialize;
 
 pub use exact::{BuildJob, Builder, Built, ExactCache, ExactStats};
+pub use rig::{GearboxExact, RigStats};
 pub use system::MAX_EXACT_GEARS;
 
 use crate::model::driveline::{Driveline, DrivelineInputs, DrivelineState, Event};

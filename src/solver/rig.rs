@@ -1,0 +1,621 @@
+//! The exact integrator of the gearbox alone (the paper's equation (1), the
+//! rig of `simulate --scenario`): between events the gearbox is linear, so a
+//! piece of `h` seconds is one product `x' = e^{A h} x + Psi(h) B f` of the
+//! configuration in force: each mesh on its flank or in its gap, each
+//! synchronizer stuck or slipping one way. A piece in which anything changes
+//! (a mesh reaching or leaving a flank, a slip reaching zero, a stuck
+//! synchronizer's torque exceeding its capacity), or which starts where the
+//! stick/slip decision is open, is redone with the fine method
+//! ([`Gearbox::step`]), which finds and records the event.
+//!
+//! State `x = [z (n+2), theta (n)]`, forcing `f = [C_p, C_s, 1, F_1..F_n]`
+//! (the constant column carries the backlash offsets of the meshes in
+//! contact; `F_i` the friction torque of a slipping synchronizer, `K_i
+//! sgn(z_i)`). A stuck synchronizer's slip row is pinned at 0, and the free
+//! slips move as `z_N' = J_T2[N,N]^-1 (c_N - F_N)` (model-notes.md: the
+//! constraint torque `F_S = c_S - J_T2[S,N] z_N'` is then what it carries).
+//! The energy ledger integrates its flows at the 3-point Gauss-Legendre
+//! nodes of each piece, on the exact trajectory; a change of side or of slip
+//! direction at a node also sends the piece to the fine method.
+//!
+//! Pure: no clock, no I/O. Matrices are built once per configuration met.
+
+#![allow(
+    clippy::many_single_char_names,
+    clippy::similar_names,
+    clippy::float_cmp,
+    clippy::needless_range_loop
+)]
+
+use std::collections::HashMap;
+
+use nalgebra::{DMatrix, DVector};
+
+use super::system::{GL_NODES, GL_WEIGHTS, MAX_EXACT_GEARS, expm_chain};
+use crate::model::gearbox::{Contact, contact_of};
+use crate::model::{Event, Gearbox, GearboxInputs, GearboxState};
+
+/// Columns of the forcing vector.
+const F_CP: usize = 0;
+const F_CS: usize = 1;
+const F_ONE: usize = 2;
+const F_SYNC: usize = 3;
+
+/// Interior points of a piece, besides the Gauss-Legendre nodes, at which
+/// the state is checked for a change: of a mesh's side, of a slip's
+/// direction, or of a stuck synchronizer's torque beyond its capacity (the
+/// mesh torques oscillate: a peak inside the piece must not pass unseen).
+const CHECKS: usize = 7;
+
+/// What the integrator did.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct RigStats {
+    /// Pieces advanced by one exact product.
+    pub exact_pieces: u64,
+    /// Pieces redone with the fine method (an event, or an open decision).
+    pub fine_pieces: u64,
+    /// Configurations whose matrices were built.
+    pub configs_built: u64,
+}
+
+/// One configuration's matrices for a piece of the integrator's length.
+struct Piece {
+    /// The continuous system `x' = A x + B f`.
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    phi: DMatrix<f64>,
+    psib: DMatrix<f64>,
+    /// `(e^{A c h}, Psi(c h) B)` at the Gauss-Legendre nodes `c`.
+    nodes: Vec<(DMatrix<f64>, DMatrix<f64>)>,
+    /// The same at `CHECKS` more points of the piece where the state is
+    /// checked for a change.
+    checks: Vec<(DMatrix<f64>, DMatrix<f64>)>,
+    /// The stuck synchronizers and their torques `F_S = out [x; f]`.
+    s_set: Vec<usize>,
+    out: DMatrix<f64>,
+}
+
+/// The exact integrator of one gearbox, with its matrix cache.
+pub struct GearboxExact {
+    piece_s: f64,
+    fine_steps: usize,
+    fine_s: f64,
+    cache: HashMap<u64, Piece>,
+    pub stats: RigStats,
+}
+
+fn side(c: Contact) -> f64 {
+    match c {
+        Contact::Drive => 1.0,
+        Contact::Coast => -1.0,
+        Contact::Gap => 0.0,
+    }
+}
+
+impl GearboxExact {
+    /// Pieces of `fine_steps` fine steps of `fine_s` seconds each.
+    #[must_use]
+    pub fn new(fine_s: f64, fine_steps: usize) -> Self {
+        let fine_steps = fine_steps.max(1);
+        Self {
+            piece_s: fine_s * fine_steps as f64,
+            fine_steps,
+            fine_s,
+            cache: HashMap::new(),
+            stats: RigStats::default(),
+        }
+    }
+
+    /// Piece length, s.
+    #[must_use]
+    pub fn piece_s(&self) -> f64 {
+        self.piece_s
+    }
+
+    /// Advances one piece from `st.t_s`. `fill(t, u)` writes the inputs at
+    /// time `t` into `u`: the exact piece holds them at its middle, the fine
+    /// method at the middle of each of its steps (a linear ramp then
+    /// delivers its exact impulse, without the lag of inputs sampled at the
+    /// start). `smooth`: the inputs are linear over the piece (no
+    /// breakpoint of their profiles inside it); if not, the fine method
+    /// takes the piece.
+    pub fn step(
+        &mut self,
+        gb: &Gearbox,
+        st: &mut GearboxState,
+        u: &mut GearboxInputs,
+        fill: &dyn Fn(f64, &mut GearboxInputs),
+        smooth: bool,
+        events: &mut Vec<Event>,
+    ) {
+        let t0 = st.t_s;
+        fill(t0 + 0.5 * self.piece_s, u);
+        if !(smooth && self.try_exact(gb, st, u)) {
+            self.stats.fine_pieces += 1;
+            // The fine method is a leapfrog whose speeds lag its deflections
+            // by half a step: shifted in on the way in and out on the way
+            // out, so that the exact pieces on either side see speeds and
+            // deflections of the same instant.
+            fill(t0 + 0.5 * self.fine_s, u);
+            self.half_kick(gb, st, u, -1.0);
+            for k in 0..self.fine_steps {
+                fill(t0 + (k as f64 + 0.5) * self.fine_s, u);
+                gb.step(st, u, self.fine_s, events);
+            }
+            self.half_kick(gb, st, u, 1.0);
+        }
+    }
+
+    /// `z += sign h/2 z'` in the configuration in force (none past
+    /// `MAX_EXACT_GEARS`).
+    fn half_kick(&mut self, gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs, sign: f64) {
+        let n = gb.n;
+        let m = n + 2;
+        let Some((key, sides)) = config_of(gb, st) else {
+            return;
+        };
+        let piece = self.piece(gb, key, &sides, &st.stuck);
+        let (x, f) = state_and_forcing(st, u);
+        let dx = &piece.a * &x + &piece.b * &f;
+        let z: Vec<f64> = (0..m)
+            .map(|k| x[k] + sign * 0.5 * self.fine_s * dx[k])
+            .collect();
+        st.set_z(gb, &z);
+    }
+
+    /// The matrices of a configuration, built when first met.
+    fn piece(&mut self, gb: &Gearbox, key: u64, sides: &[f64], stuck: &[bool]) -> &Piece {
+        if !self.cache.contains_key(&key) {
+            let p = build(gb, sides, stuck, self.piece_s);
+            self.stats.configs_built += 1;
+            self.cache.insert(key, p);
+        }
+        &self.cache[&key]
+    }
+
+    /// The exact piece, if nothing happens in it; `false` leaves `st` as it was.
+    fn try_exact(&mut self, gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) -> bool {
+        let n = gb.n;
+        let m = n + 2;
+        let z = st.z();
+        let slips = &z.as_slice()[2..];
+        // A slipping synchronizer at exactly zero slip with capacity: the
+        // stick/slip decision is open (the fine method takes it).
+        if (0..n).any(|i| !st.stuck[i] && slips[i] == 0.0 && u.capacity_nm[i] > 0.0) {
+            return false;
+        }
+        let Some((key, sides)) = config_of(gb, st) else {
+            return false;
+        };
+        self.piece(gb, key, &sides, &st.stuck);
+        let piece = &self.cache[&key];
+        let dim = m + n;
+        let (x, f) = state_and_forcing(st, u);
+        let carries = |x: &DVector<f64>| -> Option<DVector<f64>> {
+            if piece.s_set.is_empty() {
+                return Some(DVector::zeros(0));
+            }
+            let xf = DVector::from_iterator(dim + f.len(), x.iter().chain(f.iter()).copied());
+            let fs = &piece.out * xf;
+            piece
+                .s_set
+                .iter()
+                .zip(fs.iter())
+                .all(|(&i, v)| v.abs() <= u.capacity_nm[i])
+                .then_some(fs)
+        };
+        if carries(&x).is_none() {
+            return false;
+        }
+        // Same side of every backlash and same slip direction at a state.
+        let same = |y: &DVector<f64>| {
+            (0..n).all(|i| {
+                side(contact_of(gb, i, y[m + i])) == sides[i]
+                    && (st.stuck[i]
+                        || u.capacity_nm[i] <= 0.0
+                        || y[2 + i].signum() == slips[i].signum() && y[2 + i] != 0.0)
+            }) && y.iter().all(|v| v.abs() < 1e6)
+        };
+        let at = |phi: &DMatrix<f64>, psib: &DMatrix<f64>| phi * &x + psib * &f;
+        let mut flows = [0.0; 4];
+        for (k, (phi, psib)) in piece.nodes.iter().enumerate() {
+            let y = at(phi, psib);
+            if !same(&y) || carries(&y).is_none() {
+                return false;
+            }
+            let q = power(gb, &y, &f, &sides, &st.stuck);
+            for (a, b) in flows.iter_mut().zip(q) {
+                *a += GL_WEIGHTS[k] * b;
+            }
+        }
+        if piece.checks.iter().any(|(phi, psib)| {
+            let y = at(phi, psib);
+            !same(&y) || carries(&y).is_none()
+        }) {
+            return false;
+        }
+        let y = at(&piece.phi, &piece.psib);
+        if !same(&y) {
+            return false;
+        }
+        let Some(fs) = carries(&y) else {
+            return false;
+        };
+        // Accepted: the state, the ledger, the synchronizer torques.
+        let mut z_new = y.as_slice()[..m].to_vec();
+        for i in 0..n {
+            if st.stuck[i] {
+                z_new[2 + i] = 0.0;
+            }
+        }
+        st.set_z(gb, &z_new);
+        st.theta.copy_from_slice(&y.as_slice()[m..]);
+        if st.track_energy {
+            let h = self.piece_s;
+            let l = &mut st.ledger;
+            l.input_j += h * flows[0];
+            l.viscous_j += h * flows[1];
+            l.mesh_damping_j += h * flows[2];
+            l.friction_j += h * flows[3];
+        }
+        for i in 0..n {
+            st.sync_torque_nm[i] = f[F_SYNC + i];
+        }
+        for (&i, v) in piece.s_set.iter().zip(fs.iter()) {
+            st.sync_torque_nm[i] = *v;
+        }
+        st.t_s += self.piece_s;
+        self.stats.exact_pieces += 1;
+        true
+    }
+}
+
+/// The configuration's key and the side of each mesh (`None` past
+/// `MAX_EXACT_GEARS` gears).
+fn config_of(gb: &Gearbox, st: &GearboxState) -> Option<(u64, Vec<f64>)> {
+    let n = gb.n;
+    if n > MAX_EXACT_GEARS {
+        return None;
+    }
+    let mut key = 0u64;
+    let mut sides = vec![0.0; n];
+    for i in 0..n {
+        let c = contact_of(gb, i, st.theta[i]);
+        sides[i] = side(c);
+        let code = match c {
+            Contact::Gap => 0u64,
+            Contact::Drive => 1,
+            Contact::Coast => 2,
+        };
+        key |= code << (2 * i);
+        if st.stuck[i] {
+            key |= 1 << (32 + i);
+        }
+    }
+    Some((key, sides))
+}
+
+/// `x = [z, theta]` and `f = [C_p, C_s, 1, F]` (slipping synchronizers
+/// at `K_i sgn(z_i)`, 0 at exactly zero slip).
+fn state_and_forcing(st: &GearboxState, u: &GearboxInputs) -> (DVector<f64>, DVector<f64>) {
+    let n = st.theta.len();
+    let m = n + 2;
+    let z = st.z();
+    let mut x = DVector::zeros(m + n);
+    x.as_mut_slice()[..m].copy_from_slice(z.as_slice());
+    x.as_mut_slice()[m..].copy_from_slice(st.theta.as_slice());
+    let mut f = DVector::zeros(F_SYNC + n);
+    f[F_CP] = u.c_p_nm;
+    f[F_CS] = u.c_s_nm;
+    f[F_ONE] = 1.0;
+    for i in 0..n {
+        let v = z[2 + i];
+        if !st.stuck[i] && v != 0.0 {
+            f[F_SYNC + i] = u.capacity_nm[i] * v.signum();
+        }
+    }
+    (x, f)
+}
+
+/// Power of the input, viscous, mesh-damping and friction terms at state `y`, W.
+fn power(
+    gb: &Gearbox,
+    y: &DVector<f64>,
+    f: &DVector<f64>,
+    sides: &[f64],
+    stuck: &[bool],
+) -> [f64; 4] {
+    let n = gb.n;
+    let m = n + 2;
+    let w = &gb.t * y.rows(0, m);
+    let s = gb.s();
+    let input = f[F_CP] * w[0] - f[F_CS] * w[s];
+    let viscous: f64 = (0..m).map(|k| gb.b[k] * w[k] * w[k]).sum();
+    let thd = &gb.g * &w;
+    let damping: f64 = (0..n)
+        .filter(|&i| sides[i] != 0.0)
+        .map(|i| gb.params.gears[i].mesh_damping_nm_s_rad * thd[i] * thd[i])
+        .sum();
+    let friction: f64 = (0..n)
+        .filter(|&i| !stuck[i])
+        .map(|i| f[F_SYNC + i] * y[2 + i])
+        .sum();
+    [input, viscous, damping, friction]
+}
+
+/// The matrices of one configuration (`sides`: the flank of each mesh, 0
+/// in the gap; `stuck`: the stuck synchronizers) for pieces of `h` s.
+fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64) -> Piece {
+    let n = gb.n;
+    let m = n + 2;
+    let dim = m + n;
+    let nf = F_SYNC + n;
+    let t = &gb.t;
+    let tt = t.transpose();
+    // Generalized torque in w: C = -B w - G^T f_mesh + e_p C_p - e_s C_s,
+    // f_mesh = k (theta - side g) + d G w on the meshes in contact.
+    let mut kc = DVector::zeros(n);
+    let mut dc = DVector::zeros(n);
+    let mut offset = DVector::zeros(n);
+    for i in 0..n {
+        if sides[i] != 0.0 {
+            let g = &gb.params.gears[i];
+            kc[i] = g.stiffness_nm_rad;
+            dc[i] = g.mesh_damping_nm_s_rad;
+            offset[i] = g.stiffness_nm_rad * sides[i] * gb.backlash_rad(i);
+        }
+    }
+    let gt = gb.g.transpose();
+    let c_w = -DMatrix::from_diagonal(&gb.b) - &gt * DMatrix::from_diagonal(&dc) * &gb.g;
+    // c = T^T C, in (z, theta, f).
+    let czz = &tt * c_w * t;
+    let czth = -(&tt * &gt * DMatrix::from_diagonal(&kc));
+    let mut czf = DMatrix::zeros(m, nf);
+    let s = gb.s();
+    for r in 0..m {
+        czf[(r, F_CP)] = tt[(r, 0)];
+        czf[(r, F_CS)] = -tt[(r, s)];
+    }
+    czf.set_column(F_ONE, &(&tt * &gt * &offset));
+    for i in 0..n {
+        czf[(2 + i, F_SYNC + i)] = -1.0; // T^T D^T F = [0; F]
+    }
+    // z' = W c with W = diag(1/Delta1, 1/Delta2, J_T2[N,N]^-1 on the free slips).
+    let free: Vec<usize> = (0..n).filter(|&i| !stuck[i]).collect();
+    let s_set: Vec<usize> = (0..n).filter(|&i| stuck[i]).collect();
+    let jt2 = gb.j_t.view((2, 2), (n, n)).clone_owned();
+    let sub = |rows: &[usize], cols: &[usize]| {
+        DMatrix::from_fn(rows.len(), cols.len(), |r, c| jt2[(rows[r], cols[c])])
+    };
+    let jnn_inv = sub(&free, &free)
+        .try_inverse()
+        .unwrap_or_else(|| DMatrix::zeros(free.len(), free.len()));
+    let mut wm = DMatrix::zeros(m, m);
+    wm[(0, 0)] = 1.0 / gb.delta1;
+    wm[(1, 1)] = 1.0 / gb.delta2;
+    for (a, &i) in free.iter().enumerate() {
+        for (b, &j) in free.iter().enumerate() {
+            wm[(2 + i, 2 + j)] = jnn_inv[(a, b)];
+        }
+    }
+    let mut a = DMatrix::zeros(dim, dim);
+    a.view_mut((0, 0), (m, m)).copy_from(&(&wm * &czz));
+    a.view_mut((0, m), (m, n)).copy_from(&(&wm * &czth));
+    a.view_mut((m, 0), (n, m)).copy_from(&(&gb.g * t));
+    let mut b = DMatrix::zeros(dim, nf);
+    b.view_mut((0, 0), (m, nf)).copy_from(&(&wm * &czf));
+    let pin = |phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>| {
+        for &i in &s_set {
+            phi.row_mut(2 + i).fill(0.0);
+            psib.row_mut(2 + i).fill(0.0);
+        }
+    };
+    let (mut phi, mut psib) = expm_chain(&a, &b, h, 1).pop().expect("one length");
+    pin(&mut phi, &mut psib);
+    let at = |c: f64| {
+        let (mut p, mut q) = expm_chain(&a, &b, c * h, 1).pop().expect("one length");
+        pin(&mut p, &mut q);
+        (p, q)
+    };
+    let nodes = GL_NODES.iter().map(|&c| at(c)).collect();
+    let checks = (1..=CHECKS)
+        .map(|k| at(k as f64 / (CHECKS + 1) as f64))
+        .collect();
+    let out = stuck_output(gb, (&czz, &czth, &czf), &jt2, (&s_set, &free), &jnn_inv);
+    Piece {
+        a,
+        b,
+        phi,
+        psib,
+        nodes,
+        checks,
+        s_set,
+        out,
+    }
+}
+
+/// The torques of the stuck synchronizers as `F_S = out [x; f]`:
+/// `F_S = c_S - J_T2[S,N] z_N'`, `z_N' = J_T2[N,N]^-1 (c_N - F_N)`, from the
+/// generalized torque `c = (czz, czth, czf) [z, theta, f]` without friction.
+fn stuck_output(
+    gb: &Gearbox,
+    (czz, czth, czf): (&DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>),
+    jt2: &DMatrix<f64>,
+    (s_set, free): (&[usize], &[usize]),
+    jnn_inv: &DMatrix<f64>,
+) -> DMatrix<f64> {
+    let n = gb.n;
+    let m = n + 2;
+    let dim = m + n;
+    let nf = F_SYNC + n;
+    let mut out = DMatrix::zeros(s_set.len(), dim + nf);
+    if s_set.is_empty() {
+        return out;
+    }
+    let mut c_all = DMatrix::zeros(n, dim + nf);
+    for i in 0..n {
+        for k in 0..m {
+            c_all[(i, k)] = czz[(2 + i, k)];
+        }
+        for k in 0..n {
+            c_all[(i, m + k)] = czth[(2 + i, k)];
+        }
+        // The friction columns stay 0: c here is without friction.
+        for k in 0..F_SYNC {
+            c_all[(i, dim + k)] = czf[(2 + i, k)];
+        }
+    }
+    let jsn = DMatrix::from_fn(s_set.len(), free.len(), |r, c| jt2[(s_set[r], free[c])]);
+    let jsn_jnn = jsn * jnn_inv;
+    for (r, &i) in s_set.iter().enumerate() {
+        let mut row = c_all.row(i).clone_owned();
+        for (a, &j) in free.iter().enumerate() {
+            let k = jsn_jnn[(r, a)];
+            row -= c_all.row(j) * k;
+            row[dim + F_SYNC + j] += k; // - J_SN J_NN^-1 (-F_N)
+        }
+        out.set_row(r, &row);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::GearboxParams;
+
+    fn inputs(gb: &Gearbox, c_p: f64, caps: &[(usize, f64)]) -> GearboxInputs {
+        let mut capacity_nm = vec![gb.params.sync_drag_nm; gb.n];
+        for &(i, c) in caps {
+            capacity_nm[i] = c;
+        }
+        GearboxInputs {
+            c_p_nm: c_p,
+            c_s_nm: 0.0,
+            capacity_nm,
+        }
+    }
+
+    /// 1st locked, on the drive flank, torque held: exact pieces and the
+    /// fine method agree, and the exact pieces were used.
+    #[test]
+    fn a_locked_gear_matches_the_fine_method() {
+        let mut p = GearboxParams::default();
+        p.secondary_inertia_kg_m2 += 5.0;
+        let gb = Gearbox::new(&p).expect("valid");
+        let r = gb.rigid_mode(0) * 50.0;
+        let mut theta = DVector::zeros(gb.n);
+        theta[0] = 0.0012;
+        let u = inputs(&gb, 100.0, &[(0, 20_000.0)]);
+        let mut a = GearboxState::new(&gb, &r, &theta);
+        let mut b = a.clone();
+        let h = gb.resolving_step(1e-5);
+        let mut ex = GearboxExact::new(h, 16);
+        let mut ev = Vec::new();
+        let mut ua = u.clone();
+        for _ in 0..200 {
+            ex.step(&gb, &mut a, &mut ua, &|_, _| {}, true, &mut ev);
+            for _ in 0..16 {
+                gb.step(&mut b, &u, h, &mut ev);
+            }
+        }
+        assert!(
+            ex.stats.exact_pieces > ex.stats.fine_pieces,
+            "{:?}",
+            ex.stats
+        );
+        let (wa, wb) = (a.w(&gb), b.w(&gb));
+        // The shafts follow the fine method; the idle wheels rattle in their
+        // backlash under the drag, which the two methods time differently.
+        for k in [0, gb.s()] {
+            assert!(
+                (wa[k] - wb[k]).abs() < 1e-3 * wb[k].abs(),
+                "w[{k}]: {} vs {}",
+                wa[k],
+                wb[k]
+            );
+        }
+        assert!(a.stuck[0] && a.slips()[0] == 0.0);
+        // The stuck synchronizer carries the torque of the locked gear.
+        assert!(a.sync_torque_nm[0].abs() > 50.0, "{}", a.sync_torque_nm[0]);
+    }
+
+    /// A synchronizing cone: the exact pieces hand the lock to the fine
+    /// method, which records it once.
+    #[test]
+    fn a_synchronization_is_found_and_recorded() {
+        let mut p = GearboxParams::default();
+        p.secondary_inertia_kg_m2 += 5.0;
+        let gb = Gearbox::new(&p).expect("valid");
+        let mut w = gb.rigid_mode(0) * 100.0;
+        w[0] = 300.0; // primary above 2nd's speed: 2nd's cone slows it
+        let theta = DVector::zeros(gb.n);
+        let mut st = GearboxState::new(&gb, &w, &theta);
+        let mut u = inputs(&gb, 0.0, &[(1, 40.0)]);
+        let h = gb.resolving_step(1e-5);
+        let mut ex = GearboxExact::new(h, 16);
+        let mut ev = Vec::new();
+        while st.t_s < 0.2 {
+            ex.step(&gb, &mut st, &mut u, &|_, _| {}, true, &mut ev);
+        }
+        let locks = ev
+            .iter()
+            .filter(|e| matches!(e, Event::SyncLocked { gear: 1 }))
+            .count();
+        assert!(locks >= 1 && st.stuck[1], "{ev:?}");
+        assert!(
+            ex.stats.exact_pieces > ex.stats.fine_pieces,
+            "{:?}",
+            ex.stats
+        );
+    }
+
+    /// One exact piece (meshes in contact, 1st locked, the others slipping)
+    /// against the fine method at 1e-10 s steps: they agree to the fine
+    /// method's own first-order error.
+    #[test]
+    fn one_piece_matches_micro_steps() {
+        let mut p = GearboxParams::default();
+        p.secondary_inertia_kg_m2 += 5.0;
+        let gb = Gearbox::new(&p).expect("valid");
+        let mut w = gb.rigid_mode(0) * 100.0;
+        w[0] += 0.5;
+        w[3] += 5.0;
+        let mut theta = DVector::zeros(gb.n);
+        for i in 0..gb.n {
+            theta[i] = if i % 2 == 0 { 0.003 } else { -0.0035 };
+        }
+        let mut caps = vec![0.4; gb.n];
+        caps[0] = 20_000.0;
+        caps[1] = 40.0;
+        let u = GearboxInputs {
+            c_p_nm: 30.0,
+            c_s_nm: 5.0,
+            capacity_nm: caps,
+        };
+        let st0 = GearboxState::new(&gb, &w, &theta);
+        let mut a = st0.clone();
+        let mut ex = GearboxExact::new(1e-5, 2);
+        let mut ua = u.clone();
+        let mut ev = Vec::new();
+        ex.step(&gb, &mut a, &mut ua, &|_, _| {}, true, &mut ev);
+        assert_eq!(ex.stats.exact_pieces, 1, "{ev:?}");
+        let mut b = st0.clone();
+        for _ in 0..200_000 {
+            gb.step(&mut b, &u, 1e-10, &mut ev);
+        }
+        assert!(ev.is_empty(), "{ev:?}");
+        let (wa, wb) = (a.w(&gb), b.w(&gb));
+        for k in 0..wa.len() {
+            assert!(
+                (wa[k] - wb[k]).abs() < 2e-6,
+                "w[{k}]: {} vs {}",
+                wa[k],
+                wb[k]
+            );
+        }
+        for k in 0..gb.n {
+            assert!((a.theta[k] - b.theta[k]).abs() < 2e-9, "theta[{k}]");
+        }
+    }
+}
