@@ -92,7 +92,8 @@ def main():
         sent, got, dropped = L["ecm_torque_sent"], L["ecm_torque_received"], L["ecm_torque_dropped"]
         lost = None if sent is None or got is None else sent - got - (dropped or 0)
         row("VM load: ECM_Torque frames lost (ECM sent - TCU received - dropped)", str(lost),
-            f"kernel: rx_dropped {L['kernel']['rx_dropped']}, tx_dropped {L['kernel']['tx_dropped']}", "-", "0",
+            f"kernel: rx_dropped {L['kernel']['rx_dropped']}, tx_dropped {L['kernel']['tx_dropped']}; "
+            f"the TCU's receive socket dropped {L.get('tcu_socket_dropped')} (SO_RXQ_OVFL, all its IDs)", "-", "0",
             "yes" if lost == 0 else "no")
         rss = L["tcu_peak_rss_kib"] / 1024
         row("VM load: the TCU's CPU time, s (of the run)", f"{L['tcu_cpu_s']} ({L['run_s']} s)")

@@ -78,6 +78,12 @@ def summary_value(err, message, field):
     return None
 
 
+def socket_dropped(err):
+    """What the kernel dropped for the TCU's receive socket (SO_RXQ_OVFL), all its IDs."""
+    m = re.search(r"receive: (\d+) frames dropped by the kernel", err)
+    return int(m.group(1)) if m else None
+
+
 def kernel_counters():
     base = f"/sys/class/net/{IFACE}/statistics/"
     return {k: int(open(base + k).read()) for k in ("rx_packets", "tx_packets", "rx_dropped", "tx_dropped")}
@@ -146,6 +152,7 @@ def load(binary, dbc, seconds):
         "ecm_torque_sent": summary_value(ecm_err, "ECM_Torque", "sent"),
         "ecm_torque_received": summary_value(err, "ECM_Torque", "received"),
         "ecm_torque_dropped": summary_value(err, "ECM_Torque", "dropped"),
+        "tcu_socket_dropped": socket_dropped(err),
         "kernel": kernel,
         "tcu_cpu_s": tcu_cpu_s, "tcu_peak_rss_kib": tcu_rss_kib, "run_s": round(gen_s + 3, 1),
     }

@@ -25,7 +25,7 @@ use tracing::{debug, error, info, warn};
 
 use crate::bus::isotp::IsoTpSocket;
 use crate::bus::socketcan::{
-    ExtMask, SocketTx, convert, explain_open_error, open_rx, open_rx_polled,
+    CountedRx, ExtMask, SocketTx, convert, explain_open_error, open_rx, open_rx_polled,
 };
 use crate::bus::{Frame, FrameSink};
 use crate::can::j1939;
@@ -462,6 +462,8 @@ pub fn run_services<P: Peer>(
             None,
             Some(PolledRx {
                 socket: open_rx_polled(&iface, &rx_ids, masks).map_err(|e| interface(&e))?,
+                dropped_before: 0,
+                dropped_seen: 0,
                 iface: iface.clone(),
                 ids: rx_ids.clone(),
                 masks,
@@ -1027,7 +1029,11 @@ impl Cycle {
 
 /// The receive socket, drained by the scheduler thread at each tick.
 struct PolledRx {
-    socket: socketcan::CanFdSocket,
+    socket: CountedRx,
+    /// The kernel's drops of the sockets replaced by a reopen.
+    dropped_before: u64,
+    /// The total last reported.
+    dropped_seen: u64,
     iface: String,
     ids: Vec<FrameId>,
     masks: Option<ExtMask>,
@@ -1041,16 +1047,18 @@ const FRAMES_PER_TICK: usize = 256;
 impl PolledRx {
     /// Hands every waiting frame to the peer with the tick's time `now_s`.
     fn drain<P: Peer>(&mut self, peer: &mut P, now_s: f64, notes: &mut Vec<Note>) {
-        use socketcan::Socket as _;
         for _ in 0..FRAMES_PER_TICK {
-            match self.socket.read_frame() {
-                Ok(any) => {
+            match self.socket.recv() {
+                Ok(frame) => {
                     self.failing_since = None;
-                    if let Some(frame) = convert(&any) {
+                    if let Some(frame) = frame {
                         notes.extend(peer.on_frame(now_s, &frame));
                     }
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    self.count_drops();
+                    return;
+                }
                 Err(e) => {
                     if self.throttle.ready() {
                         warn!("receive on {} failed: {e}; retrying", self.iface);
@@ -1060,6 +1068,7 @@ impl PolledRx {
                         // The interface may have been removed and re-created: reopen.
                         if let Ok(s) = open_rx_polled(&self.iface, &self.ids, self.masks) {
                             info!("receive socket on {} reopened", self.iface);
+                            self.dropped_before += u64::from(self.socket.kernel_dropped());
                             self.socket = s;
                             self.failing_since = None;
                         }
@@ -1067,6 +1076,25 @@ impl PolledRx {
                     return;
                 }
             }
+        }
+        self.count_drops();
+    }
+
+    /// Frames the kernel dropped for the receive sockets so far.
+    fn dropped(&self) -> u64 {
+        self.dropped_before + u64::from(self.socket.kernel_dropped())
+    }
+
+    /// Logs new drops by the kernel (throttled).
+    fn count_drops(&mut self) {
+        let total = self.dropped();
+        if total > self.dropped_seen && self.throttle.ready() {
+            warn!(
+                "the receive socket on {} dropped {} frames (its queue was full: the scheduler did not read it in time); {total} in all",
+                self.iface,
+                total - self.dropped_seen
+            );
+            self.dropped_seen = total;
         }
     }
 }
@@ -1198,6 +1226,7 @@ fn thread_scheduler<P: Peer>(
         };
         buf.account(node, now_s, tick);
     }
+    buf.watch.kernel_rx_dropped = rx.as_ref().map(PolledRx::dropped);
     buf.watch
 }
 

@@ -188,6 +188,10 @@ pub struct TickWatch {
     pub worst_at_s: f64,
     /// How far simulated time trailed the clock at the last report, s.
     pub trail_s: f64,
+    /// Frames the kernel dropped for the receive socket (its queue full:
+    /// lost before the node saw them); `None` where not counted (the tokio
+    /// timer's receive task).
+    pub kernel_rx_dropped: Option<u64>,
 }
 
 impl TickWatch {
@@ -204,6 +208,7 @@ impl TickWatch {
             worst_margin_s: f64::INFINITY,
             worst_at_s: 0.0,
             trail_s: 0.0,
+            kernel_rx_dropped: None,
         }
     }
 
@@ -295,6 +300,17 @@ impl TickWatch {
             self.worst_at_s,
             self.trail_s * 1e3
         );
+        match self.kernel_rx_dropped {
+            Some(n) => {
+                let _ = writeln!(
+                    s,
+                    "receive: {n} frames dropped by the kernel (the socket's queue was full)"
+                );
+            }
+            None => {
+                let _ = writeln!(s, "receive: the kernel's drops not counted (tokio timer)");
+            }
+        }
         if self.too_slow() {
             let _ = writeln!(
                 s,

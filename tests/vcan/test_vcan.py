@@ -136,6 +136,50 @@ def test_wrong_length_and_foreign_frames_are_counted_or_filtered(daemon_factory)
     assert "0x321" not in err and "321" not in err.split("summary")[0][-200:]
 
 
+def test_frames_the_kernel_dropped_are_counted(daemon_factory):
+    """A TCU stopped (SIGSTOP) while 3,000 ECM_Torque frames arrive: its
+    socket's queue overflows and the kernel drops the rest. Every frame is
+    accounted for: received + refused by the node + dropped by the kernel
+    (SO_RXQ_OVFL) = sent."""
+    import re
+    import signal
+    d = daemon_factory()
+    torque = DB.get_message_by_name("ECM_Torque")
+    sent = 0
+
+    def blast(n):
+        nonlocal sent
+        for _ in range(n):
+            try:
+                bus.send(can.Message(arbitration_id=torque.frame_id, data=bytes(8), is_extended_id=False))
+                sent += 1
+            except can.CanError:
+                time.sleep(0.001)
+
+    with can.Bus(interface="socketcan", channel=IFACE) as bus:
+        d.proc.send_signal(signal.SIGSTOP)
+        try:
+            blast(3000)
+        finally:
+            d.proc.send_signal(signal.SIGCONT)
+        # The kernel reports its count with the next frame it queues.
+        time.sleep(1.0)
+        blast(10)
+        time.sleep(0.5)
+    code, err = d.stop()
+    assert code == 0, err
+    line = next(l for l in err.splitlines() if "rx ECM_Torque" in l and "received" in l)
+    received = int(re.search(r"received (\d+)", line)[1])
+    refused = int(re.search(r"dropped (\d+)", line)[1])
+    m = re.search(r"receive: (\d+) frames dropped by the kernel", err)
+    assert m, err
+    kernel = int(m[1])
+    print(f"\nsent {sent}: received {received}, refused {refused}, dropped by the kernel {kernel}")
+    assert kernel > 0, "the stopped TCU's queue did not overflow"
+    assert received + refused + kernel == sent, (received, refused, kernel, sent)
+    assert "dropped" in err.split("summary")[0], "the drops were not logged"
+
+
 def test_decode_matches_cantools_on_recorded_log(daemon_factory, candump):
     dump = candump("record.log")
     d = daemon_factory()
@@ -334,3 +378,14 @@ def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path
         if late is not None:
             # Goal 0 (issue 13), not met under QEMU/TCG; a regression guard.
             assert late <= 0.25 * sent, (name, late, sent)
+    # The receive side: nothing dropped by the kernel for the TCU's socket,
+    # and every ECM_Torque on the wire taken by the node (received or
+    # refused), but for the ones sent while it started or stopped.
+    import re
+    kernel = int(re.search(r"receive: (\d+) frames dropped by the kernel", tcu_err)[1])
+    rx = next(l for l in tcu_err.splitlines() if "rx ECM_Torque" in l and "received" in l)
+    taken = int(re.search(r"received (\d+)", rx)[1]) + int(re.search(r"dropped (\d+)", rx)[1])
+    wire = counts["ECM_Torque"][1]
+    print(f"ECM_Torque on the wire {wire}, taken by the TCU {taken}; dropped by the kernel {kernel}")
+    assert kernel == 0, kernel
+    assert wire - 100 <= taken <= wire, (wire, taken)
