@@ -30,9 +30,13 @@ res=target/vm-out/demo
 mkdir -p "$res"
 candump -L vcan0 > "$res/candump.log" &
 dump=$!
-# Under QEMU/TCG the plant needs the coarser mesh step to keep real time.
+# Under QEMU/TCG the plant needs the coarser mesh step to keep real time,
+# and the VM's home is read-only: the DTC memory goes beside the results.
 cfg=()
-[ -n "${TCU_IN_VM:-}" ] && cfg=(--config scripts/vm-plant.toml)
+if [ -n "${TCU_IN_VM:-}" ]; then
+  cfg=(--config scripts/vm-plant.toml)
+  export XDG_STATE_HOME="$PWD/$res/state"
+fi
 ./target/release/tcu-emu run --can vcan0 --dbc dbc/tcu.dbc "${cfg[@]}" 2> "$res/tcu-emu.log" &
 tcu=$!
 ./target/release/tcu-emu ecm --can vcan0 --dbc dbc/tcu.dbc 2> "$res/ecm.log" &
