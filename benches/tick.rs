@@ -10,7 +10,8 @@
 //! (as the offline paths do).
 //!
 //! Run: `cargo bench --bench tick` (`-- demo` for one cycle, `-- alone` for
-//! the TCU with no peers).
+//! the TCU with no peers, `-- rerun` to start each cycle with the
+//! configurations a first run of it built).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -26,7 +27,7 @@ use tcu_emu::dbc::Database;
 use tcu_emu::peers::cycle::Cycle;
 use tcu_emu::peers::engine::EngineParams;
 use tcu_emu::peers::{DriverPeer, EcmPeer};
-use tcu_emu::solver::{BuildJob, ExactStats};
+use tcu_emu::solver::{BuildJob, Built, ExactStats};
 
 const PERIOD_S: f64 = 1e-3;
 
@@ -49,7 +50,12 @@ fn deliver(frames: &[Frame], to: &mut [&mut dyn Peer], now_s: f64) {
 
 /// `alone`: the TCU with no peers on the bus (the engine ECU missing:
 /// limp-home, engine stopped); `inline`: builds in the tick.
-fn run(name: &str, cycle: Cycle, alone: bool, inline: bool) -> Vec<Period> {
+fn run(
+    name: &str,
+    cycle: Cycle,
+    (alone, inline): (bool, bool),
+    seed: Vec<Built>,
+) -> (Vec<Period>, Vec<Built>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let db = Arc::new(Database::load_strict(&root.join("dbc/tcu.dbc")).expect("tcu.dbc"));
     let overrides = BTreeMap::new();
@@ -62,6 +68,9 @@ fn run(name: &str, cycle: Cycle, alone: bool, inline: bool) -> Vec<Period> {
     let duration_s = cycle.duration_s;
     let mut driver = DriverPeer::new(Arc::clone(&db), &bench_map, &names, cycle).expect("driver");
     node.start_schedule(0.0);
+    for b in seed {
+        node.insert_built(b);
+    }
     let (job_tx, job_rx) = std::sync::mpsc::channel::<BuildJob>();
     let (built_tx, built_rx) = std::sync::mpsc::channel();
     let mut jobs = Vec::new();
@@ -114,7 +123,8 @@ fn run(name: &str, cycle: Cycle, alone: bool, inline: bool) -> Vec<Period> {
         duration_s,
         periods.len()
     );
-    periods
+    let built = node.core().transmission().solver.export_built();
+    (periods, built)
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -158,7 +168,11 @@ fn main() {
         .filter(|a| !a.starts_with('-'))
         .collect();
     let inline = only.iter().any(|a| a == "inline");
-    only.retain(|a| a != "inline");
+    // `rerun`: each cycle twice, the second run starting with every
+    // configuration the first built (what a cache kept from an earlier run
+    // of the same parameters would give); the second is reported.
+    let rerun = only.iter().any(|a| a == "rerun");
+    only.retain(|a| a != "inline" && a != "rerun");
     println!(
         "matrix builds: {}",
         if inline {
@@ -174,7 +188,19 @@ fn main() {
             continue;
         }
         let cycle = Cycle::load(&root.join(format!("tests/cycles/{name}.toml"))).expect("cycle");
-        let p = run(name, cycle, false, inline);
+        let seed = if rerun {
+            let (_, built) = run(
+                &format!("{name} (first run)"),
+                cycle.clone(),
+                (false, inline),
+                Vec::new(),
+            );
+            println!("  {} configurations kept for the second run", built.len());
+            built
+        } else {
+            Vec::new()
+        };
+        let (p, _) = run(name, cycle, (false, inline), seed);
         report(&p);
         all.extend(p);
     }
@@ -187,7 +213,7 @@ fn main() {
         let cycle = Cycle::load(&root.join("tests/cycles/demo.toml")).expect("cycle");
         let mut c = cycle;
         c.duration_s = 15.0;
-        let p = run("alone (no peers)", c, true, inline);
+        let (p, _) = run("alone (no peers)", c, (true, inline), Vec::new());
         report(&p);
     }
 }
