@@ -11,7 +11,8 @@
 //!
 //! Run: `cargo bench --bench tick` (`-- demo` for one cycle, `-- alone` for
 //! the TCU with no peers, `-- rerun` to start each cycle with the
-//! configurations a first run of it built).
+//! configurations a first run of it built, `-- floor` for the host's noise
+//! floor alone: a fixed workload timed the same way).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -127,6 +128,40 @@ fn run(
     (periods, built)
 }
 
+/// The host's own noise, the peer of the tick figures: a thread reading
+/// the clock in a loop for 2 s; every gap of more than 2 us between two
+/// readings is time the host took the CPU away (an interrupt, another
+/// tenant, the hypervisor). A tick is hit by such a gap with the
+/// probability rate x its duration, whatever the emulator does.
+fn noise_floor() {
+    let start = Instant::now();
+    let mut last = start;
+    let mut gaps = Vec::new();
+    while last.duration_since(start).as_secs_f64() < 2.0 {
+        let now = Instant::now();
+        let gap = now.duration_since(last).as_secs_f64();
+        if gap > 2e-6 {
+            gaps.push(gap);
+        }
+        last = now;
+    }
+    gaps.sort_by(f64::total_cmp);
+    let us = |s: f64| s * 1e6;
+    let total: f64 = gaps.iter().sum();
+    if gaps.is_empty() {
+        println!("noise floor: no gap over 2 us in 2 s");
+        return;
+    }
+    println!(
+        "noise floor: the host took the CPU away {:.0} times per second (gaps over 2 us, {:.2} % of the time): median {:.1} us, p99 {:.1} us, max {:.1} us",
+        gaps.len() as f64 / 2.0,
+        total / 2.0 * 100.0,
+        us(quantile(&gaps, 0.5)),
+        us(quantile(&gaps, 0.99)),
+        us(gaps[gaps.len() - 1])
+    );
+}
+
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     let i = ((sorted.len() - 1) as f64 * q).round() as usize;
     sorted[i]
@@ -207,6 +242,9 @@ fn main() {
     if only.is_empty() {
         println!("all cycles:");
         report(&all);
+    }
+    if only.is_empty() || only.iter().any(|o| o == "floor") {
+        noise_floor();
     }
     if only.is_empty() || only.iter().any(|o| o == "alone") {
         // The TCU alone on the bus for 15 s (as in the VM probe of docs/timing.md).

@@ -43,11 +43,15 @@ def main():
     tick = (d / "tick.txt").read_text() if (d / "tick.txt").exists() else ""
     m = re.search(r"all cycles:\n  tick cost: mean ([\d.]+) us, p50 ([\d.]+) us, p99 ([\d.]+) us, "
                   r"p99.9 ([\d.]+) us, max ([\d.]+) us", tick)
+    f = re.search(r"noise floor: the host took the CPU away (\d+) times per second \(gaps over 2 us, ([\d.]+) % "
+                  r"of the time\): median ([\d.]+) us, p99 ([\d.]+) us, max ([\d.]+) us", tick)
+    floor = (f"the host took the CPU away {f[1]}/s: gaps median {f[3]} us, p99 {f[4]} us, max {f[5]} us "
+             "(a thread reading the clock, same run)") if f else "-"
     if m:
         mean, _, p99, p999, mx = (float(x) for x in m.groups())
         row("daemon tick (node + strategy + plant), mean, us", f"{mean:.2f}", "-", "-", "<= 10", "yes" if mean <= 10 else "no")
-        row("daemon tick, p99.9, us", f"{p999:.1f}", "-", "-", "<= 20", "yes" if p999 <= 20 else "no")
-        row("daemon tick, max, us", f"{mx:.0f}", "-", "-", "<= 100", "yes" if mx <= 100 else "no")
+        row("daemon tick, p99.9, us", f"{p999:.1f}", floor, "-", "<= 20", "yes" if p999 <= 20 else "no")
+        row("daemon tick, max, us", f"{mx:.0f}", floor, "-", "<= 100", "yes" if mx <= 100 else "no")
     else:
         row("daemon tick", "not measured")
     model = (d / "model.txt").read_text() if (d / "model.txt").exists() else ""
