@@ -81,6 +81,11 @@ def main():
     else:
         row("physics against a Python reference (scipy)", "not measured")
     vm = load_json(d / "vm.json")
+    fl = vm.get("floor") if vm else None
+    if fl:
+        row(f"VM noise floor: gaps over 0.5 ms in a loop reading the clock, {fl['seconds']} s, nothing else running",
+            f"{fl['gaps_per_s']}/s: median {fl['median_ms']} ms, p99 {fl['p99_ms']} ms, max {fl['max_ms']} ms",
+            "-", "-", "-", "-")
     if vm:
         c = vm["cycle"]
         ours_p99, theirs_p99 = c["tcu_status"]["p99_dev_ms"], c["cangen"]["p99_dev_ms"]

@@ -230,10 +230,27 @@ def scale(binary, dbc, seconds=15, most=3):
     return out
 
 
+def floor(seconds=3.0, gap_s=0.5e-3):
+    """The VM's noise floor, the peer of its timing rows: a loop reading the
+    clock with nothing else running; every gap over 0.5 ms is time the
+    emulated CPU was not run (or this process not scheduled)."""
+    gaps = []
+    t0 = last = time.perf_counter()
+    while last - t0 < seconds:
+        now = time.perf_counter()
+        if now - last > gap_s:
+            gaps.append(now - last)
+        last = now
+    gaps.sort()
+    q = lambda p: round(gaps[min(len(gaps) - 1, int(p * len(gaps)))] * 1e3, 2) if gaps else 0.0
+    return {"seconds": seconds, "gaps_per_s": round(len(gaps) / seconds), "median_ms": q(0.5), "p99_ms": q(0.99),
+            "max_ms": round(gaps[-1] * 1e3, 2) if gaps else 0.0}
+
+
 def main():
     binary, dbc = sys.argv[1], sys.argv[2]
     seconds = int(os.environ.get("LOAD_S", "60"))
-    result = {"cycle": cycle(binary, dbc), "load": load(binary, dbc, seconds),
+    result = {"floor": floor(), "cycle": cycle(binary, dbc), "load": load(binary, dbc, seconds),
               "latency": latency(binary, dbc), "scale": scale(binary, dbc)}
     print(json.dumps(result))
 
