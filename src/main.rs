@@ -153,8 +153,8 @@ fn simulate_scenario(
     }
     let pieces = if s.exact_pieces + s.fine_pieces > 0 {
         format!(
-            ", {} exact pieces and {} redone by the fine method",
-            s.exact_pieces, s.fine_pieces
+            ", {} exact pieces and {} redone by the fine method ({} configurations built)",
+            s.exact_pieces, s.fine_pieces, s.configs_built
         )
     } else {
         String::new()

@@ -362,6 +362,8 @@ pub struct Summary {
     /// redone with the fine method.
     pub exact_pieces: u64,
     pub fine_pieces: u64,
+    /// Gearbox rig, exact method: configurations whose matrices were built.
+    pub configs_built: u64,
 }
 
 /// `simulated_s / wall_s` as "N.NNx", with three significant digits
@@ -527,6 +529,7 @@ pub fn run(
             if let Some(ex) = &exact {
                 s.exact_pieces = ex.stats.exact_pieces;
                 s.fine_pieces = ex.stats.fine_pieces;
+                s.configs_built = ex.stats.configs_built;
             }
             s.simulated_s = st.t_s;
             let l = st.ledger;

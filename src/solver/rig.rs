@@ -14,9 +14,11 @@
 //! sgn(z_i)`). A stuck synchronizer's slip row is pinned at 0, and the free
 //! slips move as `z_N' = J_T2[N,N]^-1 (c_N - F_N)` (model-notes.md: the
 //! constraint torque `F_S = c_S - J_T2[S,N] z_N'` is then what it carries).
-//! The energy ledger integrates its flows at the 3-point Gauss-Legendre
-//! nodes of each piece, on the exact trajectory; a change of side or of slip
-//! direction at a node also sends the piece to the fine method.
+//! Each piece is checked at `SUB` equal steps (a change of side, of slip
+//! direction, or a stuck torque past its capacity at any of them sends it to
+//! the fine method), and the energy ledger integrates its flows on the same
+//! points of the exact trajectory (composite Simpson). All of it is one
+//! product per piece with a matrix stacked once per configuration.
 //!
 //! Pure: no clock, no I/O. Matrices are built once per configuration met.
 
@@ -31,7 +33,7 @@ use std::collections::HashMap;
 
 use nalgebra::{DMatrix, DVector};
 
-use super::system::{GL_NODES, GL_WEIGHTS, MAX_EXACT_GEARS, expm_chain};
+use super::system::{MAX_EXACT_GEARS, expm_chain};
 use crate::model::gearbox::{Contact, contact_of};
 use crate::model::{Event, Gearbox, GearboxInputs, GearboxState};
 
@@ -41,11 +43,14 @@ const F_CS: usize = 1;
 const F_ONE: usize = 2;
 const F_SYNC: usize = 3;
 
-/// Interior points of a piece, besides the Gauss-Legendre nodes, at which
-/// the state is checked for a change: of a mesh's side, of a slip's
-/// direction, or of a stuck synchronizer's torque beyond its capacity (the
-/// mesh torques oscillate: a peak inside the piece must not pass unseen).
-const CHECKS: usize = 7;
+/// A piece is checked at `SUB` equal steps (its end the last) for a change:
+/// of a mesh's side, of a slip's direction, or of a stuck synchronizer's
+/// torque beyond its capacity (the mesh torques oscillate: a peak inside the
+/// piece must not pass unseen). The energy flows are integrated on the same
+/// points by the composite Simpson rule.
+const SUB: usize = 8;
+const SIMPSON: [f64; SUB + 1] = [1.0, 4.0, 2.0, 4.0, 2.0, 4.0, 2.0, 4.0, 1.0];
+const SIMPSON_SUM: f64 = 24.0;
 
 /// What the integrator did.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
@@ -63,16 +68,13 @@ struct Piece {
     /// The continuous system `x' = A x + B f`.
     a: DMatrix<f64>,
     b: DMatrix<f64>,
-    phi: DMatrix<f64>,
-    psib: DMatrix<f64>,
-    /// `(e^{A c h}, Psi(c h) B)` at the Gauss-Legendre nodes `c`.
-    nodes: Vec<(DMatrix<f64>, DMatrix<f64>)>,
-    /// The same at `CHECKS` more points of the piece where the state is
-    /// checked for a change.
-    checks: Vec<(DMatrix<f64>, DMatrix<f64>)>,
-    /// The stuck synchronizers and their torques `F_S = out [x; f]`.
+    /// The stuck synchronizers.
     s_set: Vec<usize>,
-    out: DMatrix<f64>,
+    /// Everything a piece needs from `[x; f]`, in one product: at each point
+    /// `t = k h / SUB`, `k = 0..=SUB`, the state (`[e^{A t} | Psi(t) B]`),
+    /// the stuck synchronizers' torques, the speeds `w = T z` and the mesh
+    /// rates `G w` of the energy flows.
+    stack: DMatrix<f64>,
 }
 
 /// The exact integrator of one gearbox, with its matrix cache.
@@ -82,6 +84,9 @@ pub struct GearboxExact {
     fine_s: f64,
     cache: HashMap<u64, Piece>,
     pub stats: RigStats,
+    /// `[x; f]` and the stacked product's result (buffers).
+    xf: DVector<f64>,
+    res: DVector<f64>,
 }
 
 fn side(c: Contact) -> f64 {
@@ -103,6 +108,8 @@ impl GearboxExact {
             fine_s,
             cache: HashMap::new(),
             stats: RigStats::default(),
+            xf: DVector::zeros(0),
+            res: DVector::zeros(0),
         }
     }
 
@@ -154,11 +161,17 @@ impl GearboxExact {
         let Some((key, sides)) = config_of(gb, st) else {
             return;
         };
-        let piece = self.piece(gb, key, &sides, &st.stuck);
-        let (x, f) = state_and_forcing(st, u);
-        let dx = &piece.a * &x + &piece.b * &f;
+        self.piece(gb, key, &sides, &st.stuck);
+        let piece = &self.cache[&key];
+        write_state_and_forcing(st, u, &mut self.xf);
+        let dim = m + n;
+        let (x, f) = self.xf.as_slice().split_at(dim);
         let z: Vec<f64> = (0..m)
-            .map(|k| x[k] + sign * 0.5 * self.fine_s * dx[k])
+            .map(|k| {
+                let dx: f64 = (0..dim).map(|c| piece.a[(k, c)] * x[c]).sum::<f64>()
+                    + (0..f.len()).map(|c| piece.b[(k, c)] * f[c]).sum::<f64>();
+                x[k] + sign * 0.5 * self.fine_s * dx
+            })
             .collect();
         st.set_z(gb, &z);
     }
@@ -177,79 +190,95 @@ impl GearboxExact {
     fn try_exact(&mut self, gb: &Gearbox, st: &mut GearboxState, u: &GearboxInputs) -> bool {
         let n = gb.n;
         let m = n + 2;
-        let z = st.z();
-        let slips = &z.as_slice()[2..];
-        // A slipping synchronizer at exactly zero slip with capacity: the
-        // stick/slip decision is open (the fine method takes it).
-        if (0..n).any(|i| !st.stuck[i] && slips[i] == 0.0 && u.capacity_nm[i] > 0.0) {
-            return false;
+        let dim = m + n;
+        {
+            let slips = &st.z().as_slice()[2..];
+            // A slipping synchronizer at exactly zero slip with capacity: the
+            // stick/slip decision is open (the fine method takes it).
+            if (0..n).any(|i| !st.stuck[i] && slips[i] == 0.0 && u.capacity_nm[i] > 0.0) {
+                return false;
+            }
         }
         let Some((key, sides)) = config_of(gb, st) else {
             return false;
         };
         self.piece(gb, key, &sides, &st.stuck);
         let piece = &self.cache[&key];
-        let dim = m + n;
-        let (x, f) = state_and_forcing(st, u);
-        let carries = |x: &DVector<f64>| -> Option<DVector<f64>> {
-            if piece.s_set.is_empty() {
-                return Some(DVector::zeros(0));
-            }
-            let xf = DVector::from_iterator(dim + f.len(), x.iter().chain(f.iter()).copied());
-            let fs = &piece.out * xf;
+        write_state_and_forcing(st, u, &mut self.xf);
+        let xf = &self.xf;
+        let f = &xf.as_slice()[dim..];
+        let ns = piece.s_set.len();
+        if self.res.len() != piece.stack.nrows() {
+            self.res = DVector::zeros(piece.stack.nrows());
+        }
+        // Every point of the piece in one product.
+        self.res.gemv(1.0, &piece.stack, xf, 0.0);
+        let res = self.res.as_slice();
+        let z0 = &xf.as_slice()[..m];
+        let carries = |fs: &[f64]| {
             piece
                 .s_set
                 .iter()
-                .zip(fs.iter())
+                .zip(fs)
                 .all(|(&i, v)| v.abs() <= u.capacity_nm[i])
-                .then_some(fs)
         };
-        if carries(&x).is_none() {
-            return false;
-        }
-        // Same side of every backlash and same slip direction at a state.
-        let same = |y: &DVector<f64>| {
+        // Same side of every backlash and same slip direction at a state,
+        // and every stuck synchronizer carrying its torque.
+        let holds = |y: &[f64], fs: &[f64]| {
             (0..n).all(|i| {
                 side(contact_of(gb, i, y[m + i])) == sides[i]
                     && (st.stuck[i]
                         || u.capacity_nm[i] <= 0.0
-                        || y[2 + i].signum() == slips[i].signum() && y[2 + i] != 0.0)
+                        || y[2 + i].signum() == z0[2 + i].signum() && y[2 + i] != 0.0)
             }) && y.iter().all(|v| v.abs() < 1e6)
+                && carries(fs)
         };
-        let at = |phi: &DMatrix<f64>, psib: &DMatrix<f64>| phi * &x + psib * &f;
-        let mut flows = [0.0; 4];
-        for (k, (phi, psib)) in piece.nodes.iter().enumerate() {
-            let y = at(phi, psib);
-            if !same(&y) || carries(&y).is_none() {
-                return false;
-            }
-            let q = power(gb, &y, &f, &sides, &st.stuck);
-            for (a, b) in flows.iter_mut().zip(q) {
-                *a += GL_WEIGHTS[k] * b;
-            }
+        let block = dim + ns + m + n;
+        let point = |k: usize| res[k * block..(k + 1) * block].split_at(dim);
+        // The start (its stuck torques), then every later point.
+        if !carries(&point(0).1[..ns]) {
+            return false;
         }
-        if piece.checks.iter().any(|(phi, psib)| {
-            let y = at(phi, psib);
-            !same(&y) || carries(&y).is_none()
+        if !(1..=SUB).all(|k| {
+            let (y, rest) = point(k);
+            holds(y, &rest[..ns])
         }) {
             return false;
         }
-        let y = at(&piece.phi, &piece.psib);
-        if !same(&y) {
-            return false;
+        // Energy flows on the grid, composite Simpson.
+        let mut flows = [0.0; 4];
+        let s_idx = gb.s();
+        for k in 0..=SUB {
+            let (y, rest) = point(k);
+            let (w, thd) = rest[ns..].split_at(m);
+            let weight = SIMPSON[k] / SIMPSON_SUM;
+            let q = [
+                f[F_CP] * w[0] - f[F_CS] * w[s_idx],
+                (0..m).map(|j| gb.b[j] * w[j] * w[j]).sum(),
+                (0..n)
+                    .filter(|&i| sides[i] != 0.0)
+                    .map(|i| gb.params.gears[i].mesh_damping_nm_s_rad * thd[i] * thd[i])
+                    .sum(),
+                (0..n)
+                    .filter(|&i| !st.stuck[i])
+                    .map(|i| f[F_SYNC + i] * y[2 + i])
+                    .sum(),
+            ];
+            for (a, b) in flows.iter_mut().zip(q) {
+                *a += weight * b;
+            }
         }
-        let Some(fs) = carries(&y) else {
-            return false;
-        };
         // Accepted: the state, the ledger, the synchronizer torques.
-        let mut z_new = y.as_slice()[..m].to_vec();
+        let end = SUB * block;
+        let mut z_new = [0.0; MAX_EXACT_GEARS + 2];
+        z_new[..m].copy_from_slice(&res[end..end + m]);
         for i in 0..n {
             if st.stuck[i] {
                 z_new[2 + i] = 0.0;
             }
         }
-        st.set_z(gb, &z_new);
-        st.theta.copy_from_slice(&y.as_slice()[m..]);
+        st.set_z(gb, &z_new[..m]);
+        st.theta.copy_from_slice(&res[end + m..end + dim]);
         if st.track_energy {
             let h = self.piece_s;
             let l = &mut st.ledger;
@@ -261,7 +290,7 @@ impl GearboxExact {
         for i in 0..n {
             st.sync_torque_nm[i] = f[F_SYNC + i];
         }
-        for (&i, v) in piece.s_set.iter().zip(fs.iter()) {
+        for (&i, v) in piece.s_set.iter().zip(&res[end + dim..end + dim + ns]) {
             st.sync_torque_nm[i] = *v;
         }
         st.t_s += self.piece_s;
@@ -295,52 +324,30 @@ fn config_of(gb: &Gearbox, st: &GearboxState) -> Option<(u64, Vec<f64>)> {
     Some((key, sides))
 }
 
-/// `x = [z, theta]` and `f = [C_p, C_s, 1, F]` (slipping synchronizers
-/// at `K_i sgn(z_i)`, 0 at exactly zero slip).
-fn state_and_forcing(st: &GearboxState, u: &GearboxInputs) -> (DVector<f64>, DVector<f64>) {
+/// `[x; f]` into `xf`: `x = [z, theta]`, `f = [C_p, C_s, 1, F]` (slipping
+/// synchronizers at `K_i sgn(z_i)`, 0 at exactly zero slip).
+fn write_state_and_forcing(st: &GearboxState, u: &GearboxInputs, xf: &mut DVector<f64>) {
     let n = st.theta.len();
     let m = n + 2;
+    let dim = m + n;
+    if xf.len() != dim + F_SYNC + n {
+        *xf = DVector::zeros(dim + F_SYNC + n);
+    }
     let z = st.z();
-    let mut x = DVector::zeros(m + n);
-    x.as_mut_slice()[..m].copy_from_slice(z.as_slice());
-    x.as_mut_slice()[m..].copy_from_slice(st.theta.as_slice());
-    let mut f = DVector::zeros(F_SYNC + n);
+    let v = xf.as_mut_slice();
+    v[..m].copy_from_slice(z.as_slice());
+    v[m..dim].copy_from_slice(st.theta.as_slice());
+    let f = &mut v[dim..];
+    f.fill(0.0);
     f[F_CP] = u.c_p_nm;
     f[F_CS] = u.c_s_nm;
     f[F_ONE] = 1.0;
     for i in 0..n {
-        let v = z[2 + i];
-        if !st.stuck[i] && v != 0.0 {
-            f[F_SYNC + i] = u.capacity_nm[i] * v.signum();
+        let s = z[2 + i];
+        if !st.stuck[i] && s != 0.0 {
+            f[F_SYNC + i] = u.capacity_nm[i] * s.signum();
         }
     }
-    (x, f)
-}
-
-/// Power of the input, viscous, mesh-damping and friction terms at state `y`, W.
-fn power(
-    gb: &Gearbox,
-    y: &DVector<f64>,
-    f: &DVector<f64>,
-    sides: &[f64],
-    stuck: &[bool],
-) -> [f64; 4] {
-    let n = gb.n;
-    let m = n + 2;
-    let w = &gb.t * y.rows(0, m);
-    let s = gb.s();
-    let input = f[F_CP] * w[0] - f[F_CS] * w[s];
-    let viscous: f64 = (0..m).map(|k| gb.b[k] * w[k] * w[k]).sum();
-    let thd = &gb.g * &w;
-    let damping: f64 = (0..n)
-        .filter(|&i| sides[i] != 0.0)
-        .map(|i| gb.params.gears[i].mesh_damping_nm_s_rad * thd[i] * thd[i])
-        .sum();
-    let friction: f64 = (0..n)
-        .filter(|&i| !stuck[i])
-        .map(|i| f[F_SYNC + i] * y[2 + i])
-        .sum();
-    [input, viscous, damping, friction]
 }
 
 /// The matrices of one configuration (`sides`: the flank of each mesh, 0
@@ -410,28 +417,45 @@ fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64) -> Piece {
             psib.row_mut(2 + i).fill(0.0);
         }
     };
-    let (mut phi, mut psib) = expm_chain(&a, &b, h, 1).pop().expect("one length");
-    pin(&mut phi, &mut psib);
-    let at = |c: f64| {
-        let (mut p, mut q) = expm_chain(&a, &b, c * h, 1).pop().expect("one length");
+    // [e^{A t} | Psi(t) B] at t = k h / SUB, k = 0..=SUB, from the one at
+    // h / SUB: Phi_{k+1} = Phi_k Phi_1, Psi_{k+1} B = Psi_k B + Phi_k Psi_1 B.
+    let (phi1, psib1) = expm_chain(&a, &b, h / SUB as f64, 1)
+        .pop()
+        .expect("one length");
+    let mut grid = Vec::with_capacity(SUB + 1);
+    let (mut phi, mut psib) = (DMatrix::identity(dim, dim), DMatrix::zeros(dim, nf));
+    for _ in 0..=SUB {
+        let (mut p, mut q) = (phi.clone(), psib.clone());
         pin(&mut p, &mut q);
-        (p, q)
-    };
-    let nodes = GL_NODES.iter().map(|&c| at(c)).collect();
-    let checks = (1..=CHECKS)
-        .map(|k| at(k as f64 / (CHECKS + 1) as f64))
-        .collect();
-    let out = stuck_output(gb, (&czz, &czth, &czf), &jt2, (&s_set, &free), &jnn_inv);
-    Piece {
-        a,
-        b,
-        phi,
-        psib,
-        nodes,
-        checks,
-        s_set,
-        out,
+        let mut pq = DMatrix::zeros(dim, dim + nf);
+        pq.view_mut((0, 0), (dim, dim)).copy_from(&p);
+        pq.view_mut((0, dim), (dim, nf)).copy_from(&q);
+        grid.push(pq);
+        psib += &phi * &psib1;
+        phi = &phi * &phi1;
     }
+    let out = stuck_output(gb, (&czz, &czth, &czf), &jt2, (&s_set, &free), &jnn_inv);
+    let ns = s_set.len();
+    let block = dim + ns + m + n;
+    let mut stack = DMatrix::zeros((SUB + 1) * block, dim + nf);
+    for (k, pq) in grid.iter().enumerate() {
+        // F_S(y) = out [y; f] = out_x (P [x; f]) + [0 | out_f] [x; f].
+        let mut fs = out.columns(0, dim) * pq;
+        let mut tail = fs.columns_mut(dim, nf);
+        tail += out.columns(dim, nf);
+        let w = t * pq.rows(0, m);
+        let thd = &gb.g * &w;
+        let r = k * block;
+        stack.view_mut((r, 0), (dim, dim + nf)).copy_from(pq);
+        stack.view_mut((r + dim, 0), (ns, dim + nf)).copy_from(&fs);
+        stack
+            .view_mut((r + dim + ns, 0), (m, dim + nf))
+            .copy_from(&w);
+        stack
+            .view_mut((r + dim + ns + m, 0), (n, dim + nf))
+            .copy_from(&thd);
+    }
+    Piece { a, b, s_set, stack }
 }
 
 /// The torques of the stuck synchronizers as `F_S = out [x; f]`:
