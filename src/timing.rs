@@ -410,5 +410,15 @@ mod tests {
             w.summary()
                 .contains("did not run the emulator in real time")
         );
+        // The kernel's drops of the receive socket, where they are counted.
+        assert!(
+            w.summary()
+                .contains("receive: the kernel's drops not counted")
+        );
+        w.kernel_rx_dropped = Some(2722);
+        assert!(
+            w.summary()
+                .contains("receive: 2722 frames dropped by the kernel")
+        );
     }
 }
