@@ -73,8 +73,9 @@ struct Piece {
     /// Everything a piece needs from `[x; f]`, in one product: at each point
     /// `t = k h / SUB`, `k = 0..=SUB`, the state (`[e^{A t} | Psi(t) B]`),
     /// the stuck synchronizers' torques, the speeds `w = T z` and the mesh
-    /// rates `G w` of the energy flows.
-    stack: DMatrix<f64>,
+    /// rates `G w` of the energy flows. `None` until an exact piece is tried
+    /// in the configuration (the half-step shifts need only `A` and `B`).
+    stack: Option<DMatrix<f64>>,
 }
 
 /// The exact integrator of one gearbox, with its matrix cache.
@@ -161,7 +162,7 @@ impl GearboxExact {
         let Some((key, sides)) = config_of(gb, st) else {
             return;
         };
-        self.piece(gb, key, &sides, &st.stuck);
+        self.piece(gb, key, &sides, &st.stuck, false);
         let piece = &self.cache[&key];
         write_state_and_forcing(st, u, &mut self.xf);
         let dim = m + n;
@@ -176,14 +177,16 @@ impl GearboxExact {
         st.set_z(gb, &z);
     }
 
-    /// The matrices of a configuration, built when first met.
-    fn piece(&mut self, gb: &Gearbox, key: u64, sides: &[f64], stuck: &[bool]) -> &Piece {
-        if !self.cache.contains_key(&key) {
-            let p = build(gb, sides, stuck, self.piece_s);
-            self.stats.configs_built += 1;
+    /// The matrices of a configuration, built when first met; with `full`,
+    /// its stacked piece matrix too (the matrix exponentials: counted in
+    /// `configs_built`).
+    fn piece(&mut self, gb: &Gearbox, key: u64, sides: &[f64], stuck: &[bool], full: bool) {
+        let have = self.cache.get(&key).map(|p| p.stack.is_some());
+        if have.is_none() || (full && have == Some(false)) {
+            let p = build(gb, sides, stuck, self.piece_s, full);
+            self.stats.configs_built += u64::from(full);
             self.cache.insert(key, p);
         }
-        &self.cache[&key]
     }
 
     /// The exact piece, if nothing happens in it; `false` leaves `st` as it was.
@@ -202,17 +205,20 @@ impl GearboxExact {
         let Some((key, sides)) = config_of(gb, st) else {
             return false;
         };
-        self.piece(gb, key, &sides, &st.stuck);
+        self.piece(gb, key, &sides, &st.stuck, true);
         let piece = &self.cache[&key];
+        let Some(stack) = piece.stack.as_ref() else {
+            return false;
+        };
         write_state_and_forcing(st, u, &mut self.xf);
         let xf = &self.xf;
         let f = &xf.as_slice()[dim..];
         let ns = piece.s_set.len();
-        if self.res.len() != piece.stack.nrows() {
-            self.res = DVector::zeros(piece.stack.nrows());
+        if self.res.len() != stack.nrows() {
+            self.res = DVector::zeros(stack.nrows());
         }
         // Every point of the piece in one product.
-        self.res.gemv(1.0, &piece.stack, xf, 0.0);
+        self.res.gemv(1.0, stack, xf, 0.0);
         let res = self.res.as_slice();
         let z0 = &xf.as_slice()[..m];
         let carries = |fs: &[f64]| {
@@ -245,29 +251,7 @@ impl GearboxExact {
         }) {
             return false;
         }
-        // Energy flows on the grid, composite Simpson.
-        let mut flows = [0.0; 4];
-        let s_idx = gb.s();
-        for k in 0..=SUB {
-            let (y, rest) = point(k);
-            let (w, thd) = rest[ns..].split_at(m);
-            let weight = SIMPSON[k] / SIMPSON_SUM;
-            let q = [
-                f[F_CP] * w[0] - f[F_CS] * w[s_idx],
-                (0..m).map(|j| gb.b[j] * w[j] * w[j]).sum(),
-                (0..n)
-                    .filter(|&i| sides[i] != 0.0)
-                    .map(|i| gb.params.gears[i].mesh_damping_nm_s_rad * thd[i] * thd[i])
-                    .sum(),
-                (0..n)
-                    .filter(|&i| !st.stuck[i])
-                    .map(|i| f[F_SYNC + i] * y[2 + i])
-                    .sum(),
-            ];
-            for (a, b) in flows.iter_mut().zip(q) {
-                *a += weight * b;
-            }
-        }
+        let flows = simpson_flows(gb, &point, (f, &sides, &st.stuck), ns);
         // Accepted: the state, the ledger, the synchronizer torques.
         let end = SUB * block;
         let mut z_new = [0.0; MAX_EXACT_GEARS + 2];
@@ -297,6 +281,42 @@ impl GearboxExact {
         self.stats.exact_pieces += 1;
         true
     }
+}
+
+/// The energy flows over a piece (input, viscous, mesh damping, friction;
+/// W, averaged), by composite Simpson on its points: `point(k)` is the
+/// state and the rest of the stacked rows at point `k`.
+fn simpson_flows<'a>(
+    gb: &Gearbox,
+    point: &dyn Fn(usize) -> (&'a [f64], &'a [f64]),
+    (f, sides, stuck): (&[f64], &[f64], &[bool]),
+    ns: usize,
+) -> [f64; 4] {
+    let n = gb.n;
+    let m = n + 2;
+    let s_idx = gb.s();
+    let mut flows = [0.0; 4];
+    for k in 0..=SUB {
+        let (y, rest) = point(k);
+        let (w, thd) = rest[ns..].split_at(m);
+        let weight = SIMPSON[k] / SIMPSON_SUM;
+        let q = [
+            f[F_CP] * w[0] - f[F_CS] * w[s_idx],
+            (0..m).map(|j| gb.b[j] * w[j] * w[j]).sum(),
+            (0..n)
+                .filter(|&i| sides[i] != 0.0)
+                .map(|i| gb.params.gears[i].mesh_damping_nm_s_rad * thd[i] * thd[i])
+                .sum(),
+            (0..n)
+                .filter(|&i| !stuck[i])
+                .map(|i| f[F_SYNC + i] * y[2 + i])
+                .sum(),
+        ];
+        for (a, b) in flows.iter_mut().zip(q) {
+            *a += weight * b;
+        }
+    }
+    flows
 }
 
 /// The configuration's key and the side of each mesh (`None` past
@@ -352,7 +372,8 @@ fn write_state_and_forcing(st: &GearboxState, u: &GearboxInputs, xf: &mut DVecto
 
 /// The matrices of one configuration (`sides`: the flank of each mesh, 0
 /// in the gap; `stuck`: the stuck synchronizers) for pieces of `h` s.
-fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64) -> Piece {
+/// (`full`: with the stacked matrix of a piece; without, only `A` and `B`.)
+fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64, full: bool) -> Piece {
     let n = gb.n;
     let m = n + 2;
     let dim = m + n;
@@ -411,15 +432,47 @@ fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64) -> Piece {
     a.view_mut((m, 0), (n, m)).copy_from(&(&gb.g * t));
     let mut b = DMatrix::zeros(dim, nf);
     b.view_mut((0, 0), (m, nf)).copy_from(&(&wm * &czf));
+    if !full {
+        return Piece {
+            a,
+            b,
+            s_set,
+            stack: None,
+        };
+    }
+    let out = stuck_output(gb, (&czz, &czth, &czf), &jt2, (&s_set, &free), &jnn_inv);
+    let stack = stack_of(gb, (&a, &b), &s_set, &out, h);
+    Piece {
+        a,
+        b,
+        s_set,
+        stack: Some(stack),
+    }
+}
+
+/// The stacked matrix of a piece of `h` s (see [`Piece::stack`]) from the
+/// configuration's `A`, `B`, stuck set and stuck-torque rows `out`.
+fn stack_of(
+    gb: &Gearbox,
+    (a, b): (&DMatrix<f64>, &DMatrix<f64>),
+    s_set: &[usize],
+    out: &DMatrix<f64>,
+    h: f64,
+) -> DMatrix<f64> {
+    let n = gb.n;
+    let m = n + 2;
+    let dim = m + n;
+    let nf = F_SYNC + n;
+    let t = &gb.t;
     let pin = |phi: &mut DMatrix<f64>, psib: &mut DMatrix<f64>| {
-        for &i in &s_set {
+        for &i in s_set {
             phi.row_mut(2 + i).fill(0.0);
             psib.row_mut(2 + i).fill(0.0);
         }
     };
     // [e^{A t} | Psi(t) B] at t = k h / SUB, k = 0..=SUB, from the one at
     // h / SUB: Phi_{k+1} = Phi_k Phi_1, Psi_{k+1} B = Psi_k B + Phi_k Psi_1 B.
-    let (phi1, psib1) = expm_chain(&a, &b, h / SUB as f64, 1)
+    let (phi1, psib1) = expm_chain(a, b, h / SUB as f64, 1)
         .pop()
         .expect("one length");
     let mut grid = Vec::with_capacity(SUB + 1);
@@ -434,7 +487,6 @@ fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64) -> Piece {
         psib += &phi * &psib1;
         phi = &phi * &phi1;
     }
-    let out = stuck_output(gb, (&czz, &czth, &czf), &jt2, (&s_set, &free), &jnn_inv);
     let ns = s_set.len();
     let block = dim + ns + m + n;
     let mut stack = DMatrix::zeros((SUB + 1) * block, dim + nf);
@@ -455,7 +507,7 @@ fn build(gb: &Gearbox, sides: &[f64], stuck: &[bool], h: f64) -> Piece {
             .view_mut((r + dim + ns + m, 0), (n, dim + nf))
             .copy_from(&thd);
     }
-    Piece { a, b, s_set, stack }
+    stack
 }
 
 /// The torques of the stuck synchronizers as `F_S = out [x; f]`:
