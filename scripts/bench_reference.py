@@ -22,7 +22,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "python"))
-from gearbox_ref import Rig, solve_event_driven, solve_radau  # noqa: E402
+from gearbox_ref import Rig, solve_event_driven, solve_radau, with_integrator  # noqa: E402
 
 SCENARIOS = ["sync_1_2", "backlash_reversal", "locked_run_up"]
 
@@ -33,9 +33,8 @@ def child_cpu():
 
 
 def ours(binary, scenario, out, integrator):
-    text = pathlib.Path(scenario).read_text()
     path = out + f".{integrator}.toml"
-    pathlib.Path(path).write_text(text.replace("\n[gearbox_rig]\n", f'\n[gearbox_rig]\nintegrator = "{integrator}"\n'))
+    pathlib.Path(path).write_text(with_integrator(pathlib.Path(scenario).read_text(), integrator))
     best = None
     for _ in range(5):
         before = child_cpu()

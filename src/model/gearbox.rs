@@ -439,6 +439,14 @@ impl GearboxState {
                 .sum::<f64>()
     }
 
+    /// Energy now, less the energy at the start `e0_j` and what the ledger
+    /// says came in and went out since, J (0 for an exact integrator).
+    #[must_use]
+    pub fn energy_residual(&self, gb: &Gearbox, e0_j: f64) -> f64 {
+        let l = &self.ledger;
+        self.energy(gb) - e0_j - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j)
+    }
+
     /// Replaces the transformed velocities (and keeps `w = T z` in step);
     /// for integrators that advance the state outside [`Gearbox::step`].
     pub(crate) fn set_z(&mut self, gb: &Gearbox, z: &[f64]) {

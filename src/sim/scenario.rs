@@ -477,8 +477,7 @@ pub fn run(
                     }
                     let l = st.ledger;
                     let e = st.energy(gb);
-                    let residual =
-                        e - e0 - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j);
+                    let residual = st.energy_residual(gb, e0);
                     let _ = write!(
                         row,
                         ",{e:.9e},{:.9e},{:.9e},{:.9e},{:.9e},{residual:.3e},{sync_events},{contact_events}",
@@ -533,8 +532,7 @@ pub fn run(
             }
             s.simulated_s = st.t_s;
             let l = st.ledger;
-            s.energy_residual_j =
-                st.energy(gb) - e0 - (l.input_j - l.viscous_j - l.mesh_damping_j - l.friction_j);
+            s.energy_residual_j = st.energy_residual(gb, e0);
             s.energy_scale_j = e0.max(st.energy(gb)).max(l.input_j.abs());
             progress(1.0);
             Ok(s)

@@ -114,12 +114,6 @@ impl GearboxExact {
         }
     }
 
-    /// Piece length, s.
-    #[must_use]
-    pub fn piece_s(&self) -> f64 {
-        self.piece_s
-    }
-
     /// Advances one piece from `st.t_s`. `fill(t, u)` writes the inputs at
     /// time `t` into `u`: the exact piece holds them at its middle, the fine
     /// method at the middle of each of its steps (a linear ramp then
@@ -560,6 +554,13 @@ mod tests {
     use super::*;
     use crate::model::GearboxParams;
 
+    /// The default box with a vehicle's 5 kg m^2 at the secondary.
+    fn rig_gearbox() -> Gearbox {
+        let mut p = GearboxParams::default();
+        p.secondary_inertia_kg_m2 += 5.0;
+        Gearbox::new(&p).expect("valid")
+    }
+
     fn inputs(gb: &Gearbox, c_p: f64, caps: &[(usize, f64)]) -> GearboxInputs {
         let mut capacity_nm = vec![gb.params.sync_drag_nm; gb.n];
         for &(i, c) in caps {
@@ -576,9 +577,7 @@ mod tests {
     /// fine method agree, and the exact pieces were used.
     #[test]
     fn a_locked_gear_matches_the_fine_method() {
-        let mut p = GearboxParams::default();
-        p.secondary_inertia_kg_m2 += 5.0;
-        let gb = Gearbox::new(&p).expect("valid");
+        let gb = rig_gearbox();
         let r = gb.rigid_mode(0) * 50.0;
         let mut theta = DVector::zeros(gb.n);
         theta[0] = 0.0012;
@@ -620,9 +619,7 @@ mod tests {
     /// method, which records it once.
     #[test]
     fn a_synchronization_is_found_and_recorded() {
-        let mut p = GearboxParams::default();
-        p.secondary_inertia_kg_m2 += 5.0;
-        let gb = Gearbox::new(&p).expect("valid");
+        let gb = rig_gearbox();
         let mut w = gb.rigid_mode(0) * 100.0;
         w[0] = 300.0; // primary above 2nd's speed: 2nd's cone slows it
         let theta = DVector::zeros(gb.n);
@@ -651,9 +648,7 @@ mod tests {
     /// method's own first-order error.
     #[test]
     fn one_piece_matches_micro_steps() {
-        let mut p = GearboxParams::default();
-        p.secondary_inertia_kg_m2 += 5.0;
-        let gb = Gearbox::new(&p).expect("valid");
+        let gb = rig_gearbox();
         let mut w = gb.rigid_mode(0) * 100.0;
         w[0] += 0.5;
         w[3] += 5.0;

@@ -47,6 +47,13 @@ DEFAULT_BOX = dict(primary_inertia_kg_m2=0.004, secondary_inertia_kg_m2=0.010,
                    sync_drag_nm=0.4, dog_capacity_nm=20000.0)
 
 
+def with_integrator(text, integrator):
+    """A gearbox-rig scenario's text with `[gearbox_rig] integrator` set."""
+    if "\n[gearbox_rig]\n" not in text:
+        raise ValueError("no [gearbox_rig] table")
+    return text.replace("\n[gearbox_rig]\n", f'\n[gearbox_rig]\nintegrator = "{integrator}"\n')
+
+
 class Profile:
     """Piecewise linear `[[t_s, value], ...]`, held outside its points."""
 

@@ -13,7 +13,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from gearbox_ref import Rig, solve_event_driven
+from gearbox_ref import Rig, solve_event_driven, with_integrator
 from tcu_ref import BIN, ROOT
 
 WINDOW_S = 0.005
@@ -21,10 +21,8 @@ WINDOW_S = 0.005
 
 def ours(tmp_path, name, integrator):
     """Our trace of a scenario with the rig's integrator set."""
-    text = (ROOT / f"tests/scenarios/{name}.toml").read_text()
-    assert "\n[gearbox_rig]\n" in text
     scenario = tmp_path / f"{name}_{integrator}.toml"
-    scenario.write_text(text.replace("\n[gearbox_rig]\n", f'\n[gearbox_rig]\nintegrator = "{integrator}"\n'))
+    scenario.write_text(with_integrator((ROOT / f"tests/scenarios/{name}.toml").read_text(), integrator))
     out = tmp_path / f"{name}_{integrator}.csv"
     subprocess.run([BIN, "simulate", "--scenario", scenario, "--out", out, "--quiet"],
                    check=True, capture_output=True, text=True)
