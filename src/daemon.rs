@@ -1106,12 +1106,14 @@ impl PolledRx {
 /// samples its receive buffers: a stall of the scheduler itself never
 /// makes a peer look late (its frames wait in the socket, and are seen
 /// before any step judges their timeout). Diagnostic requests and
-/// injections count from the wake-up itself, no earlier than they came:
-/// a timed routine never answers before its time on the clock.
+/// injections count from `woke_s`, the clock read when the scheduler
+/// actually woke (after `now_s` when the wake-up is late), so no earlier
+/// than they came: a timed routine never answers before its time on the
+/// clock.
 fn cycle<P: Peer>(
     node: &Mutex<P>,
     (sink, rx): (&mut dyn FrameSink, Option<&mut PolledRx>),
-    now_s: f64,
+    (now_s, woke_s): (f64, f64),
     buf: &mut Cycle,
     down: &mut Throttle,
 ) {
@@ -1132,14 +1134,14 @@ fn cycle<P: Peer>(
         }
         if let Some((requests, responses)) = &buf.links.uds {
             for (addressing, req) in requests.try_iter().take(DIAG_REQUESTS_PER_TICK) {
-                if let Some(resp) = n.on_diag(now_s, addressing, &req) {
+                if let Some(resp) = n.on_diag(woke_s, addressing, &req) {
                     let _ = responses.send(resp);
                 }
             }
         }
         if let Some(commands) = &buf.links.control {
             for (line, reply) in commands.try_iter().take(DIAG_REQUESTS_PER_TICK) {
-                let _ = reply.send(match n.inject(now_s, &line) {
+                let _ = reply.send(match n.inject(woke_s, &line) {
                     Ok(r) => format!("ok: {}", r.trim_end().replace('\n', "; ")),
                     Err(e) => format!("error: {e}"),
                 });
@@ -1212,7 +1214,14 @@ fn thread_scheduler<P: Peer>(
         {}
         let woke = clock_gettime(clock).unwrap_or(deadline);
         let now_s = offset_s + (k * tick_ns) as f64 * 1e-9;
-        cycle(node, (&mut sink, rx.as_mut()), now_s, &mut buf, &mut down);
+        let woke_s = now_s + secs(woke, deadline).max(0.0);
+        cycle(
+            node,
+            (&mut sink, rx.as_mut()),
+            (now_s, woke_s),
+            &mut buf,
+            &mut down,
+        );
         k += 1;
         // Behind by more than a period (stopped in a debugger, overloaded VM): catch up.
         let now = clock_gettime(clock).unwrap_or(deadline);
@@ -1252,7 +1261,14 @@ async fn tokio_scheduler<P: Peer>(
         }
         let woke = tokio::time::Instant::now();
         let now_s = offset_s + (period * k).as_secs_f64();
-        cycle(&node, (&mut sink, None), now_s, &mut buf, &mut down);
+        let woke_s = now_s + (woke - deadline).as_secs_f64();
+        cycle(
+            &node,
+            (&mut sink, None),
+            (now_s, woke_s),
+            &mut buf,
+            &mut down,
+        );
         k += 1;
         let end = tokio::time::Instant::now();
         let tick = Tick {

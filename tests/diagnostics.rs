@@ -513,6 +513,35 @@ fn a_long_routine_repeats_its_pending_response() {
     );
 }
 
+/// A self-test started between two steps (the request came 0.7 ms after
+/// the last one, as when the scheduler wakes late) watches 300 ms from the
+/// request, not from the step before it: its answer is never early.
+#[test]
+fn a_timed_routine_counts_from_its_request_not_the_last_step() {
+    let (db, mut node) = setup();
+    let mut k = 0;
+    run(&mut node, &db, 0.0, 1.5, true, &mut k);
+    unlock(&mut node, 1.4997);
+    assert_eq!(
+        uds(&mut node, 1.5007, &[0x31, 0x01, 0x02, 0x01]),
+        Some(vec![0x7F, 0x31, 0x78])
+    );
+    let mut answered_ms = None;
+    for ms in 1501..1900 {
+        let t = f64::from(ms) * 1e-3;
+        run(&mut node, &db, t, t + 0.001, true, &mut k);
+        if node.take_diag_response().is_some_and(|r| r[0] == 0x71) {
+            answered_ms = Some(ms);
+            break;
+        }
+    }
+    assert_eq!(
+        answered_ms,
+        Some(1801),
+        "the first step at or after 1.5007 + 0.3 s"
+    );
+}
+
 /// `[substitute]`: while `ECM_Limits` is lost (fault confirmed), the engine's
 /// maximum torque reads the substitute; healed, the frames' value again.
 #[test]

@@ -841,13 +841,17 @@ impl Node {
         }
     }
 
-    /// A diagnostic request (a whole ISO-TP message); the response to send, if any.
+    /// A diagnostic request (a whole ISO-TP message) that came at `now_s`;
+    /// the response to send, if any. A routine it starts counts from
+    /// `now_s`, which may be later than the last step (a request between
+    /// steps, a late wake-up): a timed routine never ends early on the clock.
     pub fn on_diag_request(
         &mut self,
         now_s: f64,
         addressing: Addressing,
         req: &[u8],
     ) -> Option<Vec<u8>> {
+        self.now_s = self.now_s.max(now_s);
         let mut server = self.uds.take()?;
         let r = server.handle(now_s, req, addressing, self);
         self.take_uds_events(&mut server);
