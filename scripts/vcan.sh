@@ -38,8 +38,9 @@ case "${1:-}" in
     # The guest's clock from the TSC (TCG derives it from the host's monotonic
     # clock): on the emulated HPET it picks by itself, every clock_gettime is
     # a system call and an emulated device read (about a quarter of the
-    # scheduler's system time). VNG_APPEND adds kernel options.
-    exec vng --disable-kvm --cpus 2 -m 2G --append "clocksource=tsc tsc=reliable ${VNG_APPEND:-}" \
+    # scheduler's system time). VNG_APPEND adds kernel options, VNG_CPUS sets the
+    # vCPUs (default 2).
+    exec vng --disable-kvm --cpus "${VNG_CPUS:-2}" -m 2G --append "clocksource=tsc tsc=reliable ${VNG_APPEND:-}" \
       --run "$kernel" --user root \
       --rwdir "$PWD/target/vm-out" --exec "cd '$PWD' && $*"
     ;;

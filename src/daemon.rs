@@ -1009,9 +1009,22 @@ impl Cycle {
                 "tick at {now_s:.3} s overran its {period_ms:.1} ms period: it woke {:.2} ms late (the host did not run the scheduler; not the emulator's own work)",
                 late_s * 1e3
             ),
-            Some(Overrun::Work { cost_s, work }) if self.overrun_log.ready() => warn!(
-                "tick at {now_s:.3} s overran its {period_ms:.1} ms period: its work took {:.2} ms ({work})",
-                cost_s * 1e3
+            Some(Overrun::Work {
+                cost_s,
+                cpu_s,
+                work,
+            }) if self.overrun_log.ready() => warn!(
+                "tick at {now_s:.3} s overran its {period_ms:.1} ms period: its work took {:.2} ms{} ({work})",
+                cost_s * 1e3,
+                cpu_s.map_or(String::new(), |c| format!(
+                    ", {:.2} ms of it on the CPU",
+                    c * 1e3
+                ))
+            ),
+            Some(Overrun::Preempted { cost_s, cpu_s }) if self.overrun_log.ready() => warn!(
+                "tick at {now_s:.3} s overran its {period_ms:.1} ms period: its work took {:.2} ms but only {:.2} ms on the CPU (the host or other processes had the CPU; not the emulator's own work)",
+                cost_s * 1e3,
+                cpu_s * 1e3
             ),
             _ => {}
         }
@@ -1147,6 +1160,7 @@ fn cycle<P: Peer>(
                 });
             }
         }
+        n.mark_work();
         for i in (0..steps).rev() {
             let t = now_s - f64::from(i) * buf.stepping.step_s;
             n.tick(t, &mut buf.frames, &mut buf.notes);
@@ -1204,6 +1218,7 @@ fn thread_scheduler<P: Peer>(
     let mut buf = Cycle::new(stepping, builds, links);
     let mut down = Throttle(None);
     let mut k: i64 = 0;
+    let mut last_cpu = clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID).ok();
     let secs = |a: TimeSpec, b: TimeSpec| (a - b).num_nanoseconds() as f64 * 1e-9;
     // A thread cannot await: it reads the shutdown channel once per tick.
     while !*stop.borrow() {
@@ -1228,11 +1243,16 @@ fn thread_scheduler<P: Peer>(
         let behind = (now - deadline).num_nanoseconds() / tick_ns;
         let skipped = (behind - 1).max(0);
         k += skipped;
+        // The thread's own CPU time (one system call a tick): an overrun
+        // whose thread was mostly off the CPU was interrupted, not busy.
+        let cpu = clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID).ok();
         let tick = Tick {
             late_s: secs(woke, deadline),
             cost_s: secs(now, woke),
             skipped: skipped as u64,
+            cpu_s: cpu.zip(last_cpu).map(|(c, l)| secs(c, l)),
         };
+        last_cpu = cpu;
         buf.account(node, now_s, tick);
     }
     buf.watch.kernel_rx_dropped = rx.as_ref().map(PolledRx::dropped);
@@ -1275,6 +1295,8 @@ async fn tokio_scheduler<P: Peer>(
             late_s: (woke - deadline).as_secs_f64(),
             cost_s: (end - woke).as_secs_f64(),
             skipped: 0,
+            // A task moves between the runtime's threads.
+            cpu_s: None,
         };
         buf.account(&node, now_s, tick);
     }

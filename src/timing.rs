@@ -143,8 +143,17 @@ pub enum Overrun {
     /// It woke too late: the host did not run the scheduler (not the
     /// daemon's own work).
     WokeLate { late_s: f64 },
-    /// Its own work took too long; `work` says what it did.
-    Work { cost_s: f64, work: String },
+    /// Its own work took too long; `work` says what it did. `cpu_s` is
+    /// the CPU time the scheduler thread used in the tick, where measured.
+    Work {
+        cost_s: f64,
+        cpu_s: Option<f64>,
+        work: String,
+    },
+    /// Its work was interrupted: the thread used less than half of the
+    /// tick's wall time on the CPU (`cpu_s` of `cost_s`), so the host or
+    /// other processes had the CPU (not the emulator's own work).
+    Preempted { cost_s: f64, cpu_s: f64 },
 }
 
 /// What one tick measured.
@@ -156,6 +165,9 @@ pub struct Tick {
     pub cost_s: f64,
     /// Periods skipped after it (the scheduler catching up).
     pub skipped: u64,
+    /// The scheduler thread's CPU time since the end of the previous tick
+    /// (its sleep and this tick's work), s; `None` where not measured.
+    pub cpu_s: Option<f64>,
 }
 
 /// What the scheduler tells the peer of its timing (UDS DID 0x0120).
@@ -175,11 +187,14 @@ pub struct TickWatch {
     pub period_s: f64,
     pub late: Histogram,
     pub cost: Histogram,
+    /// The scheduler thread's CPU time per tick, where measured.
+    pub cpu: Histogram,
     /// Ticks that ended after the next deadline.
     pub overruns: u64,
     /// Overruns by cause.
     pub overruns_woke_late: u64,
     pub overruns_work: u64,
+    pub overruns_preempted: u64,
     /// Periods not run at all (caught up).
     pub skipped: u64,
     /// The worst `period - (late + cost)`, s (negative: an overrun).
@@ -201,9 +216,11 @@ impl TickWatch {
             period_s,
             late: Histogram::default(),
             cost: Histogram::default(),
+            cpu: Histogram::default(),
             overruns: 0,
             overruns_woke_late: 0,
             overruns_work: 0,
+            overruns_preempted: 0,
             skipped: 0,
             worst_margin_s: f64::INFINITY,
             worst_at_s: 0.0,
@@ -222,6 +239,9 @@ impl TickWatch {
     ) -> Option<Overrun> {
         self.late.record(t.late_s);
         self.cost.record(t.cost_s);
+        if let Some(c) = t.cpu_s {
+            self.cpu.record(c);
+        }
         self.skipped += t.skipped;
         let margin = self.period_s - (t.late_s + t.cost_s);
         if margin < self.worst_margin_s {
@@ -232,14 +252,22 @@ impl TickWatch {
             return None;
         }
         self.overruns += 1;
-        // The larger share names the cause.
+        // The larger share names the cause; a tick whose thread ran less
+        // than half its wall time was interrupted, not busy.
         if t.late_s >= t.cost_s {
             self.overruns_woke_late += 1;
             Some(Overrun::WokeLate { late_s: t.late_s })
+        } else if let Some(cpu_s) = t.cpu_s.filter(|c| 2.0 * c < t.cost_s) {
+            self.overruns_preempted += 1;
+            Some(Overrun::Preempted {
+                cost_s: t.cost_s,
+                cpu_s,
+            })
         } else {
             self.overruns_work += 1;
             Some(Overrun::Work {
                 cost_s: t.cost_s,
+                cpu_s: t.cpu_s,
                 work: work(),
             })
         }
@@ -275,7 +303,7 @@ impl TickWatch {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "timing: {n} ticks of {:.3} ms; {} overran their period ({:.2} %: {} woke late, {} by their own work), {} periods skipped",
+            "timing: {n} ticks of {:.3} ms; {} overran their period ({:.2} %: {} woke late, {} interrupted in their work, {} by their own work), {} periods skipped",
             self.period_s * 1e3,
             self.overruns,
             if n == 0 {
@@ -284,11 +312,19 @@ impl TickWatch {
                 self.overruns as f64 * 100.0 / n as f64
             },
             self.overruns_woke_late,
+            self.overruns_preempted,
             self.overruns_work,
             self.skipped
         );
         let _ = writeln!(s, "timing: wake-up latency {}", self.late.line());
         let _ = writeln!(s, "timing: tick cost {}", self.cost.line());
+        if self.cpu.count() > 0 {
+            let _ = writeln!(
+                s,
+                "timing: scheduler CPU per tick (sleep and work) {}",
+                self.cpu.line()
+            );
+        }
         let _ = writeln!(
             s,
             "timing: worst margin {:.3} ms at {:.3} s; simulated time trails the clock by {:.3} ms",
@@ -370,14 +406,16 @@ mod tests {
             late_s: 50e-6,
             cost_s: 5e-6,
             skipped: 0,
+            cpu_s: None,
         };
-        for k in 0..200 {
-            assert_eq!(w.record(f64::from(k) * 1e-3, quiet, String::new), None);
+        for k in 0..400 {
+            assert_eq!(w.record(f64::from(k) * 1e-4, quiet, String::new), None);
         }
         let woke = Tick {
             late_s: 3e-3,
             cost_s: 5e-6,
             skipped: 3,
+            cpu_s: None,
         };
         assert_eq!(
             w.record(0.2, woke, || unreachable!("not asked")),
@@ -387,23 +425,51 @@ mod tests {
             late_s: 10e-6,
             cost_s: 1.5e-3,
             skipped: 0,
+            cpu_s: Some(1.4e-3),
         };
         assert!(matches!(
             w.record(0.3, busy, || "built 1 configuration".into()),
             Some(Overrun::Work { work, .. }) if work == "built 1 configuration"
         ));
+        // The same wall time with 0.2 ms on the CPU: interrupted, not busy.
+        let interrupted = Tick {
+            cpu_s: Some(0.2e-3),
+            ..busy
+        };
         assert_eq!(
-            (w.overruns, w.overruns_woke_late, w.overruns_work),
-            (2, 1, 1)
+            w.record(0.4, interrupted, || unreachable!("not asked")),
+            Some(Overrun::Preempted {
+                cost_s: 1.5e-3,
+                cpu_s: 0.2e-3
+            })
+        );
+        assert_eq!(
+            (
+                w.overruns,
+                w.overruns_woke_late,
+                w.overruns_preempted,
+                w.overruns_work
+            ),
+            (3, 1, 1, 1)
         );
         assert_eq!(w.skipped, 3);
         assert!((w.worst_margin_s + 2.005e-3).abs() < 1e-12);
         assert!((w.worst_at_s - 0.2).abs() < 1e-12);
-        assert!(!w.too_slow(), "2 in 202 is under 1 %");
+        assert!(!w.too_slow(), "3 in 403 is under 1 %");
         let s = w.summary();
-        assert!(s.contains("202 ticks") && s.contains("2 overran"), "{s}");
+        assert!(
+            s.contains("403 ticks") && s.contains("3 overran") && s.contains("1 interrupted"),
+            "{s}"
+        );
+        assert!(
+            s.contains("scheduler CPU per tick (sleep and work) mean 0.800"),
+            "{s}"
+        );
         for k in 0..10 {
             w.record(1.0 + f64::from(k) * 1e-3, woke, String::new);
+        }
+        for k in 0..10 {
+            w.record(1.1 + f64::from(k) * 1e-3, woke, String::new);
         }
         assert!(w.too_slow());
         assert!(

@@ -222,7 +222,8 @@ pub struct Node {
     /// Notes for the daemon's log, taken at the next tick.
     notes: Vec<Note>,
     /// The plant's work in the last tick.
-    last_work: ExactStats,
+    /// The solver's counters when the scheduler's wake-up began.
+    work_mark: ExactStats,
     /// Receive slots of the engine ECU's torque message, the driver
     /// controls and the gear request.
     engine_slot: Option<usize>,
@@ -454,7 +455,7 @@ impl Node {
             },
             pending: Vec::new(),
             notes: Vec::new(),
-            last_work: ExactStats::default(),
+            work_mark: ExactStats::default(),
             e2e: settings.e2e.clone(),
             window: settings.e2e_window,
             engine_slot: Self::slot_of(&rx, Input::EngineTorqueActualNm),
@@ -1390,18 +1391,30 @@ impl Peer for Node {
     }
 
     fn tick(&mut self, now_s: f64, out: &mut Vec<Frame>, notes: &mut Vec<Note>) {
-        let before = self.core.transmission().solver.stats();
         notes.append(&mut self.notes);
         notes.extend(self.step(now_s).into_iter().map(note));
-        self.last_work = self.core.transmission().solver.stats().since(&before);
         self.due_frames(now_s, out);
     }
 
+    fn mark_work(&mut self) {
+        self.work_mark = self.core.transmission().solver.stats();
+    }
+
     fn tick_work(&self) -> String {
-        let w = &self.last_work;
+        let w = self
+            .core
+            .transmission()
+            .solver
+            .stats()
+            .since(&self.work_mark);
         format!(
-            "the plant built {} configurations, took {} fine pieces, {} splits, {} exact pieces, {} quiet periods",
-            w.configs_built, w.fine_steps, w.splits, w.exact_steps, w.quiet_steps
+            "the plant built {} configurations, took {} fine pieces ({:.2} ms of its time by the fine method), {} splits, {} exact pieces, {} quiet periods",
+            w.configs_built,
+            w.fine_steps,
+            w.fine_s * 1e3,
+            w.splits,
+            w.exact_steps,
+            w.quiet_steps
         )
     }
 

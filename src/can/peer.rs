@@ -63,8 +63,10 @@ pub trait Peer: Send + 'static {
     fn status(&self) -> Option<String> {
         None
     }
-    /// What the last tick did, for the diagnosis of a tick that overran
-    /// its period.
+    /// Starts counting the work of a scheduler wake-up (its steps).
+    fn mark_work(&mut self) {}
+    /// What the steps since [`mark_work`](Peer::mark_work) did, for the
+    /// diagnosis of a wake-up that overran its period.
     fn tick_work(&self) -> String {
         String::new()
     }
