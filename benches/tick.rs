@@ -167,6 +167,9 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[i]
 }
 
+/// Whether a period is of a kind (by what the plant did in it).
+type PeriodKind = fn(&Period) -> bool;
+
 fn report(periods: &[Period]) {
     let mut c: Vec<f64> = periods.iter().map(|p| p.cost_s).collect();
     c.sort_by(f64::total_cmp);
@@ -181,6 +184,40 @@ fn report(periods: &[Period]) {
         us(c[c.len() - 1]),
         us(PERIOD_S)
     );
+    // What a period of each kind costs: medians are robust to the host's
+    // gaps, so they are the work itself (the VM's budget at its ~50x).
+    let kinds: [(&str, PeriodKind); 5] = [
+        ("quiet", |p| {
+            p.work.quiet_steps > 0 && p.work.fine_steps == 0 && p.work.splits == 0
+        }),
+        ("exact", |p| {
+            p.work.exact_steps > 0
+                && p.work.quiet_steps == 0
+                && p.work.fine_steps == 0
+                && p.work.splits == 0
+        }),
+        ("fine", |p| {
+            p.work.fine_steps > 0 && p.work.splits == 0 && p.work.configs_built == 0
+        }),
+        ("split", |p| p.work.splits > 0 && p.work.configs_built == 0),
+        ("built", |p| p.work.configs_built > 0),
+    ];
+    let by_kind: Vec<String> = kinds
+        .iter()
+        .filter_map(|(name, is)| {
+            let mut k: Vec<f64> = periods.iter().filter(|p| is(p)).map(|p| p.cost_s).collect();
+            k.sort_by(f64::total_cmp);
+            (!k.is_empty()).then(|| {
+                format!(
+                    "{name} {} (p50 {:.2}, p90 {:.2} us)",
+                    k.len(),
+                    us(quantile(&k, 0.5)),
+                    us(quantile(&k, 0.9))
+                )
+            })
+        })
+        .collect();
+    println!("  periods by kind: {}", by_kind.join(", "));
     let mut worst: Vec<&Period> = periods.iter().collect();
     worst.sort_by(|a, b| b.cost_s.total_cmp(&a.cost_s));
     for p in worst.iter().take(5) {
