@@ -29,6 +29,7 @@ import signal
 import statistics
 import subprocess as sp
 import sys
+import tempfile
 import time
 
 IFACE = "vcan0"
@@ -228,6 +229,12 @@ def scale(binary, dbc, seconds=15, most=3):
         late = [summary_value(e, "TCU_Status", "late") for e in errs[0::2]]
         out.append({"instances": n, "late": late, "tcu_cpu_s": cpu, "seconds": seconds})
     return out
+
+
+# The plant's kept configurations in a fresh folder (the VM's home is
+# read-only): the bench's first daemon starts cold, later ones find what
+# earlier ones built, as a user's second run does.
+os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="tcu-bench-cache-")
 
 
 def floor(seconds=3.0, gap_s=0.5e-3):

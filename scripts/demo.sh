@@ -31,11 +31,12 @@ mkdir -p "$res"
 candump -L vcan0 > "$res/candump.log" &
 dump=$!
 # Under QEMU/TCG the plant needs the coarser mesh step to keep real time,
-# and the VM's home is read-only: the DTC memory goes beside the results.
+# and the VM's home is read-only: the DTC memory goes beside the results,
+# the plant's kept configurations where the next demo finds them.
 cfg=()
 if [ -n "${TCU_IN_VM:-}" ]; then
   cfg=(--config scripts/vm-plant.toml)
-  export XDG_STATE_HOME="$PWD/$res/state"
+  export XDG_STATE_HOME="$PWD/$res/state" XDG_CACHE_HOME="$PWD/target/vm-out/cache"
 fi
 ./target/release/tcu-emu run --can vcan0 --dbc dbc/tcu.dbc "${cfg[@]}" 2> "$res/tcu-emu.log" &
 tcu=$!

@@ -25,6 +25,8 @@
 //! plant_builds = "worker"      # the plant's matrix builds: "worker" thread or "inline" in the tick
 //! realtime_priority = 50       # SCHED_FIFO priority 1..99 of the scheduler thread (default: none)
 //! warm_up = false              # build the plant's matrices ahead of need from a built-in drive
+//! plant_cache = "..."          # the plant's configurations kept between runs ("" none);
+//!                              # default $XDG_CACHE_HOME/tcu-emu/plant-<settings id>.json
 //!
 //! [diag]
 //! uds = true                   # UDS over the kernel's ISO-TP (module can-isotp)
@@ -126,6 +128,7 @@ struct RawDaemon {
     plant_builds: Option<String>,
     realtime_priority: Option<u8>,
     warm_up: Option<bool>,
+    plant_cache: Option<PathBuf>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -170,6 +173,21 @@ pub fn default_control_socket(iface: &str) -> PathBuf {
         |d| PathBuf::from(d).join("tcu-emu"),
     );
     dir.join(format!("{iface}.sock"))
+}
+
+fn default_plant_cache(
+    driveline: &crate::model::DrivelineParams,
+    solver: &SolverParams,
+) -> Option<PathBuf> {
+    std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .map(|d| {
+            d.join(format!(
+                "tcu-emu/plant-{}.json",
+                crate::solver::keep::settings_id(driveline, solver)
+            ))
+        })
 }
 
 fn default_state_file() -> Option<PathBuf> {
@@ -305,6 +323,12 @@ pub struct Settings {
     /// matrices ahead of need. Default false (under QEMU/TCG it did not
     /// finish within a 40 s drive and took CPU from the peers).
     pub warm_up: bool,
+    /// Where the plant's built configurations are kept between runs
+    /// ([`crate::solver::keep`]): read at start-up and queued for the build
+    /// worker, written at shutdown; `None`: not kept. Default
+    /// `$XDG_CACHE_HOME/tcu-emu/plant-<settings id>.json`
+    /// (`~/.cache/...`), one file per driveline and solver settings.
+    pub plant_cache: Option<PathBuf>,
     /// The simulated engine ECU (`ecm`, `simulate --drive`).
     pub engine: EngineParams,
     /// The contract database a skin built (with its cycle times and bench
@@ -454,6 +478,11 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         .or(raw.can.interface)
         .unwrap_or_else(|| "vcan0".into());
     let diag = resolve_diag(raw.diag, &interface, &mut node, &invalid)?;
+    let plant_cache = match raw.daemon.plant_cache {
+        Some(p) if p.as_os_str().is_empty() => None,
+        Some(p) => Some(p),
+        None => default_plant_cache(&node.core.driveline, &node.core.solver),
+    };
     Ok(Settings {
         interface,
         dbc: o
@@ -469,6 +498,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         builds_on_worker: sched.builds_on_worker,
         realtime_priority: sched.realtime_priority,
         warm_up: raw.daemon.warm_up.unwrap_or(false),
+        plant_cache,
         engine,
         contract: None,
         conversions: BTreeMap::new(),

@@ -35,6 +35,7 @@ use crate::dbc::{Database, FrameId, LoadError};
 use crate::diag::uds::Addressing;
 use crate::peers::{DriverPeer, EcmPeer, PeerError};
 use crate::sim::warm::{WarmUp, WarmUpError};
+use crate::solver::keep::KeptConfigs;
 use crate::solver::{BuildJob, Built};
 use crate::timing::{Overrun, Tick, TickWatch};
 
@@ -479,7 +480,16 @@ pub fn run_services<P: Peer>(
             )
         }
     };
-    let builds = start_builds(&mut peer, settings)?;
+    let kept = settings
+        .plant_cache
+        .as_deref()
+        .filter(|_| settings.builds_on_worker)
+        .map(|path| (path.to_path_buf(), read_kept(path, &kept_id(settings))));
+    let builds = start_builds(
+        &mut peer,
+        settings,
+        kept.as_ref().map_or(&[][..], |(_, k)| k),
+    )?;
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -638,21 +648,81 @@ pub fn run_services<P: Peer>(
             Err(e) => error!("cannot write the DTC memory {}: {e}", path.display()),
         }
     }
+    if let Some((path, mut keys)) = kept {
+        // The earlier runs' keys first (needed first), then this run's new ones.
+        let known: std::collections::HashSet<u64> = keys.iter().copied().collect();
+        keys.extend(
+            lock(&node)
+                .built_keys()
+                .into_iter()
+                .filter(|k| !known.contains(k)),
+        );
+        let text = KeptConfigs::new(kept_id(settings), keys).to_json();
+        if let Err(e) = write_atomically(&path, &text) {
+            warn!(
+                "cannot keep the plant's configurations in {}: {e}",
+                path.display()
+            );
+        }
+    }
     result
 }
 
+/// The settings id of the kept configurations (`crate::solver::keep`).
+fn kept_id(settings: &Settings) -> String {
+    crate::solver::keep::settings_id(&settings.node.core.driveline, &settings.node.core.solver)
+}
+
+/// The kept configurations' keys in `path`; none (with a warning naming
+/// the file and the problem) when it cannot be read or is not for `id`.
+fn read_kept(path: &std::path::Path, id: &str) -> Vec<u64> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => match KeptConfigs::parse(path, &text, id) {
+            Ok(k) => k.keys,
+            Err(e) => {
+                warn!("plant configurations not used: {e}; rewritten at shutdown");
+                Vec::new()
+            }
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+        Err(e) => {
+            warn!("cannot read {}: {e}", path.display());
+            Vec::new()
+        }
+    }
+}
+
 /// The plant's matrix builds (tens of ms each on an emulated CPU) run on a
-/// worker thread, off the scheduler's path; with `warm_up` it also runs a
-/// short built-in drive on the same settings, whose matrices warm the
-/// plant before it needs them. `None`: the peer has no plant, or builds
-/// stay inline.
-fn start_builds<P: Peer>(peer: &mut P, settings: &Settings) -> Result<Option<Builds>, DaemonError> {
+/// worker thread, off the scheduler's path; the configurations `kept` from
+/// earlier runs are built first, here, before the scheduler starts (about
+/// 0.3 ms each natively); with `warm_up` the worker also runs a short
+/// built-in drive on the same settings, whose matrices warm the plant
+/// before it needs them. `None`: the peer has no plant, or builds stay
+/// inline.
+fn start_builds<P: Peer>(
+    peer: &mut P,
+    settings: &Settings,
+    kept: &[u64],
+) -> Result<Option<Builds>, DaemonError> {
     match settings
         .builds_on_worker
         .then(|| peer.defer_builds())
         .flatten()
     {
         Some(mut builder) => {
+            if peer.request_builds(kept) > 0 {
+                let start = Instant::now();
+                let mut jobs = Vec::new();
+                peer.take_build_jobs(&mut jobs);
+                for job in &jobs {
+                    peer.insert_built(builder.build(job));
+                }
+                info!(
+                    "plant: {} configurations kept from earlier runs built in {:.2} s",
+                    jobs.len(),
+                    start.elapsed().as_secs_f64()
+                );
+            }
             let core = settings.node.core.clone();
             let engine = settings.engine.clone();
             let enabled = settings.warm_up;

@@ -1396,6 +1396,14 @@ impl Peer for Node {
         self.due_frames(now_s, out);
     }
 
+    fn built_keys(&self) -> Vec<u64> {
+        self.core.built_keys()
+    }
+
+    fn request_builds(&mut self, keys: &[u64]) -> usize {
+        self.core.request_builds(keys)
+    }
+
     fn mark_work(&mut self) {
         self.work_mark = self.core.transmission().solver.stats();
     }

@@ -63,6 +63,15 @@ pub trait Peer: Send + 'static {
     fn status(&self) -> Option<String> {
         None
     }
+    /// The plant's built configurations, to keep for the next run (none
+    /// without a plant).
+    fn built_keys(&self) -> Vec<u64> {
+        Vec::new()
+    }
+    /// Queues builds of kept configurations; how many were queued.
+    fn request_builds(&mut self, _keys: &[u64]) -> usize {
+        0
+    }
     /// Starts counting the work of a scheduler wake-up (its steps).
     fn mark_work(&mut self) {}
     /// What the steps since [`mark_work`](Peer::mark_work) did, for the

@@ -115,4 +115,69 @@ mod tests {
         let built = w.new_built();
         assert!(built.len() > 100, "{} configurations", built.len());
     }
+
+    /// The keys a run built, requested by a later run with deferred builds
+    /// and built before it drives, leave it little to rent: it queues a
+    /// fraction of a cold run's build jobs during the drive and spends less
+    /// plant time in the fine method.
+    #[test]
+    fn kept_configurations_are_built_ahead_of_need() {
+        let new = || {
+            WarmUp::new(
+                &DrivelineParams::default(),
+                &SolverParams::default(),
+                EngineParams::default(),
+                StrategyParams::default(),
+            )
+            .expect("runs")
+        };
+        let mut first = new();
+        while first.advance(1000) {}
+        let keys = first.cl.transmission.solver.built_keys();
+        assert!(keys.len() > 100, "{} keys", keys.len());
+        // Cold and kept runs, both with deferred builds served at each period.
+        let run = |kept: &[u64]| {
+            let mut w = new();
+            let t = &mut w.cl.transmission;
+            let mut builder = t.solver.defer_builds(&t.plant);
+            let queued = t.solver.request_builds(&t.plant, kept);
+            let mut jobs = Vec::new();
+            t.solver.take_build_jobs(&mut jobs);
+            for j in jobs.drain(..) {
+                t.solver.insert_built(builder.build(&j));
+            }
+            let mut during = 0;
+            while w.advance(1) {
+                let t = &mut w.cl.transmission;
+                t.solver.take_build_jobs(&mut jobs);
+                during += jobs.len();
+                for j in jobs.drain(..) {
+                    t.solver.insert_built(builder.build(&j));
+                }
+            }
+            (queued, during, w.cl.transmission.solver.stats().fine_s)
+        };
+        let (q0, during0, fine0) = run(&[]);
+        let (q1, during1, fine1) = run(&keys);
+        assert_eq!(q0, 0);
+        assert_eq!(q1, keys.len(), "every kept key is a configuration");
+        eprintln!(
+            "kept {} keys; jobs during the drive {during0} cold, {during1} kept; plant time by the fine method {fine0:.4} s cold, {fine1:.4} s kept",
+            keys.len()
+        );
+        assert!(
+            during0 > 100 && during1 * 4 < during0,
+            "{during0} {during1}"
+        );
+        // Builds served at once here: the rent saved is small (most fine
+        // pieces are events); with a build worker's delay it is the rest.
+        assert!(
+            fine1 < 0.9 * fine0,
+            "fine method {fine1} s kept, {fine0} s cold"
+        );
+        // Keys this driveline has no configuration for are ignored.
+        let t = &mut new().cl.transmission;
+        let _ = t.solver.defer_builds(&t.plant);
+        assert_eq!(t.solver.request_builds(&t.plant, &[u64::MAX, 3 << 40]), 0);
+    }
 }

@@ -218,6 +218,8 @@ struct Tables {
     jobs: Vec<BuildJob>,
     /// Keys queued and not back yet (or that could not be built).
     requested: std::collections::HashSet<u64>,
+    /// The keys of `mats` in the order they came (the first needed first).
+    order: Vec<u64>,
 }
 
 /// A configuration whose matrices are to be built (see [`Builder`]).
@@ -323,9 +325,42 @@ impl ExactCache {
         }
         if t.mats.len() >= CACHE_LIMIT {
             t.mats.clear();
+            t.order.clear();
         }
         t.mats.insert(b.key, m);
+        t.order.push(b.key);
         self.stats.configs_built += 1;
+    }
+
+    /// The keys of the configurations built so far, in the order they came
+    /// (to build them ahead of need in a later run, [`request`](Self::request)).
+    pub(super) fn built_keys(&self) -> Vec<u64> {
+        self.inner
+            .as_ref()
+            .map_or_else(Vec::new, |i| i.tables.order.clone())
+    }
+
+    /// Queues builds of the configurations `keys` of a driveline with `n`
+    /// gears (deferred builds only), those not built or queued yet and
+    /// that such a driveline has; returns how many were queued.
+    pub(super) fn request(&mut self, keys: &[u64], n: usize) -> usize {
+        let t = self.tables();
+        if !t.deferred {
+            return 0;
+        }
+        let mut queued = 0;
+        for &key in keys {
+            let Some((cfg, ledger)) = Config::from_key(key, n) else {
+                continue;
+            };
+            // Only shapes are built (a coast flank is a drive one).
+            if cfg.shape() != cfg || t.mats.contains_key(&key) || !t.requested.insert(key) {
+                continue;
+            }
+            t.jobs.push(BuildJob { key, cfg, ledger });
+            queued += 1;
+        }
+        queued
     }
 }
 
@@ -1132,8 +1167,10 @@ fn lookup(
         stats.configs_built += 1;
         if cache.mats.len() >= CACHE_LIMIT {
             cache.mats.clear();
+            cache.order.clear();
         }
         cache.mats.insert(key, m.clone());
+        cache.order.push(key);
         m
     };
     cache.last = Some((key, m.clone()));

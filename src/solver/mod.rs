@@ -11,6 +11,7 @@
 //!   matrices of a piece, the inputs a control period holds.
 //! - `quiet`: whole 1 ms periods in one product where an energy bound
 //!   proves that nothing changes inside them.
+//! - [`keep`]: the configurations a run built, kept for the next run.
 //! - [`rig`]: the same exact pieces for the gearbox alone (the rig of
 //!   `simulate --scenario`).
 //!
@@ -18,6 +19,7 @@
 //! the settings, never on timing.
 
 pub mod exact;
+pub mod keep;
 mod quiet;
 pub mod rig;
 mod system;
@@ -179,6 +181,22 @@ impl Solver {
     #[must_use]
     pub fn export_built(&self) -> Vec<Built> {
         self.cache.export()
+    }
+
+    /// The keys of the configurations whose matrices were built so far, in
+    /// the order they came: a later run of the same driveline can build
+    /// them ahead of need ([`request_builds`](Self::request_builds)).
+    #[must_use]
+    pub fn built_keys(&self) -> Vec<u64> {
+        self.cache.built_keys()
+    }
+
+    /// With deferred builds, queues the configurations `keys` (from
+    /// [`built_keys`](Self::built_keys), perhaps of an earlier run) for the
+    /// [`Builder`]; keys that `dl` has no configuration for are ignored.
+    /// Returns how many were queued.
+    pub fn request_builds(&mut self, dl: &Driveline, keys: &[u64]) -> usize {
+        self.cache.request(keys, dl.gearbox.n)
     }
 
     /// Piece length of the exact method, s.

@@ -139,6 +139,41 @@ impl Config {
         k
     }
 
+    /// The configuration and ledger flag of a [`Config::key`] of a
+    /// driveline with `n` gears; `None` for a key no such configuration has
+    /// (read from a file: contacts or stuck synchronizers beyond `n`,
+    /// unknown bits).
+    pub(crate) fn from_key(k: u64, n: usize) -> Option<(Config, bool)> {
+        let stuck = (k >> 32) & 0xffff;
+        if n > MAX_EXACT_GEARS || k >> 53 != 0 || stuck >> n != 0 {
+            return None;
+        }
+        let mut contact = [Contact::Gap; MAX_EXACT_GEARS];
+        for (i, c) in contact.iter_mut().enumerate() {
+            *c = match (k >> (2 * i)) & 3 {
+                0 => Contact::Gap,
+                1 if i < n => Contact::Drive,
+                2 if i < n => Contact::Coast,
+                _ => return None,
+            };
+        }
+        let bit = |b: u32| (k >> b) & 1 == 1;
+        let engine = match (bit(50), bit(51)) {
+            (false, false) => 0,
+            (true, false) => 1,
+            (true, true) => -1,
+            (false, true) => return None,
+        };
+        let cfg = Config {
+            contact,
+            stuck,
+            clutch_stuck: bit(48),
+            wheel_stuck: bit(49),
+            engine,
+        };
+        Some((cfg, bit(52)))
+    }
+
     /// The key of its mode: the stuck set, clutch, wheels and crank (the
     /// contacts, bits 0..32 of [`Config::key`], cleared).
     pub(crate) fn mode_key(&self) -> u64 {
@@ -636,5 +671,32 @@ pub(crate) fn forcing(
             Contact::Coast => -1.0,
             Contact::Gap => 0.0,
         };
+    }
+}
+
+#[cfg(test)]
+mod key_tests {
+    use super::*;
+
+    #[test]
+    fn a_key_gives_back_its_configuration() {
+        let mut contact = [Contact::Gap; MAX_EXACT_GEARS];
+        contact[0] = Contact::Drive;
+        contact[5] = Contact::Coast;
+        for (engine, ledger) in [(0, false), (1, true), (-1, false)] {
+            let cfg = Config {
+                contact,
+                stuck: 0b10_0001,
+                clutch_stuck: true,
+                wheel_stuck: false,
+                engine,
+            };
+            assert_eq!(Config::from_key(cfg.key(ledger), 6), Some((cfg, ledger)));
+            // Not a configuration of a 5-gear driveline (gear 6 in contact).
+            assert_eq!(Config::from_key(cfg.key(ledger), 5), None);
+        }
+        assert_eq!(Config::from_key(1 << 60, 6), None, "unknown bits");
+        assert_eq!(Config::from_key(1 << 51, 6), None, "backwards but at rest");
+        assert_eq!(Config::from_key(3, 6), None, "contact code 3");
     }
 }

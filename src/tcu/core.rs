@@ -528,6 +528,19 @@ impl Tcu {
         self.box_.solver.take_build_jobs(out);
     }
 
+    /// The plant's built configurations, in the order they came (see
+    /// [`Solver::built_keys`](crate::solver::Solver::built_keys)).
+    #[must_use]
+    pub fn built_keys(&self) -> Vec<u64> {
+        self.box_.solver.built_keys()
+    }
+
+    /// Queues builds of kept configurations; how many were queued.
+    pub fn request_builds(&mut self, keys: &[u64]) -> usize {
+        let b = &mut self.box_;
+        b.solver.request_builds(&b.plant, keys)
+    }
+
     /// Brings built matrices into the plant's cache.
     pub fn insert_built(&mut self, built: Built) {
         self.box_.solver.insert_built(built);

@@ -13,6 +13,8 @@ from tcu_ref import BIN, DBC, ROOT  # noqa: E402
 IFACE = os.environ.get("TCU_VCAN", "vcan0")
 # The daemons' DTC memory goes where the tests can throw it away.
 os.environ["XDG_STATE_HOME"] = os.environ.get("TCU_TEST_STATE") or __import__("tempfile").mkdtemp(prefix="tcu-state-")
+# And the plant's kept configurations (the VM's home is read-only).
+os.environ["XDG_CACHE_HOME"] = os.environ["XDG_STATE_HOME"]
 OUT = ROOT / "target" / "vm-out"
 
 

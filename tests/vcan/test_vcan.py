@@ -136,6 +136,44 @@ def test_wrong_length_and_foreign_frames_are_counted_or_filtered(daemon_factory)
     assert "0x321" not in err and "321" not in err.split("summary")[0][-200:]
 
 
+def test_the_plant_configurations_are_kept_between_runs(daemon_factory, tmp_path, monkeypatch):
+    """A run writes the keys of the configurations it built to the plant
+    cache (one file per settings id); the next run builds them all before
+    it starts (and logs how many); a malformed file is named with its line
+    and column, not used, and rewritten at shutdown."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    with can.Bus(interface="socketcan", channel=IFACE) as bus:
+        ecm = EcmSim(bus)
+        ecm.start()
+        try:
+            d = daemon_factory()
+            time.sleep(1.5)
+            code, err = d.stop()
+            assert code == 0, err
+            files = list((tmp_path / "tcu-emu").glob("plant-*.json"))
+            assert len(files) == 1, files
+            kept = json.loads(files[0].read_text())
+            assert kept["format"] == 1 and files[0].name == f"plant-{kept['settings']}.json", kept
+            n = len(kept["keys"])
+            assert n >= 1 and len(set(kept["keys"])) == n, kept
+            d = daemon_factory()
+            assert any(f"plant: {n} configurations kept from earlier runs built" in l for l in d.head), d.head
+            code, err = d.stop()
+            assert code == 0, err
+            assert len(json.loads(files[0].read_text())["keys"]) >= n
+            files[0].write_text('{"format": 1,\n "keys": oops}')
+            d = daemon_factory()
+            time.sleep(0.5)
+            code, err = d.stop()
+            assert code == 0, err
+            assert f"plant configurations not used: {files[0]}:2:" in err, err
+            rewritten = json.loads(files[0].read_text())
+            assert rewritten["format"] == 1 and isinstance(rewritten["keys"], list), rewritten
+        finally:
+            ecm.stop_flag.set()
+            ecm.join()
+
+
 def test_frames_the_kernel_dropped_are_counted(daemon_factory):
     """A TCU stopped (SIGSTOP) while 3,000 ECM_Torque frames arrive: its
     socket's queue overflows and the kernel drops the rest. Every frame is
