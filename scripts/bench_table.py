@@ -52,6 +52,11 @@ def main():
         row("daemon tick (node + strategy + plant), mean, us", f"{mean:.2f}", "-", "-", "<= 10", "yes" if mean <= 10 else "no")
         row("daemon tick, p99.9, us", f"{p999:.1f}", floor, "-", "<= 20", "yes" if p999 <= 20 else "no")
         row("daemon tick, max, us", f"{mx:.0f}", floor, "-", "<= 100", "yes" if mx <= 100 else "no")
+        k = re.search(r"all cycles:\n  tick cost:[^\n]*\n  periods by kind: quiet (\d+) \(p50 ([\d.]+)[^)]*\)"
+                      r"(?:, exact \d+ \([^)]*\))?, fine (\d+) \(p50 ([\d.]+)", tick)
+        if k:
+            row(f"daemon tick, a period of fine pieces (no matrices yet: {k[3]} of the cycles' periods), p50, us",
+                k[4], f"quiet period p50 {k[2]} us", f"{float(k[4]) / float(k[2]):.0f}x the quiet", "-", "-")
     else:
         row("daemon tick", "not measured")
     model = (d / "model.txt").read_text() if (d / "model.txt").exists() else ""
