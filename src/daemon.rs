@@ -480,16 +480,10 @@ pub fn run_services<P: Peer>(
             )
         }
     };
-    let kept = settings
-        .plant_cache
-        .as_deref()
-        .filter(|_| settings.builds_on_worker)
-        .map(|path| (path.to_path_buf(), read_kept(path, &kept_id(settings))));
-    let builds = start_builds(
-        &mut peer,
-        settings,
-        kept.as_ref().map_or(&[][..], |(_, k)| k),
-    )?;
+    let (builds, kept) = start_builds(&mut peer, settings)?.unzip();
+    // Only a peer with a plant keeps them (the ECM and the driver read the
+    // same config, and must not touch the TCU's file).
+    let kept = kept.and_then(|keys| settings.plant_cache.clone().map(|p| (p, keys)));
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -693,24 +687,27 @@ fn read_kept(path: &std::path::Path, id: &str) -> Vec<u64> {
 }
 
 /// The plant's matrix builds (tens of ms each on an emulated CPU) run on a
-/// worker thread, off the scheduler's path; the configurations `kept` from
-/// earlier runs are built first, here, before the scheduler starts (about
-/// 0.3 ms each natively); with `warm_up` the worker also runs a short
-/// built-in drive on the same settings, whose matrices warm the plant
-/// before it needs them. `None`: the peer has no plant, or builds stay
-/// inline.
+/// worker thread, off the scheduler's path; the configurations kept from
+/// earlier runs (`plant_cache`) are built first, here, before the
+/// scheduler starts (about 0.3 ms each natively); with `warm_up` the worker
+/// also runs a short built-in drive on the same settings, whose matrices
+/// warm the plant before it needs them. Returns the builds and the kept
+/// keys read; `None`: the peer has no plant, or builds stay inline.
 fn start_builds<P: Peer>(
     peer: &mut P,
     settings: &Settings,
-    kept: &[u64],
-) -> Result<Option<Builds>, DaemonError> {
+) -> Result<Option<(Builds, Vec<u64>)>, DaemonError> {
     match settings
         .builds_on_worker
         .then(|| peer.defer_builds())
         .flatten()
     {
         Some(mut builder) => {
-            if peer.request_builds(kept) > 0 {
+            let kept = settings
+                .plant_cache
+                .as_deref()
+                .map_or_else(Vec::new, |path| read_kept(path, &kept_id(settings)));
+            if peer.request_builds(&kept) > 0 {
                 let start = Instant::now();
                 let mut jobs = Vec::new();
                 peer.take_build_jobs(&mut jobs);
@@ -731,7 +728,10 @@ fn start_builds<P: Peer>(
                     .then(|| WarmUp::new(&core.driveline, &core.solver, engine, core.strategy))
                     .transpose()
             };
-            Ok(Some(spawn_builder(warm, move |job| builder.build(&job))?))
+            Ok(Some((
+                spawn_builder(warm, move |job| builder.build(&job))?,
+                kept,
+            )))
         }
         None => Ok(None),
     }
