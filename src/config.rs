@@ -324,8 +324,9 @@ pub struct Settings {
     /// finish within a 40 s drive and took CPU from the peers).
     pub warm_up: bool,
     /// Where the plant's built configurations are kept between runs
-    /// ([`crate::solver::keep`]): read at start-up and queued for the build
-    /// worker, written at shutdown; `None`: not kept. Default
+    /// ([`crate::solver::keep`]): read and built at start-up before the
+    /// sockets open, written at shutdown (with builds on the worker only);
+    /// `None`: not kept. Default
     /// `$XDG_CACHE_HOME/tcu-emu/plant-<settings id>.json`
     /// (`~/.cache/...`), one file per driveline and solver settings.
     pub plant_cache: Option<PathBuf>,

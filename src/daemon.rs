@@ -448,6 +448,13 @@ pub fn run_services<P: Peer>(
         let _guard = rt.enter();
         install_signals()
     };
+    // Before any socket is open: the kept configurations' builds take
+    // seconds under QEMU/TCG, and a receive socket open meanwhile filled
+    // its queue (the kernel dropped 84 ECM frames in CI's closed loop).
+    let (builds, kept) = start_builds(&mut peer, settings)?.unzip();
+    // Only a peer with a plant keeps them (the ECM and the driver read the
+    // same config, and must not touch the TCU's file).
+    let kept = kept.and_then(|keys| settings.plant_cache.clone().map(|p| (p, keys)));
     let rx_ids = peer.rx_ids();
     // A J1939 contract matches extended IDs by PGN.
     let masks: Option<fn(u32) -> u32> = settings
@@ -480,10 +487,6 @@ pub fn run_services<P: Peer>(
             )
         }
     };
-    let (builds, kept) = start_builds(&mut peer, settings)?.unzip();
-    // Only a peer with a plant keeps them (the ECM and the driver read the
-    // same config, and must not touch the TCU's file).
-    let kept = kept.and_then(|keys| settings.plant_cache.clone().map(|p| (p, keys)));
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
     let (stop_tx, stop_rx) = watch::channel(false);

@@ -359,12 +359,24 @@ def test_closed_loop_emulator_ecm_driver_shift_1_to_6_and_back(candump, tmp_path
     cfg = ROOT / "scripts" / "vm-plant.toml"
     dump = candump("loop.log")
     tcu = sp.Popen([BIN, "run", "--can", IFACE, "--dbc", DBC, "--config", cfg], stderr=sp.PIPE, text=True)
+    # The ECM once the TCU receives (it first builds the configurations an
+    # earlier run kept: seconds under QEMU/TCG), so that every ECM frame
+    # on the wire but the last is one the TCU could take.
+    head = []
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (head and "receiving" in head[-1]):
+        line = tcu.stderr.readline()
+        if not line:
+            break
+        head.append(line)
+    assert head and "receiving" in head[-1], "".join(head)
     ecm = sp.Popen([BIN, "ecm", "--can", IFACE, "--dbc", DBC], stderr=sp.PIPE, text=True)
-    time.sleep(1.0)
+    # The driver within the TCU's start-up supervision (1 s from receiving).
+    time.sleep(0.3)
     drv = sp.run([BIN, "drive", "--can", IFACE, "--dbc", DBC, "--cycle", cycle], capture_output=True, text=True, timeout=300)
     for p in (tcu, ecm):
         p.send_signal(2)
-    tcu_err = tcu.communicate(timeout=20)[1]
+    tcu_err = "".join(head) + tcu.communicate(timeout=20)[1]
     ecm_err = ecm.communicate(timeout=20)[1]
     lines = dump.stop()
     (OUT / "loop.log").write_text("\n".join(lines) + "\n")
