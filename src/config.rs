@@ -179,22 +179,23 @@ fn default_plant_cache(
     driveline: &crate::model::DrivelineParams,
     solver: &SolverParams,
 ) -> Option<PathBuf> {
-    std::env::var_os("XDG_CACHE_HOME")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
-        .map(|d| {
-            d.join(format!(
-                "tcu-emu/plant-{}.json",
-                crate::solver::keep::settings_id(driveline, solver)
-            ))
-        })
+    xdg_dir("XDG_CACHE_HOME", ".cache").map(|d| {
+        d.join(format!(
+            "tcu-emu/plant-{}.json",
+            crate::solver::keep::settings_id(driveline, solver)
+        ))
+    })
 }
 
 fn default_state_file() -> Option<PathBuf> {
-    std::env::var_os("XDG_STATE_HOME")
+    xdg_dir("XDG_STATE_HOME", ".local/state").map(|d| d.join("tcu-emu/dtcs.json"))
+}
+
+/// An XDG base directory: `$var`, else `$HOME/fallback`.
+fn xdg_dir(var: &str, fallback: &str) -> Option<PathBuf> {
+    std::env::var_os(var)
         .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state")))
-        .map(|d| d.join("tcu-emu/dtcs.json"))
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(fallback)))
 }
 
 /// The `[diag]` table, checked, into the node's and the daemon's settings.

@@ -221,7 +221,6 @@ pub struct Node {
     pending: Vec<Frame>,
     /// Notes for the daemon's log, taken at the next tick.
     notes: Vec<Note>,
-    /// The plant's work in the last tick.
     /// The solver's counters when the scheduler's wake-up began.
     work_mark: ExactStats,
     /// Receive slots of the engine ECU's torque message, the driver

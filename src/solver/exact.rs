@@ -222,6 +222,18 @@ struct Tables {
     order: Vec<u64>,
 }
 
+impl Tables {
+    /// Keeps a configuration's matrices (all dropped at [`CACHE_LIMIT`]).
+    fn store(&mut self, key: u64, m: Arc<Mats>) {
+        if self.mats.len() >= CACHE_LIMIT {
+            self.mats.clear();
+            self.order.clear();
+        }
+        self.mats.insert(key, m);
+        self.order.push(key);
+    }
+}
+
 /// A configuration whose matrices are to be built (see [`Builder`]).
 #[derive(Clone, Debug)]
 pub struct BuildJob {
@@ -323,12 +335,7 @@ impl ExactCache {
         if t.mats.contains_key(&b.key) {
             return;
         }
-        if t.mats.len() >= CACHE_LIMIT {
-            t.mats.clear();
-            t.order.clear();
-        }
-        t.mats.insert(b.key, m);
-        t.order.push(b.key);
+        t.store(b.key, m);
         self.stats.configs_built += 1;
     }
 
@@ -1165,12 +1172,7 @@ fn lookup(
             (&mut cache.modes, &mut cache.pool),
         )?);
         stats.configs_built += 1;
-        if cache.mats.len() >= CACHE_LIMIT {
-            cache.mats.clear();
-            cache.order.clear();
-        }
-        cache.mats.insert(key, m.clone());
-        cache.order.push(key);
+        cache.store(key, m.clone());
         m
     };
     cache.last = Some((key, m.clone()));
