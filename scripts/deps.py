@@ -23,6 +23,7 @@ SRC = ROOT / "src"
 # The architecture: what each top-level module may use. Leaves first.
 ALLOWED = {
     "units": set(),
+    "xcp": set(),
     "timing": set(),
     "cli": set(),
     "dbc": set(),

@@ -58,3 +58,4 @@ pub mod tcu;
 pub mod timing;
 pub mod tools;
 pub mod units;
+pub mod xcp;
