@@ -120,55 +120,8 @@ fn characteristic(e: &Entry) -> Characteristic {
     c
 }
 
-/// The A2L text of `registry`.
-#[must_use]
-pub fn write(registry: &Registry, d: &Description) -> String {
-    let mut file = a2lfile::new();
-    file.project.name = d.name.into();
-    file.project.long_identifier = d.comment.into();
-    let module = &mut file.project.module[0];
-    module.set_name(d.name.into());
-    module.long_identifier = d.comment.into();
-
-    let mut par = ModPar::new(d.comment.into());
-    par.epk = Some(Epk::new(d.epk.into()));
-    par.addr_epk.push(AddrEpk::new(EPK_BASE));
-    for (name, base, size, kind) in [
-        (
-            "Measurements",
-            MEASUREMENT_BASE,
-            registry.measurement_size(),
-            PrgType::Variables,
-        ),
-        (
-            "Calibration",
-            CALIBRATION_BASE,
-            registry.calibration_size(),
-            PrgType::Data,
-        ),
-        ("EPK", EPK_BASE, d.epk.len(), PrgType::Reserved),
-    ] {
-        par.memory_segment.push(MemorySegment::new(
-            name.into(),
-            String::new(),
-            kind,
-            MemoryType::Ram,
-            MemoryAttribute::Intern,
-            base,
-            size as u32,
-            [-1; 5],
-        ));
-    }
-    module.mod_par = Some(par);
-
-    let mut common = ModCommon::new(String::new());
-    common.byte_order = Some(ByteOrder::new(ByteOrderEnum::MsbLast));
-    common.alignment_byte = Some(AlignmentByte::new(1));
-    common.alignment_word = Some(AlignmentWord::new(2));
-    common.alignment_long = Some(AlignmentLong::new(4));
-    common.alignment_float32_ieee = Some(AlignmentFloat32Ieee::new(4));
-    module.mod_common = Some(common);
-
+/// The COMPU_METHODs, COMPU_VTABs and RECORD_LAYOUTs the entries name.
+fn conversions_and_layouts(registry: &Registry, module: &mut a2lfile::Module) {
     module.compu_method.push(CompuMethod::new(
         IDENTITY.into(),
         "physical value = raw value".into(),
@@ -226,6 +179,58 @@ pub fn write(registry: &Registry, d: &Description) -> String {
         ));
         module.record_layout.push(rl);
     }
+}
+
+/// The A2L text of `registry`.
+#[must_use]
+pub fn write(registry: &Registry, d: &Description) -> String {
+    let mut file = a2lfile::new();
+    file.project.name = d.name.into();
+    file.project.long_identifier = d.comment.into();
+    let module = &mut file.project.module[0];
+    module.set_name(d.name.into());
+    module.long_identifier = d.comment.into();
+
+    let mut par = ModPar::new(d.comment.into());
+    par.epk = Some(Epk::new(d.epk.into()));
+    par.addr_epk.push(AddrEpk::new(EPK_BASE));
+    for (name, base, size, kind) in [
+        (
+            "Measurements",
+            MEASUREMENT_BASE,
+            registry.measurement_size(),
+            PrgType::Variables,
+        ),
+        (
+            "Calibration",
+            CALIBRATION_BASE,
+            registry.calibration_size(),
+            PrgType::Data,
+        ),
+        ("EPK", EPK_BASE, d.epk.len(), PrgType::Reserved),
+    ] {
+        par.memory_segment.push(MemorySegment::new(
+            name.into(),
+            String::new(),
+            kind,
+            MemoryType::Ram,
+            MemoryAttribute::Intern,
+            base,
+            size as u32,
+            [-1; 5],
+        ));
+    }
+    module.mod_par = Some(par);
+
+    let mut common = ModCommon::new(String::new());
+    common.byte_order = Some(ByteOrder::new(ByteOrderEnum::MsbLast));
+    common.alignment_byte = Some(AlignmentByte::new(1));
+    common.alignment_word = Some(AlignmentWord::new(2));
+    common.alignment_long = Some(AlignmentLong::new(4));
+    common.alignment_float32_ieee = Some(AlignmentFloat32Ieee::new(4));
+    module.mod_common = Some(common);
+
+    conversions_and_layouts(registry, module);
     for e in &registry.measurements {
         module.measurement.push(measurement(e));
     }

@@ -4,7 +4,7 @@
 //! channel. Identification by absolute ODT number (one PID byte); the
 //! first ODT of a list with timestamps carries 4 bytes of microseconds.
 
-use super::slave::{ErrorCode, SlaveParams};
+use super::error::ErrorCode;
 use super::space::Space;
 
 /// Most DAQ lists.
@@ -103,12 +103,13 @@ impl Daq {
 
     /// A DAQ command (its code and packet); the response's body after the
     /// 0xFF.
+    #[allow(clippy::too_many_lines)] // one arm per command
     pub fn command(
         &mut self,
         code: u8,
         cmd: &[u8],
         space: &Space,
-        params: &SlaveParams,
+        max_dto: u16,
     ) -> Result<Option<Vec<u8>>, ErrorCode> {
         let body = match code {
             // FREE_DAQ
@@ -189,7 +190,7 @@ impl Daq {
                 };
                 let (bit, size, ext) = (cmd[1], cmd[2], cmd[3]);
                 let address = u32::from_le_bytes([cmd[4], cmd[5], cmd[6], cmd[7]]);
-                let max_entry = (usize::from(params.max_dto) - 1).min(255);
+                let max_entry = (usize::from(max_dto) - 1).min(255);
                 if bit != 0xFF || ext != 0 || size == 0 || usize::from(size) > max_entry {
                     return Err(ErrorCode::OutOfRange);
                 }
@@ -243,7 +244,7 @@ impl Daq {
                 let first = self.first_pid(i.min(self.lists.len()));
                 let list = self.list(cmd, 2)?;
                 if mode > 0 {
-                    check_list(list, params)?;
+                    check_list(list, max_dto)?;
                 }
                 match mode {
                     0 => list.running = false,
@@ -276,7 +277,9 @@ impl Daq {
                 list.running = false;
                 list.selected = false;
                 for odt in &mut list.odts {
-                    odt.iter_mut().for_each(|e| *e = Entry::default());
+                    for e in odt.iter_mut() {
+                        *e = Entry::default();
+                    }
                 }
                 vec![]
             }
@@ -322,7 +325,7 @@ impl Daq {
 
 /// A list that can start: ODTs with every entry written, an event, and
 /// every ODT within MAX_DTO.
-fn check_list(list: &List, params: &SlaveParams) -> Result<(), ErrorCode> {
+fn check_list(list: &List, max_dto: u16) -> Result<(), ErrorCode> {
     if list.odts.is_empty() || list.event.is_none() {
         return Err(ErrorCode::DaqConfig);
     }
@@ -338,7 +341,7 @@ fn check_list(list: &List, params: &SlaveParams) -> Result<(), ErrorCode> {
             0
         };
         let bytes: usize = 1 + ts + odt.iter().map(|e| usize::from(e.size)).sum::<usize>();
-        if bytes > usize::from(params.max_dto) {
+        if bytes > usize::from(max_dto) {
             return Err(ErrorCode::DaqConfig);
         }
     }

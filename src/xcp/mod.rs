@@ -11,8 +11,12 @@
 //! - [`daq`]: dynamic DAQ lists sampled at event channels;
 //! - [`a2l`]: the A2L, written with the `a2lfile` crate.
 
+// The standard's names (GET_DAQ_CLOCK, MOD_PAR) are words in these docs.
+#![allow(clippy::doc_markdown)]
+
 pub mod a2l;
 pub mod daq;
+pub mod error;
 pub mod registry;
 pub mod slave;
 pub mod space;

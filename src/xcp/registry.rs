@@ -346,6 +346,7 @@ fn segment_size(list: &[Entry], base: u32) -> usize {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // exact: the values are representable
 mod tests {
     use super::*;
 

@@ -20,41 +20,8 @@ use rand_chacha::ChaCha20Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
 
 use super::daq::Daq;
+pub use super::error::ErrorCode;
 use super::space::{PageCheck, REFERENCE_PAGE, Space, WORKING_PAGE};
-
-/// The standard's error codes (the second byte of an error packet).
-#[derive(Copy, Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[repr(u8)]
-pub enum ErrorCode {
-    #[error("ERR_CMD_SYNCH")]
-    CmdSynch = 0x00,
-    #[error("ERR_DAQ_ACTIVE")]
-    DaqActive = 0x11,
-    #[error("ERR_CMD_UNKNOWN")]
-    CmdUnknown = 0x20,
-    #[error("ERR_CMD_SYNTAX")]
-    CmdSyntax = 0x21,
-    #[error("ERR_OUT_OF_RANGE")]
-    OutOfRange = 0x22,
-    #[error("ERR_WRITE_PROTECTED")]
-    WriteProtected = 0x23,
-    #[error("ERR_ACCESS_DENIED")]
-    AccessDenied = 0x24,
-    #[error("ERR_ACCESS_LOCKED")]
-    AccessLocked = 0x25,
-    #[error("ERR_PAGE_NOT_VALID")]
-    PageNotValid = 0x26,
-    #[error("ERR_MODE_NOT_VALID")]
-    ModeNotValid = 0x27,
-    #[error("ERR_SEGMENT_NOT_VALID")]
-    SegmentNotValid = 0x28,
-    #[error("ERR_SEQUENCE")]
-    Sequence = 0x29,
-    #[error("ERR_DAQ_CONFIG")]
-    DaqConfig = 0x2A,
-    #[error("ERR_MEMORY_OVERFLOW")]
-    MemoryOverflow = 0x30,
-}
 
 /// Resources (CONNECT's `RESOURCE`, the protection status).
 pub const RES_CAL_PAG: u8 = 0x01;
@@ -441,7 +408,7 @@ impl Slave {
             0xEB => {
                 self.guard(RES_CAL_PAG)?;
                 let (mode, segment, page) = (cmd[1], cmd[2], cmd[3]);
-                if mode & 0x03 == 0 || mode & !0x83 != 0 {
+                if mode.trailing_zeros() >= 2 || mode & !0x83 != 0 {
                     return Err(ErrorCode::ModeNotValid);
                 }
                 if mode & 0x80 == 0 && segment != 0 {
@@ -532,7 +499,7 @@ impl Slave {
                 self.guard(RES_DAQ)?;
                 return self
                     .daq
-                    .command(code, cmd, space, &self.params)
+                    .command(code, cmd, space, self.params.max_dto)
                     .map(|r| r.map(|b| ok(&b)));
             }
             _ => return Err(ErrorCode::CmdUnknown),

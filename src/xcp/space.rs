@@ -4,8 +4,8 @@
 //! the reference (the configuration, read-only) and the working page (RAM,
 //! written by DOWNLOAD within each entry's limits); the EPK is a string.
 
+use super::error::ErrorCode;
 use super::registry::{CALIBRATION_BASE, EPK_BASE, Entry, MEASUREMENT_BASE, Registry};
-use super::slave::ErrorCode;
 
 /// The calibration segment's pages.
 pub const REFERENCE_PAGE: u8 = 0;
@@ -144,13 +144,11 @@ impl Space {
     /// otherwise nothing changes.
     pub fn write(&mut self, address: u32, data: &[u8], check: PageCheck) -> Result<(), ErrorCode> {
         if !(CALIBRATION_BASE..EPK_BASE).contains(&address) {
-            return Err(
-                if address < CALIBRATION_BASE && address >= MEASUREMENT_BASE {
-                    ErrorCode::WriteProtected
-                } else {
-                    ErrorCode::OutOfRange
-                },
-            );
+            return Err(if (MEASUREMENT_BASE..CALIBRATION_BASE).contains(&address) {
+                ErrorCode::WriteProtected
+            } else {
+                ErrorCode::OutOfRange
+            });
         }
         if self.xcp_page == REFERENCE_PAGE {
             return Err(ErrorCode::WriteProtected);
