@@ -87,6 +87,20 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         shifts: Option<PathBuf>,
     },
+    /// Write the A2L (ASAM MCD-2 MC 1.7.1) of the TCU that `run` would start
+    /// with these settings to stdout: measurements, calibrations, the EPK,
+    /// `IF_DATA XCP` with the configured transports (docs/xcp.md).
+    A2l {
+        /// TOML configuration file.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// A skin (skins/*.toml).
+        #[arg(long, value_name = "FILE")]
+        skin: Option<PathBuf>,
+        /// DBC file; overrides `can.dbc`.
+        #[arg(long, value_name = "FILE", conflicts_with = "skin")]
+        dbc: Option<PathBuf>,
+    },
     /// The simulated engine ECU: an independent CAN node of the contract.
     Ecm {
         #[command(flatten)]

@@ -100,6 +100,17 @@ struct RawConfig {
     engine: Option<EngineParams>,
     /// The actuator monitors, `MonitorParams`.
     monitors: Option<crate::tcu::monitor::MonitorParams>,
+    #[serde(default)]
+    xcp: RawXcp,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawXcp {
+    udp: Option<String>,
+    allow_remote: Option<bool>,
+    can_id_master: Option<u32>,
+    can_id_slave: Option<u32>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -486,6 +497,7 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         vin: defaults.vin,
         substitutes: resolve_substitutes(&raw.substitute, &invalid)?,
         core,
+        xcp: resolve_xcp(&raw.xcp, sched.control_period_ms * 1e-3, &invalid)?,
     };
     let bus = resolve_bus(o.interface.as_deref(), raw.can.interface, &invalid)?;
     let diag = resolve_diag(raw.diag, &bus.slug(), &mut node, &invalid)?;
@@ -516,6 +528,73 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         conversions: BTreeMap::new(),
         diag,
     })
+}
+
+/// `[xcp]`: UDP on loopback unless `allow_remote` is set; a CAN ID with bit 31
+/// set is extended (the convention of pyxcp and `CANape`); 0 turns a transport
+/// off.
+fn resolve_xcp(
+    raw: &RawXcp,
+    control_period_s: f64,
+    invalid: &dyn Fn(String) -> ConfigError,
+) -> Result<Option<crate::can::node::XcpSettings>, ConfigError> {
+    let defaults = crate::can::node::XcpSettings::default();
+    let udp = match raw.udp.as_deref() {
+        None => defaults.udp,
+        Some("") => None,
+        Some(text) => {
+            let addr: std::net::SocketAddr = text.parse().map_err(|_| {
+                invalid(format!(
+                    "xcp.udp = {text:?}: not an address and port (\"127.0.0.1:5555\"; \"\" is off)"
+                ))
+            })?;
+            if !addr.ip().is_loopback() && raw.allow_remote != Some(true) {
+                return Err(invalid(format!(
+                    "xcp.udp = {text:?} is reachable from other machines: add xcp.allow_remote = true to mean it (XCP's seed and key is all that guards calibration)"
+                )));
+            }
+            Some(addr)
+        }
+    };
+    let id = |field: &str, v: u32| -> Result<crate::dbc::FrameId, ConfigError> {
+        if v & 0x8000_0000 != 0 {
+            let raw = v & 0x7FFF_FFFF;
+            if raw > 0x1FFF_FFFF {
+                return Err(invalid(format!("xcp.{field} = 0x{v:X}: more than 29 bits")));
+            }
+            Ok(crate::dbc::FrameId::extended(raw))
+        } else if v > 0x7FF {
+            Err(invalid(format!(
+                "xcp.{field} = 0x{v:X}: a standard ID is at most 0x7FF (set bit 31 for an extended one, 0x80000000 | ID)"
+            )))
+        } else {
+            Ok(crate::dbc::FrameId::standard(v as u16))
+        }
+    };
+    let can = match (raw.can_id_master, raw.can_id_slave) {
+        (Some(0), _) | (_, Some(0)) => None,
+        (None, None) => defaults.can,
+        (m, s) => {
+            let (dm, ds) = defaults.can.map_or((0x7F0, 0x7F1), |(a, b)| (a.raw, b.raw));
+            let master = id("can_id_master", m.unwrap_or(dm))?;
+            let slave = id("can_id_slave", s.unwrap_or(ds))?;
+            if master == slave {
+                return Err(invalid(format!(
+                    "xcp.can_id_master and can_id_slave are both {master}: the master's commands and the slave's responses need two IDs"
+                )));
+            }
+            Some((master, slave))
+        }
+    };
+    Ok(
+        (udp.is_some() || can.is_some()).then_some(crate::can::node::XcpSettings {
+            udp,
+            can,
+            can_configured: raw.can_id_master.is_some() || raw.can_id_slave.is_some(),
+            wake_period_s: 0.0,
+            control_period_s,
+        }),
+    )
 }
 
 /// `node.tx_nodes`: an empty list would send nothing (refused; `["GHOST"]`

@@ -403,6 +403,12 @@ fn real_main() -> anyhow::Result<Result<(), BadInput>> {
                 Err(e) => Ok(Err(e)),
             }
         }
+        Command::A2l { config, skin, dbc } => a2l(&Common {
+            can: None,
+            dbc,
+            config,
+            skin,
+        }),
         Command::Ecm { common } => {
             init_logging();
             match settings(&common) {
@@ -431,6 +437,27 @@ fn real_main() -> anyhow::Result<Result<(), BadInput>> {
                 Err(e) => Ok(Err(e)),
             }
         }
+    }
+}
+
+/// `tcu-emu a2l`: the A2L of these settings to stdout.
+fn a2l(common: &Common) -> anyhow::Result<Result<(), BadInput>> {
+    let s = match settings(common) {
+        Ok(s) => s,
+        Err(e) => return Ok(Err(e)),
+    };
+    match daemon::a2l(&s) {
+        Ok(Some(text)) => {
+            std::io::stdout()
+                .write_all(text.as_bytes())
+                .context("writing the A2L to stdout")?;
+            Ok(Ok(()))
+        }
+        Ok(None) => Ok(Err(BadInput(format!(
+            "{}: XCP is off ([xcp] udp = \"\" and can_id_master = 0): no A2L",
+            s.origin.display()
+        )))),
+        Err(e) => Ok(Err(BadInput(e.to_string()))),
     }
 }
 

@@ -106,6 +106,14 @@ pub trait Peer: Send + 'static {
     fn on_diag(&mut self, _now_s: f64, _addressing: Addressing, _req: &[u8]) -> Option<Vec<u8>> {
         None
     }
+    /// An XCP command packet from the UDP transport; the response.
+    fn on_xcp(&mut self, _now_s: f64, _packet: &[u8]) -> Option<Vec<u8>> {
+        None
+    }
+    /// XCP packets waiting for the UDP transport (DAQ), moved to `out`.
+    fn take_xcp(&mut self, _out: &mut Vec<Vec<u8>>) {}
+    /// The scheduler's wake-up at `now_s` is done (its steps ran).
+    fn after_wake(&mut self, _now_s: f64) {}
     /// A diagnostic response the peer sends unasked (a routine's final
     /// response after NRC 0x78, a reminder), to send now.
     fn take_diag_response(&mut self) -> Option<Vec<u8>> {

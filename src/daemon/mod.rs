@@ -28,6 +28,7 @@ mod os;
 mod receive;
 mod scheduler;
 mod services;
+mod xcp;
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -75,7 +76,9 @@ fn in_file(file: &std::path::Path, error: DaemonError) -> DaemonError {
 /// settings', a message's protection the DBC's.
 fn node_error(settings: &Settings, e: crate::can::NodeError) -> DaemonError {
     match e {
-        crate::can::NodeError::UnknownTxNode { .. } => in_file(&settings.origin, e.into()),
+        crate::can::NodeError::UnknownTxNode { .. } | crate::can::NodeError::XcpIdTaken { .. } => {
+            in_file(&settings.origin, e.into())
+        }
         crate::can::NodeError::Protection(_) | crate::can::NodeError::BothWays { .. } => {
             in_file(&settings.dbc, e.into())
         }
@@ -134,6 +137,7 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         info!("transmitting {name} every {:.0} ms", period * 1e3);
     }
     let steps_per_wake = wake_steps(settings, &node);
+    node.set_xcp_wake_period(settings.control_period_s * f64::from(steps_per_wake));
     node.start_schedule(0.0);
     if let Some(path) = &settings.diag.state_file {
         services::restore_state(&mut node, path);
@@ -143,8 +147,18 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         state_file: settings.diag.state_file.clone(),
         control_socket: settings.diag.control_socket.clone(),
         steps_per_wake,
+        xcp_udp: settings.node.xcp.as_ref().and_then(|x| x.udp),
     };
     run_services(node, settings, &services)
+}
+
+/// The A2L of the TCU these settings make (`tcu-emu a2l`): the node built
+/// as `run` builds it, its wake-up period the same; `None` with XCP off.
+pub fn a2l(settings: &Settings) -> Result<Option<String>, DaemonError> {
+    let mut node = build_node(settings)?;
+    let steps = wake_steps(settings, &node);
+    node.set_xcp_wake_period(settings.control_period_s * f64::from(steps));
+    Ok(node.a2l().map(str::to_string))
 }
 
 /// Control steps per scheduler wake-up: the configured wake period, or the

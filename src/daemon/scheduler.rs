@@ -16,6 +16,7 @@ use super::builds::{Builds, INSERTS_PER_TICK};
 use super::os::{Throttle, lock, log, since};
 use super::receive::{BusEnds, PolledRx};
 use super::services::{DIAG_REQUESTS_PER_TICK, Links};
+use super::xcp::XCP_COMMANDS_PER_TICK;
 use crate::bus::{Frame, FrameSink};
 use crate::can::{Note, Peer};
 use crate::solver::BuildJob;
@@ -53,6 +54,8 @@ impl Stepping {
 /// Buffers of the scheduler, reused every cycle, and its timing account.
 struct Cycle {
     frames: Vec<Frame>,
+    /// XCP packets for the UDP side.
+    xcp: Vec<Vec<u8>>,
     notes: Vec<Note>,
     jobs: Vec<BuildJob>,
     builds: Option<Builds>,
@@ -73,6 +76,7 @@ impl Cycle {
         let period_s = stepping.wake_s();
         Self {
             frames: Vec::new(),
+            xcp: Vec::new(),
             notes: Vec::new(),
             jobs: Vec::new(),
             builds,
@@ -201,10 +205,25 @@ fn cycle<P: Peer>(
                 });
             }
         }
+        if let Some((commands, packets)) = &buf.links.xcp {
+            for cmd in commands.try_iter().take(XCP_COMMANDS_PER_TICK) {
+                if let Some(resp) = n.on_xcp(woke_s, &cmd) {
+                    let _ = packets.send(resp);
+                }
+            }
+        }
         n.mark_work();
         for i in (0..steps).rev() {
             let t = now_s - f64::from(i) * buf.stepping.step_s;
             n.tick(t, &mut buf.frames, &mut buf.notes);
+        }
+        n.after_wake(now_s);
+        if let Some((_, packets)) = &buf.links.xcp {
+            buf.xcp.clear();
+            n.take_xcp(&mut buf.xcp);
+            for p in buf.xcp.drain(..) {
+                let _ = packets.send(p);
+            }
         }
         if let Some((_, responses)) = &buf.links.uds {
             while let Some(resp) = n.take_diag_response() {

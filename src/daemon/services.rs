@@ -24,6 +24,8 @@ pub struct Services {
     pub control_socket: Option<std::path::PathBuf>,
     /// The peer's steps per scheduler wake-up (0 and 1: one).
     pub steps_per_wake: u32,
+    /// XCP on UDP.
+    pub xcp_udp: Option<std::net::SocketAddr>,
 }
 
 /// A fault injection command and where its reply goes.
@@ -38,6 +40,8 @@ pub(super) struct Links {
     pub(super) state: Option<std::sync::mpsc::Sender<String>>,
     /// Fault injection commands.
     pub(super) control: Option<std::sync::mpsc::Receiver<ControlRequest>>,
+    /// XCP on UDP: commands in, packets out.
+    pub(super) xcp: Option<super::xcp::XcpLink>,
 }
 
 /// Diagnostic requests in, responses out.
@@ -91,6 +95,12 @@ pub(super) fn start(
                 path.display()
             ),
         }
+    }
+    if let Some(addr) = services.xcp_udp
+        && let Some((link, task)) = super::xcp::start(rt, addr, stop)
+    {
+        links.xcp = Some(link);
+        tasks.push(task);
     }
     if let Some(ids) = services.uds_ids {
         if let Some(iface) = bus.kernel_interface() {

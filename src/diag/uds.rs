@@ -140,6 +140,9 @@ pub mod did {
     /// margin of a tick against its period (i32, us; negative: an
     /// overrun), how far simulated time trails the clock (u32, us).
     pub const TIMING: u16 = 0x0120;
+    /// The calibration log of XCP (ASCII): `changes N`, then the last
+    /// changes, one line each, `t_s NAME[k] old -> new`.
+    pub const CALIBRATION_LOG: u16 = 0x0130;
     /// Receive supervision counters (engine, then driver message).
     pub const SUPERVISION: u16 = 0x0110;
     /// Upshift speeds of gear `k` to `k + 1`: `UPSHIFT_BASE + k - 1`,

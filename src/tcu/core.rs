@@ -654,6 +654,17 @@ impl Tcu {
         self.box_.strategy_params()
     }
 
+    /// The clutch and oil temperature model's parameters.
+    #[must_use]
+    pub fn thermal_params(&self) -> &ThermalParams {
+        &self.params.thermal
+    }
+
+    /// Replaces the thermal parameters (a calibration).
+    pub fn set_thermal_params(&mut self, p: ThermalParams) {
+        self.params.thermal = p;
+    }
+
     /// Replaces the strategy's parameters (a diagnostic write), validated.
     pub fn set_strategy_params(&mut self, p: StrategyParams) -> Result<(), TcuError> {
         self.box_.set_strategy_params(p)

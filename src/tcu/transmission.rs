@@ -31,6 +31,8 @@ pub struct Transmission {
     sync: Vec<SyncCommand>,
     /// The strategy's last clutch command (engagement).
     last_clutch_command: f64,
+    /// The strategy's last `w_oby`, rad/s.
+    last_w_oby_rad_s: f64,
 }
 
 impl Transmission {
@@ -53,6 +55,7 @@ impl Transmission {
         Ok(Self {
             sync: Vec::with_capacity(plant.gearbox.n),
             last_clutch_command: 0.0,
+            last_w_oby_rad_s: 0.0,
             plant,
             state,
             solver,
@@ -112,7 +115,26 @@ impl Transmission {
         };
         let s = self.strategy.step(t_s, &u, events);
         self.last_clutch_command = s.clutch_command;
+        self.last_w_oby_rad_s = s.w_oby_rad_s;
         s
+    }
+
+    /// The strategy's last clutch command (engagement, 0 open .. 1 closed).
+    #[must_use]
+    pub fn clutch_command(&self) -> f64 {
+        self.last_clutch_command
+    }
+
+    /// The strategy's last `w_oby = tau_new * w_s` (0 outside a shift), rad/s.
+    #[must_use]
+    pub fn w_oby_rad_s(&self) -> f64 {
+        self.last_w_oby_rad_s
+    }
+
+    /// The clutch law's terms at the last step.
+    #[must_use]
+    pub fn clutch_law(&self) -> crate::tcu::strategy::ClutchLaw {
+        self.strategy.law
     }
 
     /// The plant advances `dt_s` under the strategy's commands, braked with

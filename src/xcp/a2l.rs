@@ -2,7 +2,13 @@
 //! crate's typed model (not string formatting): PROJECT/MODULE, MOD_PAR
 //! with the EPK and its address, MOD_COMMON, the MEASUREMENTs, the
 //! CHARACTERISTICs (VALUE, CURVE, MAP with fixed axes), COMPU_METHODs and
-//! COMPU_VTABs, RECORD_LAYOUTs and the MEMORY_SEGMENTs.
+//! COMPU_VTABs, RECORD_LAYOUTs and the MEMORY_SEGMENTs; and IF_DATA XCP
+//! (protocol layer, DAQ and its EVENTs, XCP on CAN and on UDP/IP), which
+//! the crate holds in generic form: its text is parsed by the crate
+//! against the A2ML it goes with (`xcp.aml`), so a mistake in it fails
+//! here, not in a tool.
+
+use std::fmt::Write as _;
 
 use a2lfile::{
     A2lObjectNameSetter, AddrEpk, AddrType, AlignmentByte, AlignmentFloat32Ieee, AlignmentLong,
@@ -16,6 +22,7 @@ use a2lfile::{
 use super::registry::{
     CALIBRATION_BASE, Conversion, DataType, EPK_BASE, Entry, MEASUREMENT_BASE, Registry, Shape,
 };
+use super::slave::EventChannel;
 
 /// What the A2L says beside the registry.
 #[derive(Clone, Debug)]
@@ -25,6 +32,151 @@ pub struct Description<'a> {
     pub comment: &'a str,
     /// The EPK string (also readable at [`EPK_BASE`]).
     pub epk: &'a str,
+    /// The slave's transports and events (IF_DATA XCP); `None`: no IF_DATA.
+    pub xcp: Option<XcpInterface<'a>>,
+}
+
+/// The IF_DATA XCP of the A2L.
+#[derive(Clone, Debug)]
+pub struct XcpInterface<'a> {
+    pub events: &'a [EventChannel],
+    /// XCP on CAN: the master's ID (CMD/STIM), the slave's
+    /// (RES/ERR/EV/SERV/DAQ), bit 31 set for an extended ID; MAX_CTO.
+    pub can: Option<(u32, u32, u8)>,
+    /// XCP on UDP: the address, MAX_CTO, MAX_DTO.
+    pub udp: Option<(std::net::SocketAddr, u8, u16)>,
+    /// The CAN bit rate, bit/s, when known.
+    pub baudrate: Option<u32>,
+    pub max_daq: u16,
+}
+
+/// The A2ML that the IF_DATA follows.
+pub const XCP_A2ML: &str = include_str!("xcp.aml");
+
+/// The protocol layer with these packet limits (the timeouts: T1 is the
+/// command's, 2 s; the others 0, unused).
+fn protocol_layer(cto: u8, dto: u16) -> String {
+    let mut s = format!(
+        "/begin PROTOCOL_LAYER 0x0100 2000 2000 0 0 0 0 0 {cto} {dto} BYTE_ORDER_MSB_LAST ADDRESS_GRANULARITY_BYTE\n"
+    );
+    for cmd in OPTIONAL_COMMANDS {
+        s.push_str("  OPTIONAL_CMD ");
+        s.push_str(cmd);
+        s.push('\n');
+    }
+    // Master block mode: a DOWNLOAD of up to 255 bytes in MAX_CTO - 2
+    // byte pieces (GET_COMM_MODE_INFO's MAX_BS), no minimum separation.
+    let max_bs = 255usize.div_ceil(usize::from(cto) - 2).min(255);
+    let _ = writeln!(s, "  COMMUNICATION_MODE_SUPPORTED BLOCK MASTER {max_bs} 0");
+    s.push_str("/end PROTOCOL_LAYER\n");
+    s
+}
+
+/// The optional commands the slave answers (`slave.rs`).
+const OPTIONAL_COMMANDS: &[&str] = &[
+    "GET_COMM_MODE_INFO",
+    "GET_ID",
+    "GET_SEED",
+    "UNLOCK",
+    "SET_MTA",
+    "UPLOAD",
+    "SHORT_UPLOAD",
+    "BUILD_CHECKSUM",
+    "DOWNLOAD",
+    "DOWNLOAD_NEXT",
+    "SHORT_DOWNLOAD",
+    "SET_CAL_PAGE",
+    "GET_CAL_PAGE",
+    "GET_PAG_PROCESSOR_INFO",
+    "COPY_CAL_PAGE",
+    "CLEAR_DAQ_LIST",
+    "SET_DAQ_PTR",
+    "WRITE_DAQ",
+    "SET_DAQ_LIST_MODE",
+    "GET_DAQ_LIST_MODE",
+    "START_STOP_DAQ_LIST",
+    "START_STOP_SYNCH",
+    "GET_DAQ_CLOCK",
+    "GET_DAQ_PROCESSOR_INFO",
+    "GET_DAQ_RESOLUTION_INFO",
+    "GET_DAQ_EVENT_INFO",
+    "FREE_DAQ",
+    "ALLOC_DAQ",
+    "ALLOC_ODT",
+    "ALLOC_ODT_ENTRY",
+];
+
+/// An A2L string literal of `text` (quotes and backslashes escaped).
+fn quoted(text: &str) -> String {
+    format!("\"{}\"", text.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
+/// The IF_DATA XCP text (parsed against [`XCP_A2ML`] by `write`).
+fn if_data_text(x: &XcpInterface) -> String {
+    let (cto, dto) = x.can.map_or((8, 8), |(_, _, c)| (c, u16::from(c)));
+    let mut s = String::from("/begin IF_DATA XCP\n");
+    s.push_str(&protocol_layer(cto, dto));
+    let _ = writeln!(
+        s,
+        "/begin DAQ DYNAMIC {} {} 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {} NO_OVERLOAD_INDICATION",
+        x.max_daq,
+        x.events.len(),
+        (dto - 1).min(255)
+    );
+    s.push_str("  PRESCALER_SUPPORTED\n");
+    s.push_str("  /begin TIMESTAMP_SUPPORTED 1 SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED\n");
+    for (i, e) in x.events.iter().enumerate() {
+        let short: String = e.name.chars().take(8).collect();
+        let _ = writeln!(
+            s,
+            "  /begin EVENT {} {} {i} DAQ 255 {} {} {} /end EVENT",
+            quoted(&e.name),
+            quoted(&short),
+            e.cycle,
+            e.unit,
+            e.priority
+        );
+    }
+    s.push_str("/end DAQ\n");
+    if let Some((master, slave, _)) = x.can {
+        let _ = write!(
+            s,
+            "/begin XCP_ON_CAN 0x0100\n  CAN_ID_MASTER 0x{master:X}\n  CAN_ID_SLAVE 0x{slave:X}\n"
+        );
+        if let Some(b) = x.baudrate {
+            let _ = writeln!(s, "  BAUDRATE {b}");
+        }
+        s.push_str("/end XCP_ON_CAN\n");
+    }
+    if let Some((addr, cto, dto)) = x.udp {
+        let _ = write!(
+            s,
+            "/begin XCP_ON_UDP_IP 0x0100 {} {} {}\n{}/end XCP_ON_UDP_IP\n",
+            addr.port(),
+            // ADDRESS holds a dotted IPv4 address (15 characters).
+            if addr.is_ipv4() {
+                "ADDRESS"
+            } else {
+                "HOST_NAME"
+            },
+            quoted(&addr.ip().to_string()),
+            protocol_layer(cto, dto)
+        );
+    }
+    s.push_str("/end IF_DATA\n");
+    s
+}
+
+/// The A2ML and the IF_DATA XCP, parsed by the crate against that A2ML.
+fn xcp_blocks(x: &XcpInterface) -> Result<(a2lfile::A2ml, a2lfile::IfData), String> {
+    let fragment = format!("/begin A2ML\n{XCP_A2ML}\n/end A2ML\n{}", if_data_text(x));
+    let mut m = a2lfile::load_fragment(&fragment, None).map_err(|e| e.to_string())?;
+    let a2ml = m.a2ml.take().ok_or("no A2ML")?;
+    let ifd = m.if_data.pop().ok_or("no IF_DATA")?;
+    if !ifd.ifdata_valid {
+        return Err("the IF_DATA XCP does not follow its A2ML".into());
+    }
+    Ok((a2ml, ifd))
 }
 
 const IDENTITY: &str = "CM.Identity";
@@ -237,6 +389,13 @@ pub fn write(registry: &Registry, d: &Description) -> String {
     for e in &registry.characteristics {
         module.characteristic.push(characteristic(e));
     }
+    if let Some(x) = &d.xcp {
+        // The text is this file's own: a failure is a bug here, caught by
+        // the tests, never by a user's input.
+        let (a2ml, ifd) = xcp_blocks(x).expect("IF_DATA XCP follows xcp.aml");
+        module.a2ml = Some(a2ml);
+        module.if_data.push(ifd);
+    }
     file.write_to_string()
 }
 
@@ -269,6 +428,18 @@ mod tests {
                 name: "tcu_emu",
                 comment: "test",
                 epk: "EPK 1",
+                xcp: Some(XcpInterface {
+                    events: &[EventChannel {
+                        name: "step \"1 ms\"".into(),
+                        cycle: 1,
+                        unit: 6,
+                        priority: 0,
+                    }],
+                    can: Some((0x7F0, 0x8000_1234, 8)),
+                    udp: Some(("127.0.0.1:5555".parse().expect("address"), 255, 1024)),
+                    baudrate: Some(500_000),
+                    max_daq: 16,
+                }),
             },
         );
         let (file, log) = a2lfile::load_from_string(&text, None, true).expect("loads");
@@ -279,5 +450,21 @@ mod tests {
         assert_eq!(m.measurement.len(), 2);
         assert_eq!(m.characteristic.len(), 2);
         assert!(text.contains("EPK \"EPK 1\""), "{text}");
+        assert!(m.a2ml.is_some());
+        assert_eq!(m.if_data.len(), 1);
+        assert!(m.if_data[0].ifdata_valid, "{text}");
+        assert!(text.contains("CAN_ID_SLAVE 0x80001234"), "{text}");
+        let v6 = XcpInterface {
+            events: &[],
+            can: None,
+            udp: Some(("[::1]:5555".parse().expect("address"), 255, 1024)),
+            baudrate: None,
+            max_daq: 1,
+        };
+        assert!(xcp_blocks(&v6).is_ok(), "{}", if_data_text(&v6));
+        assert!(
+            text.contains("XCP_ON_UDP_IP 0x100 5555") || text.contains("XCP_ON_UDP_IP 0x0100 5555"),
+            "{text}"
+        );
     }
 }

@@ -8,7 +8,8 @@ use super::error::ErrorCode;
 use super::space::Space;
 
 /// Most DAQ lists.
-const MAX_LISTS: usize = 16;
+/// The most DAQ lists (MAX_DAQ).
+pub const MAX_LISTS: usize = 16;
 /// PIDs 0..=0xFB are DAQ packets (0xFC.. are the slave's CTOs).
 const MAX_ODTS: usize = 0xFC;
 

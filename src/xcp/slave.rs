@@ -103,6 +103,8 @@ pub struct Slave {
     pub daq: Daq,
     /// Error packets sent, by any cause.
     pub errors: u64,
+    /// The next CONNECT's packet limits (`set_packet_limits`).
+    next_limits: Option<(u8, u16)>,
 }
 
 fn ok(body: &[u8]) -> Vec<u8> {
@@ -153,7 +155,15 @@ impl Slave {
             text: Vec::new(),
             block: None,
             errors: 0,
+            next_limits: None,
         }
+    }
+
+    /// The packet limits of the transport the next CONNECT comes by (8
+    /// on classic CAN, more on Ethernet): a successful CONNECT takes them,
+    /// a session keeps its own.
+    pub fn set_packet_limits(&mut self, cto: u8, dto: u16) {
+        self.next_limits = Some((cto.max(8), dto.max(8)));
     }
 
     #[must_use]
@@ -234,6 +244,10 @@ impl Slave {
                     return Err(ErrorCode::OutOfRange);
                 }
                 self.disconnect();
+                if let Some((cto, dto)) = self.next_limits.take() {
+                    self.params.max_cto = cto;
+                    self.params.max_dto = dto;
+                }
                 self.connected = true;
                 self.locked = self.params.protected;
                 let dto = self.params.max_dto.to_le_bytes();

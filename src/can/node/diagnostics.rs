@@ -122,6 +122,7 @@ impl Application for Node {
                 r.extend((us(t.trail_s).clamp(0.0, f64::from(u32::MAX)) as u32).to_be_bytes());
                 r
             }
+            did::CALIBRATION_LOG if self.xcp.is_some() => self.calibration_log_text(4000),
             did::SUPERVISION => {
                 let mut r = self.supervision_record(self.engine_slot).to_vec();
                 r.extend(self.supervision_record(self.driver_slot));

@@ -16,6 +16,7 @@ mod peer;
 mod receive;
 mod summary;
 mod transmit;
+pub mod xcp;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -34,6 +35,7 @@ use crate::solver::ExactStats;
 use crate::tcu::TcuError;
 use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, Tcu};
 use crate::timing::TimingFigures;
+pub use xcp::XcpSettings;
 
 /// Node settings (validated by `config`).
 #[derive(Clone, Debug, PartialEq)]
@@ -65,6 +67,8 @@ pub struct NodeSettings {
     /// are the fault table's).
     pub substitutes: Vec<(Input, f64)>,
     pub core: CoreParams,
+    /// The XCP slave (`[xcp]`); `None`: no XCP.
+    pub xcp: Option<XcpSettings>,
 }
 
 impl Default for NodeSettings {
@@ -81,6 +85,7 @@ impl Default for NodeSettings {
             vin: DEFAULT_VIN.into(),
             substitutes: Vec::new(),
             core: CoreParams::default(),
+            xcp: None,
         }
     }
 }
@@ -238,6 +243,8 @@ pub struct Node {
     timing: TimingFigures,
     /// Decoded signals of the last received frame (reused: no allocation).
     decode_buf: DecodeBuf,
+    /// The XCP slave.
+    xcp: Option<xcp::XcpNode>,
 }
 
 /// J1939 diagnostic counts, for the summary.
@@ -286,6 +293,14 @@ pub enum NodeError {
     #[error(transparent)]
     Core(#[from] TcuError),
     #[error(
+        "xcp.{role} = {id} is the ID of the contract's message {message}: give XCP IDs no message uses"
+    )]
+    XcpIdTaken {
+        role: &'static str,
+        id: FrameId,
+        message: String,
+    },
+    #[error(
         "tx_nodes: {node} is not a node of {dbc} (nodes: {known}), nor any other entry: the TCU would send nothing"
     )]
     UnknownTxNode {
@@ -293,6 +308,20 @@ pub enum NodeError {
         dbc: String,
         known: String,
     },
+}
+
+/// XCP's CAN IDs must be no message's of the contract.
+fn check_xcp_ids(db: &Database, (master, slave): (FrameId, FrameId)) -> Result<(), NodeError> {
+    for (role, id) in [("can_id_master", master), ("can_id_slave", slave)] {
+        if let Some(m) = db.messages.iter().find(|m| m.id == id) {
+            return Err(NodeError::XcpIdTaken {
+                role,
+                id,
+                message: m.name.clone(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// `tx_nodes` of which the DBC knows none: the daemon would send nothing
@@ -420,7 +449,7 @@ impl Node {
         for r in &mut rx {
             r.sup.start(0.0, &settings.supervision);
         }
-        Ok(Self {
+        let mut node = Self {
             db,
             rx_by_id,
             tx,
@@ -461,7 +490,40 @@ impl Node {
             injections: Vec::new(),
             timing: TimingFigures::default(),
             decode_buf: DecodeBuf::default(),
-        })
+            xcp: None,
+        };
+        if let Some(x) = &settings.xcp {
+            node.attach_xcp(x, settings.uds.seed_entropy)?;
+        }
+        Ok(node)
+    }
+
+    /// The XCP slave of `settings` (its CAN IDs checked against the DBC).
+    fn attach_xcp(
+        &mut self,
+        settings: &XcpSettings,
+        uds_entropy: [u8; 32],
+    ) -> Result<(), NodeError> {
+        let mut x = settings.clone();
+        if let Some(ids) = x.can
+            && let Err(e) = check_xcp_ids(&self.db, ids)
+        {
+            if x.can_configured {
+                return Err(e);
+            }
+            self.notes.push(Note::new(
+                crate::can::peer::Level::Warn,
+                format!("XCP on CAN is off: {e} (set [xcp] can_id_master and can_id_slave)"),
+            ));
+            x.can = None;
+        }
+        // The XCP seeds from the UDS key, turned: not the UDS seeds.
+        let mut key = uds_entropy;
+        for b in &mut key {
+            *b ^= 0x5A;
+        }
+        self.xcp = Some(xcp::XcpNode::new(self, &x, key));
+        Ok(())
     }
 
     /// IDs this node receives: the socket filter list.
@@ -471,6 +533,9 @@ impl Node {
         if let Some(c) = &self.claim {
             ids.extend(c.rx_ids());
             ids.extend(Transport::rx_ids());
+        }
+        if let Some((master, _)) = self.xcp.as_ref().and_then(|x| x.can) {
+            ids.push(master);
         }
         ids.sort();
         ids
@@ -494,7 +559,12 @@ impl Node {
         self.now_s = now_s;
         self.supervise(now_s);
         let health = self.health(now_s);
+        self.xcp_before_step(now_s);
         let events = self.core.step(now_s, &self.inputs, health);
+        let shifted = events
+            .iter()
+            .any(|e| matches!(e, Event::Strategy(s) if xcp::is_shift_event(s)));
+        self.xcp_after_step(now_s, shifted);
         if events
             .iter()
             .any(|e| matches!(e, Event::PlantDiverged { .. }))

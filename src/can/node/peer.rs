@@ -103,6 +103,20 @@ impl Peer for Node {
         notes.append(&mut self.notes);
         notes.extend(self.step(now_s).into_iter().map(note));
         self.due_frames(now_s, out);
+        // XCP's responses and DAQ after the contract's frames.
+        self.xcp_can_frames(out);
+    }
+
+    fn on_xcp(&mut self, now_s: f64, packet: &[u8]) -> Option<Vec<u8>> {
+        Node::on_xcp(self, now_s, packet)
+    }
+
+    fn take_xcp(&mut self, out: &mut Vec<Vec<u8>>) {
+        self.take_xcp_udp(out);
+    }
+
+    fn after_wake(&mut self, now_s: f64) {
+        self.xcp_wake(now_s);
     }
 
     fn built_keys(&self) -> Vec<u64> {

@@ -19,6 +19,9 @@ use crate::tcu::monitor::ActuatorFault;
 impl Node {
     /// Processes one received frame at time `now_s`.
     pub fn on_frame(&mut self, now_s: f64, id: FrameId, data: &[u8]) -> RxOutcome {
+        if self.on_xcp_frame(now_s, id, data) {
+            return RxOutcome::Accepted;
+        }
         let id_raw = id.raw;
         let id = match self.j1939_front(now_s, id, data) {
             Ok(id) => id,

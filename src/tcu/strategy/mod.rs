@@ -193,6 +193,23 @@ pub struct Strategy {
     speed_watch: SpeedWatch,
     /// The engine speed at the last step (time s, rad/s), for its rate.
     last_engine: Option<(f64, f64)>,
+    /// The clutch law's terms at the last step (zero outside phase III).
+    pub law: ClutchLaw,
+}
+
+/// The terms of phase III's clutch law `r_c = K_p (C_p + b_c - C_r) +
+/// f_T(C_r - b_c)` at one step (all zero outside phase III), for
+/// measurement.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+pub struct ClutchLaw {
+    /// The release command `r_c` (0 closed .. 1 open).
+    pub r_c: f64,
+    /// The feedback term `K_p (C_p + b_c - C_r)`.
+    pub feedback: f64,
+    /// The feed-forward term `f_T(C_r - b_c)` (as a release).
+    pub feedforward: f64,
+    /// The clutch torque aimed at, `C_r` plus the slip's share, N m.
+    pub c_r_nm: f64,
 }
 
 impl Strategy {
@@ -232,6 +249,7 @@ impl Strategy {
             kickdown_was: false,
             speed_watch: SpeedWatch::default(),
             last_engine: None,
+            law: ClutchLaw::default(),
         })
     }
 
@@ -458,6 +476,7 @@ impl Strategy {
         let mut clutch = 0.0;
         let mut request = TorqueRequest::None;
         let mut w_oby = 0.0;
+        self.law = ClutchLaw::default();
         let slip_e = u.engine_speed_rad_s - u.primary_speed_rad_s;
         let idle = p.idle_rpm * RAD_S_PER_RPM;
         // `EngineTorqueLoss` (b_c); an engine ECU that reports none (0) has
@@ -779,12 +798,21 @@ impl Strategy {
                         // speed match left to the clutch) the torque is the
                         // other way: the clutch pulls the engine up against
                         // its losses net of its own torque, feed-forward.
-                        let r_c = if slip_e >= 0.0 {
-                            p.clutch_kp_per_nm * (u.c_p_nm + b_c - c_x)
-                                + (1.0 - self.engagement_for(c_x - b_c))
+                        let (feedback, feedforward) = if slip_e >= 0.0 {
+                            (
+                                p.clutch_kp_per_nm * (u.c_p_nm + b_c - c_x),
+                                1.0 - self.engagement_for(c_x - b_c),
+                            )
                         } else {
                             let deficit = (b_c - u.driver.engine_torque_nm).max(0.0);
-                            1.0 - self.engagement_for(c_x + deficit)
+                            (0.0, 1.0 - self.engagement_for(c_x + deficit))
+                        };
+                        let r_c = feedback + feedforward;
+                        self.law = ClutchLaw {
+                            r_c,
+                            feedback,
+                            feedforward,
+                            c_r_nm: c_x,
                         };
                         clutch = (1.0 - r_c).clamp(0.0, 1.0);
                         if engine_ahead < idle * p.anti_stall_fraction {
