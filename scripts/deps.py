@@ -33,7 +33,7 @@ ALLOWED = {
     "solver": {"model", "units"},
     "tcu": {"model", "solver", "units"},
     "diag": {"units"},
-    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units", "timing"},
+    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units", "timing", "xcp"},
     "peers": {"can", "tcu", "dbc", "e2e", "bus", "units"},
     "sim": {"peers", "tcu", "model", "solver", "units"},
     "tools": {"dbc", "can"},

@@ -12,6 +12,7 @@ pub mod mapping;
 pub mod node;
 pub mod peer;
 pub mod protection;
+pub mod xcp;
 
 pub use mapping::{Bench, Mapping, MappingError, Scope, SignalRef};
 pub use node::{Node, NodeError, NodeSettings};

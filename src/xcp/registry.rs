@@ -346,8 +346,8 @@ fn segment_size(list: &[Entry], base: u32) -> usize {
 }
 
 #[cfg(test)]
-#[allow(clippy::float_cmp)] // exact: the values are representable
 mod tests {
+    #![allow(clippy::float_cmp)] // exact: the values are representable
     use super::*;
 
     #[test]

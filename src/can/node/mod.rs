@@ -16,7 +16,7 @@ mod peer;
 mod receive;
 mod summary;
 mod transmit;
-pub mod xcp;
+mod xcp;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -28,6 +28,7 @@ use crate::can::j1939::{self, AddressClaim, J1939Settings, Requester};
 use crate::can::mapping::{Conversion, Mapping};
 use crate::can::peer::Note;
 use crate::can::protection::{E2eSettings, Protection, ProtectionError};
+pub use crate::can::xcp::XcpSettings;
 use crate::dbc::{Database, DecodeBuf, FrameId};
 use crate::diag::{Dtc, DtcMemory, DtcParams, Server, SupervisionParams, Supervisor, UdsParams};
 use crate::e2e::{CounterCheck, Mismatch, SmConfig, StateMachine, Status};
@@ -35,7 +36,6 @@ use crate::solver::ExactStats;
 use crate::tcu::TcuError;
 use crate::tcu::core::{CoreParams, Event, Input, InputSet, Output, Tcu};
 use crate::timing::TimingFigures;
-pub use xcp::XcpSettings;
 
 /// Node settings (validated by `config`).
 #[derive(Clone, Debug, PartialEq)]
@@ -244,7 +244,7 @@ pub struct Node {
     /// Decoded signals of the last received frame (reused: no allocation).
     decode_buf: DecodeBuf,
     /// The XCP slave.
-    xcp: Option<xcp::XcpNode>,
+    xcp: Option<crate::can::xcp::XcpNode>,
 }
 
 /// J1939 diagnostic counts, for the summary.
@@ -311,7 +311,10 @@ pub enum NodeError {
 }
 
 /// XCP's CAN IDs must be no message's of the contract.
-fn check_xcp_ids(db: &Database, (master, slave): (FrameId, FrameId)) -> Result<(), NodeError> {
+pub(super) fn check_xcp_ids(
+    db: &Database,
+    (master, slave): (FrameId, FrameId),
+) -> Result<(), NodeError> {
     for (role, id) in [("can_id_master", master), ("can_id_slave", slave)] {
         if let Some(m) = db.messages.iter().find(|m| m.id == id) {
             return Err(NodeError::XcpIdTaken {
@@ -498,34 +501,6 @@ impl Node {
         Ok(node)
     }
 
-    /// The XCP slave of `settings` (its CAN IDs checked against the DBC).
-    fn attach_xcp(
-        &mut self,
-        settings: &XcpSettings,
-        uds_entropy: [u8; 32],
-    ) -> Result<(), NodeError> {
-        let mut x = settings.clone();
-        if let Some(ids) = x.can
-            && let Err(e) = check_xcp_ids(&self.db, ids)
-        {
-            if x.can_configured {
-                return Err(e);
-            }
-            self.notes.push(Note::new(
-                crate::can::peer::Level::Warn,
-                format!("XCP on CAN is off: {e} (set [xcp] can_id_master and can_id_slave)"),
-            ));
-            x.can = None;
-        }
-        // The XCP seeds from the UDS key, turned: not the UDS seeds.
-        let mut key = uds_entropy;
-        for b in &mut key {
-            *b ^= 0x5A;
-        }
-        self.xcp = Some(xcp::XcpNode::new(self, &x, key));
-        Ok(())
-    }
-
     /// IDs this node receives: the socket filter list.
     #[must_use]
     pub fn rx_ids(&self) -> Vec<FrameId> {
@@ -563,7 +538,7 @@ impl Node {
         let events = self.core.step(now_s, &self.inputs, health);
         let shifted = events
             .iter()
-            .any(|e| matches!(e, Event::Strategy(s) if xcp::is_shift_event(s)));
+            .any(|e| matches!(e, Event::Strategy(s) if crate::can::xcp::is_shift_event(s)));
         self.xcp_after_step(now_s, shifted);
         if events
             .iter()
