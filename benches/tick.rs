@@ -12,7 +12,10 @@
 //! Run: `cargo bench --bench tick` (`-- demo` for one cycle, `-- alone` for
 //! the TCU with no peers, `-- rerun` to start each cycle with the
 //! configurations a first run of it built, `-- floor` for the host's noise
-//! floor alone: a fixed workload timed the same way).
+//! floor alone: a fixed workload timed the same way; `-- xcp` for what an
+//! XCP session adds: the demo with a DAQ list of 50 signals on the 1 ms
+//! event against the demo with no master, both from the same prebuilt
+//! configurations).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -21,7 +24,7 @@ use std::time::Instant;
 
 use tcu_emu::bus::Frame;
 use tcu_emu::can::mapping::{self, Scope};
-use tcu_emu::can::node::{Node, NodeSettings};
+use tcu_emu::can::node::{Node, NodeSettings, XcpSettings};
 use tcu_emu::can::protection::E2eSettings;
 use tcu_emu::can::{Note, Peer};
 use tcu_emu::dbc::Database;
@@ -57,19 +60,80 @@ fn run(
     (alone, inline): (bool, bool),
     seed: Vec<Built>,
 ) -> (Vec<Period>, Vec<Built>) {
+    run_with(name, cycle, (alone, inline), seed, false)
+}
+
+/// An XCP command through the UDP path; its response.
+fn xcp(node: &mut Node, packet: &[u8]) -> Vec<u8> {
+    let r = node.on_xcp(0.0, packet).expect("a response");
+    assert_eq!(r[0], 0xFF, "{packet:02X?}: {r:02X?}");
+    r
+}
+
+/// CONNECT, unlock DAQ, and one DAQ list of the A2L's first 50 FLOAT32
+/// measurements on event 0 (the control step), timestamped, started.
+fn start_daq(node: &mut Node) -> usize {
+    let text = node.a2l().expect("XCP on").to_string();
+    let (file, _) = a2lfile::load_from_string(&text, None, false).expect("A2L");
+    let addrs: Vec<u32> = file.project.module[0]
+        .measurement
+        .iter()
+        .filter(|m| m.datatype == a2lfile::DataType::Float32Ieee)
+        .filter_map(|m| m.ecu_address.as_ref().map(|a| a.address))
+        .take(50)
+        .collect();
+    xcp(node, &[0xFF, 0]);
+    let seed = xcp(node, &[0xF8, 0, 0x04]);
+    let k = tcu_emu::xcp::key_for_seed([seed[2], seed[3], seed[4], seed[5]], 0x04);
+    xcp(node, &[0xF7, 4, k[0], k[1], k[2], k[3]]);
+    xcp(node, &[0xD6]);
+    xcp(node, &[0xD5, 0, 1, 0]);
+    xcp(node, &[0xD4, 0, 0, 0, 1]);
+    xcp(node, &[0xD3, 0, 0, 0, 0, addrs.len() as u8]);
+    xcp(node, &[0xE2, 0, 0, 0, 0, 0]);
+    for a in &addrs {
+        let b = a.to_le_bytes();
+        xcp(node, &[0xE1, 0xFF, 4, 0, b[0], b[1], b[2], b[3]]);
+    }
+    xcp(node, &[0xE0, 0x10, 0, 0, 0, 0, 1, 0]);
+    xcp(node, &[0xDE, 2, 0, 0]);
+    xcp(node, &[0xDD, 1]);
+    addrs.len()
+}
+
+fn run_with(
+    name: &str,
+    cycle: Cycle,
+    (alone, inline): (bool, bool),
+    seed: Vec<Built>,
+    daq: bool,
+) -> (Vec<Period>, Vec<Built>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let db = Arc::new(Database::load_strict(&root.join("dbc/tcu.dbc")).expect("tcu.dbc"));
     let overrides = BTreeMap::new();
     let tcu_map = mapping::resolve(&db, &overrides, Scope::Tcu).expect("table");
     let bench_map = mapping::resolve(&db, &overrides, Scope::Bench).expect("table");
     let names = E2eSettings::default();
-    let mut node = Node::new(Arc::clone(&db), &tcu_map, &NodeSettings::default()).expect("node");
+    let settings = NodeSettings {
+        xcp: Some(XcpSettings::default()),
+        ..NodeSettings::default()
+    };
+    let mut node = Node::new(Arc::clone(&db), &tcu_map, &settings).expect("node");
     let mut ecm =
         EcmPeer::new(Arc::clone(&db), &bench_map, &names, EngineParams::default()).expect("ecm");
     let duration_s = cycle.duration_s;
     let mut driver =
         DriverPeer::new(Arc::clone(&db), &bench_map, &names, Box::new(cycle)).expect("driver");
     node.start_schedule(0.0);
+    node.set_xcp_wake_period(0.01);
+    if daq {
+        println!(
+            "{name}: a DAQ list of {} signals on the 1 ms event",
+            start_daq(&mut node)
+        );
+    }
+    let mut udp = Vec::new();
+    let mut daq_packets = 0usize;
     for b in seed {
         node.insert_built(b);
     }
@@ -105,6 +169,9 @@ fn run(
             node.insert_built(b);
         }
         node.tick(now_s, &mut out, &mut notes);
+        node.take_xcp_udp(&mut udp);
+        daq_packets += udp.len();
+        udp.clear();
         node.take_build_jobs(&mut jobs);
         for j in jobs.drain(..) {
             let _ = job_tx.send(j);
@@ -121,12 +188,58 @@ fn run(
     }
     let gear = node.core().output(tcu_emu::tcu::Output::GearActual);
     println!(
-        "{name}: {:.0} s, {} periods, last gear {gear}",
+        "{name}: {:.0} s, {} periods, last gear {gear}, {daq_packets} XCP packets",
         duration_s,
         periods.len()
     );
     let built = node.core().transmission().solver.export_built();
     (periods, built)
+}
+
+/// What a DAQ session adds to the tick: the demo from the same prebuilt
+/// configurations, without a master and with 50 signals on the 1 ms
+/// event, twice each, alternately; the mean per control step.
+fn xcp_cost(root: &Path) {
+    let cycle = Cycle::load(&root.join("tests/cycles/demo.toml")).expect("cycle");
+    // Each run hands on what it built (its seed with it): every run after
+    // the first starts with the same prebuilt configurations.
+    let (_, mut built) = run(
+        "demo (to build the configurations)",
+        cycle.clone(),
+        (false, false),
+        Vec::new(),
+    );
+    let mean_us = |p: &[Period]| p.iter().map(|x| x.cost_s).sum::<f64>() / p.len() as f64 * 1e6;
+    let mut added = Vec::new();
+    for round in 0..2 {
+        let (a, kept) = run_with(
+            &format!("demo, no master ({round})"),
+            cycle.clone(),
+            (false, false),
+            built,
+            false,
+        );
+        let (b, kept) = run_with(
+            &format!("demo, DAQ ({round})"),
+            cycle.clone(),
+            (false, false),
+            kept,
+            true,
+        );
+        built = kept;
+        let (ma, mb) = (mean_us(&a), mean_us(&b));
+        println!(
+            "  tick mean {ma:.2} us without a master, {mb:.2} us with the DAQ list: {:+.2} us",
+            mb - ma
+        );
+        added.push(mb - ma);
+    }
+    println!(
+        "xcp: DAQ of 50 signals on the 1 ms event adds {:.2} us to the mean tick (rounds: {:.2}, {:.2}; goal <= 5 us)",
+        f64::midpoint(added[0], added[1]),
+        added[0],
+        added[1]
+    );
 }
 
 /// The host's own noise, the peer of the tick figures: a thread reading
@@ -280,6 +393,9 @@ fn main() {
     if only.is_empty() {
         println!("all cycles:");
         report(&all);
+    }
+    if only.iter().any(|o| o == "xcp") {
+        xcp_cost(root);
     }
     if only.is_empty() || only.iter().any(|o| o == "floor") {
         noise_floor();

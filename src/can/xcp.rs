@@ -130,6 +130,8 @@ pub struct XcpNode {
     pub log: std::collections::VecDeque<CalChange>,
     /// Calibration changes since the start (the log keeps the last ones).
     pub changes: u64,
+    /// The measurements a running DAQ list samples (filled each step).
+    pub(crate) hot: Vec<usize>,
     /// The A2L text (`GET_ID` 4 uploads it).
     pub a2l: String,
     pub(crate) settings: XcpSettings,
@@ -181,10 +183,31 @@ impl XcpNode {
             daq_buf: Vec::new(),
             log: std::collections::VecDeque::new(),
             changes: 0,
+            hot: Vec::new(),
             a2l,
             settings: settings.clone(),
             epk,
         }
+    }
+
+    /// The measurements that the running DAQ lists' entries touch.
+    pub(crate) fn sampled_measurements(&self) -> Vec<usize> {
+        let entries = self.slave.daq.running_entries();
+        let base = crate::xcp::registry::MEASUREMENT_BASE;
+        self.space
+            .registry
+            .measurements
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| {
+                let span = e.span(base);
+                entries.iter().any(|&(a, n)| {
+                    let start = a.wrapping_sub(base) as usize;
+                    start < span.end && start + usize::from(n) > span.start
+                })
+            })
+            .map(|(i, _)| i)
+            .collect()
     }
 
     /// The scheduler's wake-up period, s: the "wake" event's cycle, in

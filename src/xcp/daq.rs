@@ -86,6 +86,16 @@ impl Daq {
         self.lists.iter().any(|l| l.running)
     }
 
+    /// The entries (address, size) of the running lists.
+    #[must_use]
+    pub fn running_entries(&self) -> Vec<(u32, u8)> {
+        self.lists
+            .iter()
+            .filter(|l| l.running)
+            .flat_map(|l| l.odts.iter().flatten().map(|e| (e.address, e.size)))
+            .collect()
+    }
+
     /// Every list stopped and freed.
     pub fn free(&mut self) {
         self.lists.clear();

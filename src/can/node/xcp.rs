@@ -13,6 +13,7 @@ use crate::can::xcp::{
 };
 use crate::dbc::FrameId;
 use crate::e2e::receive::SmState;
+use crate::model::driveline::DrivelineOutputs;
 use crate::model::thermal::ThermalParams;
 use crate::tcu::core::Output;
 use crate::tcu::strategy::StrategyParams;
@@ -652,11 +653,10 @@ impl Node {
     pub(super) fn xcp_after_step(&mut self, now_s: f64, shifted: bool) {
         let Some(mut x) = self.xcp.take() else { return };
         x.steps += 1;
-        if x.slave.connected() {
-            for i in 0..x.sources.len() {
-                let v = self.source_value(&x, x.sources[i]);
-                x.space.set_measurement(i, v);
-            }
+        if x.slave.connected() && x.slave.daq.running() {
+            let hot = std::mem::take(&mut x.hot);
+            self.fill_measurements(&mut x, Some(&hot));
+            x.hot = hot;
             x.fire(EVENT_STEP, now_s);
             if x.steps.is_multiple_of(x.steps_per_10ms) {
                 x.fire(EVENT_10MS, now_s);
@@ -668,9 +668,8 @@ impl Node {
         self.xcp = Some(x);
     }
 
-    fn source_value(&self, xcp: &XcpNode, source: Source) -> f64 {
+    fn source_value(&self, xcp: &XcpNode, source: Source, o: &DrivelineOutputs) -> f64 {
         let t = self.core.transmission();
-        let o = t.outputs();
         let law = t.clutch_law();
         match source {
             Source::Output(out) => self.core.output(out),
@@ -716,9 +715,35 @@ impl Node {
     }
 
     pub(super) fn xcp_command(&mut self, now_s: f64, via: Via, packet: &[u8]) -> Option<Vec<u8>> {
+        // Every measurement as of the last step, for an UPLOAD (the steps
+        // fill only what a running DAQ list samples).
+        let mut x = self.xcp.take()?;
+        self.fill_measurements(&mut x, None);
         let params = (self.core.strategy_params(), self.core.thermal_params());
-        let x = self.xcp.as_mut()?;
-        x.command(now_s, via, packet, params)
+        let r = x.command(now_s, via, packet, params);
+        x.hot = x.sampled_measurements();
+        self.xcp = Some(x);
+        r
+    }
+
+    /// The measurements' values now: `only` these, or all.
+    fn fill_measurements(&self, x: &mut XcpNode, only: Option<&[usize]>) {
+        // The plant's outputs once (they are computed from its state).
+        let o = self.core.transmission().outputs();
+        match only {
+            Some(hot) => {
+                for &i in hot {
+                    let v = self.source_value(x, x.sources[i], &o);
+                    x.space.set_measurement(i, v);
+                }
+            }
+            None => {
+                for i in 0..x.sources.len() {
+                    let v = self.source_value(x, x.sources[i], &o);
+                    x.space.set_measurement(i, v);
+                }
+            }
+        }
     }
 
     /// An XCP command frame from the bus; the response is sent with the
