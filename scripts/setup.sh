@@ -31,6 +31,7 @@ fi
 # What they are for: python-can and cantools (the bus and the DBC peer);
 # autosar-e2e and opendbc (the E2E references); udsoncan + can-isotp (the UDS
 # client); can-j1939 (a J1939 stack that reads DM1/DM2); scipy, numpy (the
-# independent gearbox reference); matplotlib (plots); pytest; virtme-ng (the VM).
+# independent gearbox reference); matplotlib (plots); pytest; virtme-ng (the VM);
+# pyxcp (an XCP master) and pya2ldb (an A2L parser).
 .venv/bin/pip install -q --disable-pip-version-check -r scripts/constraints.txt
 echo "setup: ok (vm needed: $need_vm)" >&2

@@ -8,7 +8,6 @@
 // Exact: the values written are f32-representable, read back as written.
 #![allow(clippy::float_cmp)]
 
-
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;

@@ -359,7 +359,7 @@ pub fn write(registry: &Registry, d: &Description) -> String {
             registry.calibration_size(),
             PrgType::Data,
         ),
-        ("EPK", EPK_BASE, d.epk.len(), PrgType::Reserved),
+        ("EpkString", EPK_BASE, d.epk.len(), PrgType::Reserved),
     ] {
         par.memory_segment.push(MemorySegment::new(
             name.into(),
