@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 secs="${1:-60}"; shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(dbc candump config skin uds node_frames)
+[ ${#targets[@]} -gt 0 ] || targets=(dbc candump config skin uds node_frames xcp)
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 export CARGO_BUILD_JOBS=2
 (cd fuzz && cargo fuzz build -s none >/dev/null)

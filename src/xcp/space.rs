@@ -62,6 +62,12 @@ impl Space {
     }
 
     /// Stores measurement `index`'s element 0.
+    /// A calibration page's bytes (0 the reference, 1 the working page).
+    #[must_use]
+    pub fn page(&self, page: u8) -> Option<&[u8]> {
+        self.pages.get(usize::from(page)).map(Vec::as_slice)
+    }
+
     pub fn set_measurement(&mut self, index: usize, value: f64) {
         let e = &self.registry.measurements[index];
         let span = e.span(MEASUREMENT_BASE);
