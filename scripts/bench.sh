@@ -11,7 +11,8 @@
 # scenarios (`scripts/bench_reference.py`).
 # Native rows on the socketcand hub (`scripts/bench_hub.py`): the hub's cost
 # per frame with 10 clients, N TCU + ECM pairs until a cycle is late, and a
-# soak of TCU + ECM + driver (TCU_SOAK_S, default 600 s).
+# soak of TCU + ECM + driver (TCU_SOAK_S, default 600 s); XCP's cost with
+# pyxcp recording 50 signals at 1 ms over UDP (`scripts/bench_xcp.py`).
 # VM rows (QEMU/TCG, `scripts/vcan.sh vm`; `--no-vm` skips them): TCU_Status's
 # period against can-utils' cangen in the same run, and a load run.
 #
@@ -37,6 +38,7 @@ echo "== codec: in-process decode_into, allocations counted" >&2
 cargo bench -j 2 --bench codec -- "$dbc" "$out/codec.log" 2>/dev/null > "$out/codec_ours.json"
 echo "== the daemon's tick" >&2
 cargo bench -j 2 --bench tick 2>/dev/null > "$out/tick.txt"
+cargo bench -j 2 --bench tick -- xcp 2>/dev/null | grep '^xcp:' >> "$out/tick.txt"
 echo "== physics" >&2
 cargo bench -j 2 --bench model -- exact 2>/dev/null > "$out/model.txt"
 cargo bench -j 2 --bench model -- cruise 2>/dev/null >> "$out/model.txt"
@@ -50,6 +52,8 @@ echo "== natively on the socketcand hub: the hub's cost, N instances, a soak of 
 $py scripts/bench_hub.py target/release/tcu-emu hub > "$out/hub_cost.json"
 $py scripts/bench_hub.py target/release/tcu-emu instances ${TCU_INSTANCES:-10 20 30 40 50 60} > "$out/hub_instances.json"
 $py scripts/bench_hub.py target/release/tcu-emu soak "${TCU_SOAK_S:-600}" > "$out/hub_soak.json"
+echo "== XCP: DAQ of 50 signals on the 1 ms event over UDP with pyxcp, against no master (about 2 min)" >&2
+$py scripts/bench_xcp.py target/release/tcu-emu 20 2 > "$out/xcp.json"
 rm -f "$out/vm.json"
 if [ "$vm" = 1 ]; then
   echo "== the VM: cycle timing against cangen, load (about 3 min)" >&2

@@ -170,6 +170,15 @@ def hub_rows(d, row):
             str(n), detail, "-", ">= 50", "yes" if n >= 50 else "no")
     else:
         row("hub: N instances", "not measured")
+    x = load_json(d / "xcp.json")
+    if x:
+        row(f"XCP on UDP, hub: DAQ of {x['daq_signals']} signals on the 1 ms event, {x['pairs']} x {x['secs']:.0f} s "
+            f"against no master: scheduler CPU added per control step (wall time {x['added_us_per_step']} us), "
+            f"late cycles ({x['daq_samples_per_s']} samples/s)",
+            f"{x['added_cpu_us_per_step']} us, {x['late_with_daq']} late", "-", "-", "<= 5 us, 0 late",
+            "yes" if x["added_cpu_us_per_step"] <= 5 and x["late_with_daq"] == 0 else "no")
+    else:
+        row("XCP DAQ on the hub", "not measured")
     h = load_json(d / "hub_cost.json")
     if h:
         row(f"hub: 1 sender, 9 readers (10 clients), {h['frames_sent']:,} frames: in/s, delivered/s, "

@@ -4,10 +4,12 @@
 TCU + ECM at standstill on one hub, each run in a TCU process of its own,
 SECS long, alternately: XCP enabled but no master (A), and pyxcp connected
 over UDP with one DAQ list of 50 signals on the 1 ms event (B). From each
-TCU's summary: the tick cost (mean, per scheduler wake-up, which runs
-`steps` control steps), overran ticks and late cycles; the DAQ samples
-pyxcp received. The added cost per 1 ms control step is
-(mean B - mean A) / steps, the median over the pairs.
+TCU's summary: the tick cost (wall time, mean, per scheduler wake-up,
+which runs `steps` control steps), the scheduler thread's CPU per wake-up,
+overran ticks and late cycles; the DAQ samples pyxcp received. The added
+cost per 1 ms control step is (mean B - mean A) / steps, the median over
+the pairs: of CPU, and of wall time (which also counts the time pyxcp and
+the hub, on the same cores, take the CPU away).
 
 Prints a JSON line (scripts/bench_table.py reads target/bench/xcp.json).
 
@@ -34,6 +36,11 @@ def key_for_seed(resource, seed):
 
 def tick_mean_ms(err):
     m = re.search(r"timing: tick cost mean ([\d.]+) ms", err)
+    return float(m[1]) if m else None
+
+
+def cpu_mean_ms(err):
+    m = re.search(r"timing: scheduler CPU per tick \(sleep and work\) mean ([\d.]+) ms", err)
     return float(m[1]) if m else None
 
 
@@ -110,6 +117,7 @@ def run(bin_, secs, daq):
     tcu_err, _, _ = tcu.stop(), ecm.stop(), h.stop()
     late, overran, ticks = tcu_late(tcu_err)
     return {"daq_signals": n_sig, "daq_samples": samples, "tick_mean_ms": tick_mean_ms(tcu_err),
+            "cpu_mean_ms": cpu_mean_ms(tcu_err),
             "steps_per_wake": steps_per_wake(tcu_err), "late": late, "overran": overran, "ticks": ticks,
             "log": str(d)}
 
@@ -125,7 +133,9 @@ def main():
         rows.append((run(bin_, secs, False), run(bin_, secs, True)))
     steps = rows[0][0]["steps_per_wake"] or 1
     added_us = [(b["tick_mean_ms"] - a["tick_mean_ms"]) * 1e3 / steps for a, b in rows]
+    added_cpu_us = [(b["cpu_mean_ms"] - a["cpu_mean_ms"]) * 1e3 / steps for a, b in rows]
     out = {"bench": "xcp_daq_udp", "secs": secs, "pairs": pairs, "steps_per_wake": steps,
+           "added_cpu_us_per_step": round(statistics.median(added_cpu_us), 3),
            "added_us_per_step": round(statistics.median(added_us), 3),
            "added_us_per_step_each": [round(x, 3) for x in added_us],
            "late_with_daq": sum(b["late"] for _, b in rows), "overran_with_daq": sum(b["overran"] or 0 for _, b in rows),

@@ -54,8 +54,6 @@ impl Stepping {
 /// Buffers of the scheduler, reused every cycle, and its timing account.
 struct Cycle {
     frames: Vec<Frame>,
-    /// XCP packets for the UDP side.
-    xcp: Vec<Vec<u8>>,
     notes: Vec<Note>,
     jobs: Vec<BuildJob>,
     builds: Option<Builds>,
@@ -76,7 +74,6 @@ impl Cycle {
         let period_s = stepping.wake_s();
         Self {
             frames: Vec::new(),
-            xcp: Vec::new(),
             notes: Vec::new(),
             jobs: Vec::new(),
             builds,
@@ -208,7 +205,7 @@ fn cycle<P: Peer>(
         if let Some((commands, packets)) = &buf.links.xcp {
             for cmd in commands.try_iter().take(XCP_COMMANDS_PER_TICK) {
                 if let Some(resp) = n.on_xcp(woke_s, &cmd) {
-                    let _ = packets.send(resp);
+                    let _ = packets.send(vec![resp]);
                 }
             }
         }
@@ -219,10 +216,11 @@ fn cycle<P: Peer>(
         }
         n.after_wake(now_s);
         if let Some((_, packets)) = &buf.links.xcp {
-            buf.xcp.clear();
-            n.take_xcp(&mut buf.xcp);
-            for p in buf.xcp.drain(..) {
-                let _ = packets.send(p);
+            // One message per wake-up: the UDP task is woken once.
+            let mut batch = Vec::new();
+            n.take_xcp(&mut batch);
+            if !batch.is_empty() {
+                let _ = packets.send(batch);
             }
         }
         if let Some((_, responses)) = &buf.links.uds {

@@ -16,10 +16,10 @@ use tracing::{info, warn};
 
 use super::os::Throttle;
 
-/// Commands in, packets out.
+/// Commands in, packets out (a wake-up's packets in one message).
 pub(super) type XcpLink = (
     std::sync::mpsc::Receiver<Vec<u8>>,
-    tokio::sync::mpsc::UnboundedSender<Vec<u8>>,
+    tokio::sync::mpsc::UnboundedSender<Vec<Vec<u8>>>,
 );
 
 /// The scheduler takes at most this many commands per wake-up.
@@ -74,7 +74,7 @@ pub(super) fn split(datagram: &[u8]) -> Result<Vec<&[u8]>, usize> {
 async fn serve(
     socket: tokio::net::UdpSocket,
     commands: std::sync::mpsc::Sender<Vec<u8>>,
-    mut out: tokio::sync::mpsc::UnboundedReceiver<Vec<u8>>,
+    mut out: tokio::sync::mpsc::UnboundedReceiver<Vec<Vec<u8>>>,
     mut stop: watch::Receiver<bool>,
 ) {
     let mut master: Option<SocketAddr> = None;
@@ -116,16 +116,18 @@ async fn serve(
                     }
                 }
             }
-            Some(p) = out.recv() => {
+            Some(batch) = out.recv() => {
                 let Some(to) = master else { continue };
-                frame.clear();
-                frame.extend_from_slice(&(p.len() as u16).to_le_bytes());
-                frame.extend_from_slice(&ctr.to_le_bytes());
-                frame.extend_from_slice(&p);
-                ctr = ctr.wrapping_add(1);
-                // A full socket buffer drops the packet (UDP): the master
-                // sees the gap in CTR.
-                let _ = socket.try_send_to(&frame, to);
+                for p in batch {
+                    frame.clear();
+                    frame.extend_from_slice(&(p.len() as u16).to_le_bytes());
+                    frame.extend_from_slice(&ctr.to_le_bytes());
+                    frame.extend_from_slice(&p);
+                    ctr = ctr.wrapping_add(1);
+                    // A full socket buffer drops the packet (UDP): the
+                    // master sees the gap in CTR.
+                    let _ = socket.try_send_to(&frame, to);
+                }
             }
             _ = stop.changed() => return,
         }
