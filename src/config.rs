@@ -108,6 +108,7 @@ struct RawConfig {
 #[serde(deny_unknown_fields)]
 struct RawXcp {
     udp: Option<String>,
+    tcp: Option<String>,
     allow_remote: Option<bool>,
     can_id_master: Option<u32>,
     can_id_slave: Option<u32>,
@@ -539,23 +540,25 @@ fn resolve_xcp(
     invalid: &dyn Fn(String) -> ConfigError,
 ) -> Result<Option<crate::can::node::XcpSettings>, ConfigError> {
     let defaults = crate::can::node::XcpSettings::default();
-    let udp = match raw.udp.as_deref() {
-        None => defaults.udp,
-        Some("") => None,
+    let eth = |field: &str, value: Option<&str>, default| match value {
+        None => Ok(default),
+        Some("") => Ok(None),
         Some(text) => {
             let addr: std::net::SocketAddr = text.parse().map_err(|_| {
                 invalid(format!(
-                    "xcp.udp = {text:?}: not an address and port (\"127.0.0.1:5555\"; \"\" is off)"
+                    "xcp.{field} = {text:?}: not an address and port (\"127.0.0.1:5555\"; \"\" is off)"
                 ))
             })?;
             if !addr.ip().is_loopback() && raw.allow_remote != Some(true) {
                 return Err(invalid(format!(
-                    "xcp.udp = {text:?} is reachable from other machines: add xcp.allow_remote = true to mean it (XCP's seed and key is all that guards calibration)"
+                    "xcp.{field} = {text:?} is reachable from other machines: add xcp.allow_remote = true to mean it (XCP's seed and key is all that guards calibration)"
                 )));
             }
-            Some(addr)
+            Ok(Some(addr))
         }
     };
+    let udp = eth("udp", raw.udp.as_deref(), defaults.udp)?;
+    let tcp = eth("tcp", raw.tcp.as_deref(), defaults.tcp)?;
     let id = |field: &str, v: u32| -> Result<crate::dbc::FrameId, ConfigError> {
         if v & 0x8000_0000 != 0 {
             let raw = v & 0x7FFF_FFFF;
@@ -587,13 +590,16 @@ fn resolve_xcp(
         }
     };
     Ok(
-        (udp.is_some() || can.is_some()).then_some(crate::can::node::XcpSettings {
-            udp,
-            can,
-            can_configured: raw.can_id_master.is_some() || raw.can_id_slave.is_some(),
-            wake_period_s: 0.0,
-            control_period_s,
-        }),
+        (udp.is_some() || tcp.is_some() || can.is_some()).then_some(
+            crate::can::node::XcpSettings {
+                udp,
+                tcp,
+                can,
+                can_configured: raw.can_id_master.is_some() || raw.can_id_slave.is_some(),
+                wake_period_s: 0.0,
+                control_period_s,
+            },
+        ),
     )
 }
 

@@ -102,6 +102,7 @@ fn the_a2l_passes_a2lfiles_check_and_names_both_transports() {
         "CAN_ID_MASTER 0x7F0",
         "CAN_ID_SLAVE 0x7F1",
         "XCP_ON_UDP_IP",
+        "XCP_ON_TCP_IP",
         "\"127.0.0.1\"",
         "/begin EVENT \"step\"",
         "/begin EVENT \"10ms\"",

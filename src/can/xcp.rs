@@ -19,6 +19,8 @@ use crate::xcp::space::Space;
 pub struct XcpSettings {
     /// XCP on Ethernet (UDP); `None`: off. Default 127.0.0.1:5555.
     pub udp: Option<std::net::SocketAddr>,
+    /// XCP on Ethernet (TCP); `None`: off. Default 127.0.0.1:5555.
+    pub tcp: Option<std::net::SocketAddr>,
     /// XCP on CAN: the master's command ID (CMD/STIM, from the master) and
     /// the slave's (RES/ERR/EV/SERV/DAQ, from the TCU); `None`: off.
     /// Default 0x7F0 / 0x7F1.
@@ -37,6 +39,7 @@ impl Default for XcpSettings {
     fn default() -> Self {
         Self {
             udp: Some(std::net::SocketAddr::from(([127, 0, 0, 1], 5555))),
+            tcp: Some(std::net::SocketAddr::from(([127, 0, 0, 1], 5555))),
             can: Some((FrameId::standard(0x7F0), FrameId::standard(0x7F1))),
             can_configured: false,
             wake_period_s: 0.0,
@@ -346,6 +349,7 @@ pub(crate) fn a2l_text(
                 events,
                 can: settings.can.map(|(m, s)| (raw(m), raw(s), CAN_MAX_CTO)),
                 udp: settings.udp.map(|a| (a, UDP_MAX_CTO, UDP_MAX_DTO)),
+                tcp: settings.tcp.map(|a| (a, UDP_MAX_CTO, UDP_MAX_DTO)),
                 baudrate: None,
                 max_daq: crate::xcp::daq::MAX_LISTS as u16,
             }),

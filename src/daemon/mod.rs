@@ -147,7 +147,11 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
         state_file: settings.diag.state_file.clone(),
         control_socket: settings.diag.control_socket.clone(),
         steps_per_wake,
-        xcp_udp: settings.node.xcp.as_ref().and_then(|x| x.udp),
+        xcp_eth: settings
+            .node
+            .xcp
+            .as_ref()
+            .map_or((None, None), |x| (x.udp, x.tcp)),
     };
     run_services(node, settings, &services)
 }

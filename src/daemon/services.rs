@@ -24,8 +24,8 @@ pub struct Services {
     pub control_socket: Option<std::path::PathBuf>,
     /// The peer's steps per scheduler wake-up (0 and 1: one).
     pub steps_per_wake: u32,
-    /// XCP on UDP.
-    pub xcp_udp: Option<std::net::SocketAddr>,
+    /// XCP on Ethernet: UDP and TCP.
+    pub xcp_eth: (Option<std::net::SocketAddr>, Option<std::net::SocketAddr>),
 }
 
 /// A fault injection command and where its reply goes.
@@ -96,9 +96,7 @@ pub(super) fn start(
             ),
         }
     }
-    if let Some(addr) = services.xcp_udp
-        && let Some((link, task)) = super::xcp::start(rt, addr, stop)
-    {
+    if let Some((link, task)) = super::xcp::start(rt, services.xcp_eth, stop) {
         links.xcp = Some(link);
         tasks.push(task);
     }

@@ -45,6 +45,8 @@ pub struct XcpInterface<'a> {
     pub can: Option<(u32, u32, u8)>,
     /// XCP on UDP: the address, MAX_CTO, MAX_DTO.
     pub udp: Option<(std::net::SocketAddr, u8, u16)>,
+    /// XCP on TCP: the same.
+    pub tcp: Option<(std::net::SocketAddr, u8, u16)>,
     /// The CAN bit rate, bit/s, when known.
     pub baudrate: Option<u32>,
     pub max_daq: u16,
@@ -148,10 +150,13 @@ fn if_data_text(x: &XcpInterface) -> String {
         }
         s.push_str("/end XCP_ON_CAN\n");
     }
-    if let Some((addr, cto, dto)) = x.udp {
+    for (block, eth) in [("XCP_ON_UDP_IP", x.udp), ("XCP_ON_TCP_IP", x.tcp)] {
+        let Some((addr, cto, dto)) = eth else {
+            continue;
+        };
         let _ = write!(
             s,
-            "/begin XCP_ON_UDP_IP 0x0100 {} {} {}\n{}/end XCP_ON_UDP_IP\n",
+            "/begin {block} 0x0100 {} {} {}\n{}/end {block}\n",
             addr.port(),
             // ADDRESS holds a dotted IPv4 address (15 characters).
             if addr.is_ipv4() {
@@ -437,6 +442,7 @@ mod tests {
                     }],
                     can: Some((0x7F0, 0x8000_1234, 8)),
                     udp: Some(("127.0.0.1:5555".parse().expect("address"), 255, 1024)),
+                    tcp: Some(("127.0.0.1:5556".parse().expect("address"), 255, 1024)),
                     baudrate: Some(500_000),
                     max_daq: 16,
                 }),
@@ -458,6 +464,7 @@ mod tests {
             events: &[],
             can: None,
             udp: Some(("[::1]:5555".parse().expect("address"), 255, 1024)),
+            tcp: None,
             baudrate: None,
             max_daq: 1,
         };

@@ -44,7 +44,7 @@ def free_udp_port():
 
 def xcp_config(tmp_path, port, extra=""):
     cfg = tmp_path / "xcp.toml"
-    cfg.write_text(f'[xcp]\nudp = "127.0.0.1:{port}"\n{extra}')
+    cfg.write_text(f'[xcp]\nudp = "127.0.0.1:{port}"\ntcp = "127.0.0.1:{port}"\n{extra}')
     return cfg
 
 
@@ -68,12 +68,12 @@ def import_a2l(text, tmp_path):
     return meas, chars, epk
 
 
-def udp_app(port):
-    """pyxcp's configuration for XCP on UDP, made its application (pyxcp's
-    DAQ policies read it; without one they parse the command line)."""
+def udp_app(port, protocol="UDP"):
+    """pyxcp's configuration for XCP on UDP (or TCP), made its application
+    (pyxcp's DAQ policies read it; without one they parse the command line)."""
     from pyxcp.config import create_application_from_config, set_application
     app = create_application_from_config({
-        "Transport": {"Eth": {"host": "127.0.0.1", "port": port, "protocol": "UDP"}},
+        "Transport": {"Eth": {"host": "127.0.0.1", "port": port, "protocol": protocol}},
         "General": {"seed_n_key_function": key_for_seed},
     })
     app.transport.layer = "ETH"
@@ -147,6 +147,52 @@ def test_a_pyxcp_session_over_udp_reads_the_a2l_and_every_measurement(daemon_fac
     code, err = d.stop()
     assert code == 0, err[-2000:]
     assert "not the connected master" in err, err[-2000:]
+
+
+def test_a_pyxcp_session_over_tcp_with_daq(daemon_factory, tmp_path):
+    """XCP on TCP: the same slave, the stream's messages split where TCP
+    splits them; a DAQ list on the 10 ms event; the EPK."""
+    from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
+    port = free_udp_port()
+    cfg = xcp_config(tmp_path, port)
+    text = a2l_text(cfg)
+    assert f"XCP_ON_TCP_IP 0x0100 {port}" in text or f"XCP_ON_TCP_IP 0x100 {port}" in text
+    meas, _, epk = import_a2l(text, tmp_path)
+    app = udp_app(port, "TCP")
+    got = []
+
+    class Collect(DaqOnlinePolicy):
+        def initialize(self):
+            pass
+
+        def finalize(self):
+            pass
+
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
+            got.append(timestamp1)
+
+    names = ["Plant.w_e_rad_s", "Strategy.Gear"]
+    daq = Collect([DaqList(name="ten_ms", event_num=1, stim=False, enable_timestamps=True,
+                           measurements=[(n, meas[n][1], 0, DAQ_TYPES[meas[n][0]]) for n in names],
+                           priority=0, prescaler=1)])
+    d = daemon_factory(config=cfg)
+    with master(app, policy=daq) as x:
+        x.connect()
+        assert x.identifier(1) == "tcu_emu"
+        x.cond_unlock()
+        x.setMta(0x0003_0000)
+        assert x.upload(len(epk)).decode() == epk
+        daq.setup()
+        daq.start()
+        time.sleep(2.0)
+        daq.stop()
+        x.disconnect()
+    code, err = d.stop()
+    assert code == 0, err[-2000:]
+    assert "XCP on TCP on 127.0.0.1" in err, err[-2000:]
+    print(f"\nXCP on TCP: {len(got)} DAQ samples on the 10 ms event in 2 s")
+    assert 180 <= len(got) <= 210, len(got)
+    assert all(b - a == 10_000_000 for a, b in zip(got, got[1:])), "every sample, 10 ms apart"
 
 
 def _bus_reader(stop, out):
