@@ -218,3 +218,39 @@ fn measurements_read_at_their_a2l_address_follow_the_plant() {
     set_mta(&mut node, t, gear);
     assert_eq!(can(&mut node, t, &[0xF0, 1, 3]), [0xFE, 0x23]);
 }
+
+#[test]
+fn xcp_ids_of_a_contract_message_are_refused_when_named_and_dropped_when_default() {
+    let db = Arc::new(
+        Database::load_strict(&Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/tcu.dbc"))
+            .expect("tcu.dbc"),
+    );
+    let map = mapping::resolve(&db, &BTreeMap::new(), mapping::Scope::Tcu).expect("table");
+    let taken = (FrameId::standard(0x120), FrameId::standard(0x7F1));
+    let named = NodeSettings {
+        xcp: Some(XcpSettings {
+            can: Some(taken),
+            can_configured: true,
+            ..XcpSettings::default()
+        }),
+        ..NodeSettings::default()
+    };
+    let e = Node::new(Arc::clone(&db), &map, &named)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("0x120") && e.contains("TCU_Status"), "{e}");
+    // The same IDs as defaults (a skin's DBC took them): XCP on CAN off,
+    // UDP still on.
+    let default = NodeSettings {
+        xcp: Some(XcpSettings {
+            can: Some(taken),
+            can_configured: false,
+            ..XcpSettings::default()
+        }),
+        ..NodeSettings::default()
+    };
+    let node = Node::new(db, &map, &default).expect("built");
+    let a2l = node.a2l().expect("XCP on");
+    assert!(!a2l.contains("/begin XCP_ON_CAN") && a2l.contains("/begin XCP_ON_UDP_IP"));
+}

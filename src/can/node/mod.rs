@@ -293,7 +293,8 @@ pub enum NodeError {
     #[error(transparent)]
     Core(#[from] TcuError),
     #[error(
-        "xcp.{role} = {id} is the ID of the contract's message {message}: give XCP IDs no message uses"
+        "xcp.{role} = 0x{:X} is the ID of the contract's message {message}: give XCP IDs no message uses",
+        id.raw | if id.extended { 0x8000_0000 } else { 0 }
     )]
     XcpIdTaken {
         role: &'static str,
