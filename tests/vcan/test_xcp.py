@@ -144,6 +144,12 @@ def test_a_pyxcp_session_over_udp_reads_the_a2l_and_every_measurement(daemon_fac
                 other.recvfrom(100)
         assert x.shortUpload(1, gear) in (bytes([g]) for g in range(8))
         x.disconnect()
+    # A second start with the same configuration: its XCP cannot bind and
+    # says so; it runs on, and the first's session is not disturbed.
+    d2 = daemon_factory(config=cfg)
+    code2, err2 = d2.stop()
+    assert code2 == 0, err2[-2000:]
+    assert "XCP on UDP is off: cannot bind 127.0.0.1:" in err2 and "XCP on TCP is off" in err2, err2[-2000:]
     code, err = d.stop()
     assert code == 0, err[-2000:]
     assert "not the connected master" in err, err[-2000:]
