@@ -173,13 +173,26 @@ fn if_data_text(x: &XcpInterface) -> String {
 }
 
 /// The A2ML and the IF_DATA XCP, parsed by the crate against that A2ML.
-fn xcp_blocks(x: &XcpInterface) -> Result<(a2lfile::A2ml, a2lfile::IfData), String> {
+/// Why the IF_DATA XCP text did not make its blocks (a bug in this file,
+/// caught by its tests).
+#[derive(Debug, thiserror::Error)]
+enum IfDataError {
+    #[error("the A2ML and IF_DATA fragment does not parse: {0}")]
+    Parse(String),
+    #[error("the fragment lost its {0}")]
+    Missing(&'static str),
+    #[error("the IF_DATA XCP does not follow its A2ML")]
+    Invalid,
+}
+
+fn xcp_blocks(x: &XcpInterface) -> Result<(a2lfile::A2ml, a2lfile::IfData), IfDataError> {
     let fragment = format!("/begin A2ML\n{XCP_A2ML}\n/end A2ML\n{}", if_data_text(x));
-    let mut m = a2lfile::load_fragment(&fragment, None).map_err(|e| e.to_string())?;
-    let a2ml = m.a2ml.take().ok_or("no A2ML")?;
-    let ifd = m.if_data.pop().ok_or("no IF_DATA")?;
+    let mut m =
+        a2lfile::load_fragment(&fragment, None).map_err(|e| IfDataError::Parse(e.to_string()))?;
+    let a2ml = m.a2ml.take().ok_or(IfDataError::Missing("A2ML"))?;
+    let ifd = m.if_data.pop().ok_or(IfDataError::Missing("IF_DATA"))?;
     if !ifd.ifdata_valid {
-        return Err("the IF_DATA XCP does not follow its A2ML".into());
+        return Err(IfDataError::Invalid);
     }
     Ok((a2ml, ifd))
 }
