@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "vcan"))
 from bench_hub import DBC, Proc, free_port, hub, isolated_env, tcu_late  # noqa: E402
 
 

@@ -96,6 +96,35 @@ def xcp_error(call):
     return str(getattr(e.value, "error_code", "")) + " " + str(e.value)
 
 
+def daq_list(name, event, names, meas):
+    """A pyxcp DAQ list of A2L measurements `names` (timestamped)."""
+    from pyxcp.daq_stim import DaqList
+    return DaqList(name=name, event_num=event, stim=False, enable_timestamps=True,
+                   measurements=[(n, meas[n][1], 0, DAQ_TYPES[meas[n][0]]) for n in names], priority=0, prescaler=1)
+
+
+def collector(lists):
+    """A pyxcp DAQ policy for `lists` that keeps every sample: `samples[k]`
+    holds list k's (host time, slave timestamp ns, {name: value})."""
+    from pyxcp.daq_stim import DaqOnlinePolicy
+
+    class Collect(DaqOnlinePolicy):
+        def initialize(self):
+            pass
+
+        def finalize(self):
+            pass
+
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
+            # By name: pyxcp packs the ODTs its own way (largest first).
+            names = [h[0] for h in self.daq_lists[daq_list].headers]
+            self.samples[daq_list].append((time.time(), timestamp1, dict(zip(names, payload))))
+
+    policy = Collect(lists)
+    policy.samples = {k: [] for k in range(len(lists))}
+    return policy
+
+
 def test_a_pyxcp_session_over_udp_reads_the_a2l_and_every_measurement(daemon_factory, tmp_path):
     port = free_udp_port()
     cfg = xcp_config(tmp_path, port)
@@ -158,29 +187,13 @@ def test_a_pyxcp_session_over_udp_reads_the_a2l_and_every_measurement(daemon_fac
 def test_a_pyxcp_session_over_tcp_with_daq(daemon_factory, tmp_path):
     """XCP on TCP: the same slave, the stream's messages split where TCP
     splits them; a DAQ list on the 10 ms event; the EPK."""
-    from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
     port = free_udp_port()
     cfg = xcp_config(tmp_path, port)
     text = a2l_text(cfg)
     assert f"XCP_ON_TCP_IP 0x0100 {port}" in text or f"XCP_ON_TCP_IP 0x100 {port}" in text
     meas, _, epk = import_a2l(text, tmp_path)
     app = udp_app(port, "TCP")
-    got = []
-
-    class Collect(DaqOnlinePolicy):
-        def initialize(self):
-            pass
-
-        def finalize(self):
-            pass
-
-        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
-            got.append(timestamp1)
-
-    names = ["Plant.w_e_rad_s", "Strategy.Gear"]
-    daq = Collect([DaqList(name="ten_ms", event_num=1, stim=False, enable_timestamps=True,
-                           measurements=[(n, meas[n][1], 0, DAQ_TYPES[meas[n][0]]) for n in names],
-                           priority=0, prescaler=1)])
+    daq = collector([daq_list("ten_ms", 1, ["Plant.w_e_rad_s", "Strategy.Gear"], meas)])
     d = daemon_factory(config=cfg)
     with master(app, policy=daq) as x:
         x.connect()
@@ -193,6 +206,7 @@ def test_a_pyxcp_session_over_tcp_with_daq(daemon_factory, tmp_path):
         time.sleep(2.0)
         daq.stop()
         x.disconnect()
+    got = [ts for _, ts, _ in daq.samples[0]]
     code, err = d.stop()
     assert code == 0, err[-2000:]
     assert "XCP on TCP on 127.0.0.1" in err, err[-2000:]
@@ -246,36 +260,15 @@ def test_daq_lists_and_a_calibrated_upshift_in_a_drive(daemon_factory, tmp_path)
     """DAQ of 20 signals on the 10 ms event and one on the 1 ms event for
     10 s of a drive, against the TCU's frames; the 1->2 upshift speed
     written over XCP before the drive moves the shift."""
-    from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
     port = free_udp_port()
     cfg = xcp_config(tmp_path, port)
     meas, chars, _ = import_a2l(a2l_text(cfg), tmp_path)
     floats = [n for n, (t, _) in meas.items() if t == "FLOAT32_IEEE" and n.startswith(("Plant.", "Strategy."))]
     names = ["Plant.VehicleSpeed_kmh", "Strategy.Gear"] + [n for n in floats if n != "Plant.VehicleSpeed_kmh"][:18]
     assert len(names) == 20
-    lists = [
-        DaqList(name="ten_ms", event_num=1, stim=False, enable_timestamps=True,
-                measurements=[(n, meas[n][1], 0, DAQ_TYPES[meas[n][0]]) for n in names], priority=0, prescaler=1),
-        DaqList(name="one_ms", event_num=0, stim=False, enable_timestamps=True,
-                measurements=[("Plant.VehicleSpeed_kmh", meas["Plant.VehicleSpeed_kmh"][1], 0, "F32")],
-                priority=0, prescaler=1),
-    ]
-    samples = {0: [], 1: []}
-
-    class Collect(DaqOnlinePolicy):
-        def initialize(self):
-            pass
-
-        def finalize(self):
-            pass
-
-        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
-            # By name: pyxcp packs the ODTs its own way (largest first).
-            names = [h[0] for h in self.daq_lists[daq_list].headers]
-            samples[daq_list].append((time.time(), timestamp1, dict(zip(names, payload))))
-
     app = udp_app(port)
-    daq = Collect(lists)
+    daq = collector([daq_list("ten_ms", 1, names, meas), daq_list("one_ms", 0, ["Plant.VehicleSpeed_kmh"], meas)])
+    samples = daq.samples
     d = daemon_factory(config=cfg)
     ecm = sp.Popen([str(BIN), "ecm", "--can", IFACE, "--dbc", str(DBC)], stderr=sp.PIPE, text=True)
     stop = threading.Event()
@@ -365,29 +358,12 @@ def _can_app(channel):
 
 @pytest.mark.kernel
 def test_pyxcp_over_can_on_vcan0(daemon_factory, tmp_path):
-    from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
     port = free_udp_port()
     cfg = xcp_config(tmp_path, port, "can_id_master = 0x7F0\ncan_id_slave = 0x7F1\n")
     meas, chars, epk = import_a2l(a2l_text(cfg), tmp_path)
     app = _can_app(IFACE)
     d = daemon_factory(config=cfg)
-    names = ["Plant.VehicleSpeed_kmh", "Strategy.Gear", "Plant.w_e_rad_s"]
-    lists = [DaqList(name="ten_ms", event_num=1, stim=False, enable_timestamps=True,
-                     measurements=[(n, meas[n][1], 0, DAQ_TYPES[meas[n][0]]) for n in names],
-                     priority=0, prescaler=1)]
-    got = []
-
-    class Collect(DaqOnlinePolicy):
-        def initialize(self):
-            pass
-
-        def finalize(self):
-            pass
-
-        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
-            got.append(timestamp1)
-
-    daq = Collect(lists)
+    daq = collector([daq_list("ten_ms", 1, ["Plant.VehicleSpeed_kmh", "Strategy.Gear", "Plant.w_e_rad_s"], meas)])
     stop = threading.Event()
     counts = {"res": 0, "bits": 0}
 
@@ -421,6 +397,7 @@ def test_pyxcp_over_can_on_vcan0(daemon_factory, tmp_path):
         stop.set()
         counter.join()
         x.disconnect()
+    got = [ts for _, ts, _ in daq.samples[0]]
     code, err = d.stop()
     assert code == 0, err[-2000:]
     assert "XCP: calibration Strategy.LockSlip_rad_s[0]" in err, err[-2000:]
