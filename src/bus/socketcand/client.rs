@@ -11,6 +11,12 @@
 //!   bounded queue that the scheduler drains without blocking. A frame
 //!   that finds the queue full is dropped and counted, as the kernel's
 //!   socket queue does.
+//! - Closing flushes: dropping the sending half lets the writer put what
+//!   is queued on the connection and end its half of it (a FIN after the
+//!   last frame, at most [`CLOSE_TIMEOUT`] later), and waits for the
+//!   server to close its half. A process that exits right after its last
+//!   send loses no frame it counted as sent, and the server sees an orderly
+//!   close, not a reset.
 //! - An outage (no server at start, the server closing, a read or write
 //!   error) is logged once when it starts and once when it ends, with the
 //!   frames that could not be sent meanwhile; receive supervision sees the
@@ -36,6 +42,9 @@ pub const QUEUE: usize = 4096;
 const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(2);
 /// The reader's read timeout: how soon it sees the client closed.
 const READ_TIMEOUT: Duration = Duration::from_millis(200);
+/// How long closing waits for the queued frames to be written, and then
+/// for the server to close its half.
+pub const CLOSE_TIMEOUT: Duration = Duration::from_secs(1);
 const BACKOFF_MIN: Duration = Duration::from_millis(100);
 const BACKOFF_MAX: Duration = Duration::from_secs(2);
 
@@ -45,7 +54,13 @@ struct Shared {
     /// The connection while it is up (the writer's clone of it).
     stream: Mutex<Option<TcpStream>>,
     up: AtomicBool,
+    /// The sending half is gone: its queue is being flushed, and the end of
+    /// the connection that follows is the close, not an outage.
+    closing: AtomicBool,
+    /// Both halves are gone: the reader stops.
     closed: AtomicBool,
+    /// Halves not yet dropped (2, then 1, then 0: closed).
+    halves: std::sync::atomic::AtomicU8,
     /// Sends refused while down or with the queue full.
     unsent: AtomicU64,
     /// Frames received with the receive queue full.
@@ -72,7 +87,9 @@ impl Shared {
 /// The sending half.
 pub struct SocketcandTx {
     shared: Arc<Shared>,
-    queue: SyncSender<Frame>,
+    /// `None` once dropping: the writer then drains what is queued.
+    queue: Option<SyncSender<Frame>>,
+    writer: Option<std::thread::JoinHandle<()>>,
 }
 
 /// The receiving half: frames of the IDs asked for (`ids`, with `masks`
@@ -124,7 +141,9 @@ pub fn connect(
         name: format!("socketcand://{host}:{port}/{channel}"),
         stream: Mutex::new(None),
         up: AtomicBool::new(false),
+        closing: AtomicBool::new(false),
         closed: AtomicBool::new(false),
+        halves: std::sync::atomic::AtomicU8::new(2),
         unsent: AtomicU64::new(0),
         dropped: AtomicU64::new(0),
     });
@@ -141,16 +160,17 @@ pub fn connect(
             .name("tcu-cand-rx".into())
             .spawn(move || reader(&shared, &addrs, &channel, &filter, &deliver))?;
     }
-    {
+    let writer = {
         let shared = Arc::clone(&shared);
         std::thread::Builder::new()
             .name("tcu-cand-tx".into())
-            .spawn(move || writer(&shared, &pending))?;
-    }
+            .spawn(move || writer(&shared, &pending))?
+    };
     Ok((
         SocketcandTx {
             shared: Arc::clone(&shared),
-            queue,
+            queue: Some(queue),
+            writer: Some(writer),
         },
         SocketcandRx { shared, frames },
     ))
@@ -171,9 +191,18 @@ impl FrameSink for SocketcandTx {
                 format!("{} is not connected", self.shared.name),
             ));
         }
-        match self.queue.try_send(frame.clone()) {
+        let queued = self
+            .queue
+            .as_ref()
+            .map_or(Err(TrySendError::Disconnected(())), |q| {
+                q.try_send(frame.clone()).map_err(|e| match e {
+                    TrySendError::Full(_) => TrySendError::Full(()),
+                    TrySendError::Disconnected(_) => TrySendError::Disconnected(()),
+                })
+            });
+        match queued {
             Ok(()) => Ok(()),
-            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+            Err(TrySendError::Full(()) | TrySendError::Disconnected(())) => {
                 self.shared.unsent.fetch_add(1, Ordering::Relaxed);
                 Err(io::Error::new(
                     io::ErrorKind::WouldBlock,
@@ -184,15 +213,53 @@ impl FrameSink for SocketcandTx {
     }
 }
 
+impl Shared {
+    /// One half dropped; the second closes the client.
+    fn drop_half(&self) {
+        if self.halves.fetch_sub(1, Ordering::SeqCst) == 1 {
+            self.closed.store(true, Ordering::SeqCst);
+        }
+    }
+}
+
+/// Waits until `done` or `timeout`; returns whether it is done.
+fn wait_until(timeout: Duration, done: impl Fn() -> bool) -> bool {
+    let end = Instant::now() + timeout;
+    while !done() {
+        if Instant::now() >= end {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    true
+}
+
 impl Drop for SocketcandTx {
+    /// Flushes: the writer sends what is queued and ends its half of the
+    /// connection; then the server's close is awaited (both bounded by
+    /// [`CLOSE_TIMEOUT`]).
     fn drop(&mut self) {
-        self.shared.closed.store(true, Ordering::SeqCst);
+        self.shared.closing.store(true, Ordering::SeqCst);
+        self.queue = None;
+        if let Some(w) = self.writer.take() {
+            if wait_until(CLOSE_TIMEOUT, || w.is_finished()) {
+                let _ = w.join();
+            } else {
+                warn!(
+                    "{}: the frames still queued could not be written within {:.1} s of closing",
+                    self.shared.name,
+                    CLOSE_TIMEOUT.as_secs_f64()
+                );
+            }
+        }
+        let _ = wait_until(CLOSE_TIMEOUT, || !self.shared.up.load(Ordering::SeqCst));
+        self.shared.drop_half();
     }
 }
 
 impl Drop for SocketcandRx {
     fn drop(&mut self) {
-        self.shared.closed.store(true, Ordering::SeqCst);
+        self.shared.drop_half();
     }
 }
 
@@ -245,6 +312,11 @@ fn writer(shared: &Shared, pending: &Receiver<Frame>) {
             shared.unsent.fetch_add(n, Ordering::Relaxed);
             shared.lose();
         }
+    }
+    // The sending half was dropped and everything queued is written: a FIN
+    // after the last frame tells the server this is the end.
+    if let Some(s) = shared.lock_stream().as_ref() {
+        let _ = s.shutdown(std::net::Shutdown::Write);
     }
 }
 
@@ -323,7 +395,7 @@ fn reader(
     let mut backoff = BACKOFF_MIN;
     let mut outage: Option<(Instant, u64)> = None;
     let mut first = true;
-    while !shared.closed.load(Ordering::SeqCst) {
+    while !shared.closed.load(Ordering::SeqCst) && !shared.closing.load(Ordering::SeqCst) {
         let (mut stream, mut split) = match handshake(addrs, channel) {
             Ok(c) => c,
             Err(e) => {
@@ -364,7 +436,7 @@ fn reader(
         first = false;
         let why = read_frames(shared, &mut stream, &mut split, filter, deliver);
         shared.lose();
-        if shared.closed.load(Ordering::SeqCst) {
+        if shared.closed.load(Ordering::SeqCst) || shared.closing.load(Ordering::SeqCst) {
             return;
         }
         warn!(
@@ -397,14 +469,9 @@ fn read_frames(
                 Ok(Some(text)) => match proto::parse(&text) {
                     Ok(Message::Frame { frame, .. }) => {
                         if filter.passes(frame.id) {
-                            match deliver.try_send(frame) {
-                                Ok(()) => {}
-                                Err(TrySendError::Full(_)) => {
-                                    shared.dropped.fetch_add(1, Ordering::Relaxed);
-                                }
-                                Err(TrySendError::Disconnected(_)) => {
-                                    return "closed".into();
-                                }
+                            // A receiving half that is gone wants nothing more.
+                            if let Err(TrySendError::Full(_)) = deliver.try_send(frame) {
+                                shared.dropped.fetch_add(1, Ordering::Relaxed);
                             }
                         }
                     }
@@ -435,5 +502,78 @@ fn read_frames(
             }
             Err(e) => return e.to_string(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::net::TcpListener;
+
+    /// A socketcand server of one client that floods it with frames (so
+    /// that it always has unread data, which turns a careless close into a
+    /// reset) and counts the `send`s it gets until the client's FIN.
+    fn flooding_server() -> (u16, std::thread::JoinHandle<(usize, io::Result<()>)>) {
+        let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
+        let port = listener.local_addr().expect("addr").port();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().expect("accept");
+            s.set_read_timeout(Some(Duration::from_secs(5)))
+                .expect("timeout");
+            s.write_all(b"< hi >").expect("hi");
+            let mut split = Splitter::default();
+            let mut buf = [0u8; 4096];
+            let mut sends = 0;
+            let mut answered = 0;
+            let flood = "< frame 100 0.000000 01 02 03 04 05 06 07 08 >".repeat(64);
+            loop {
+                while let Ok(Some(text)) = split.next_message() {
+                    if text.starts_with("send") {
+                        sends += 1;
+                    } else if answered < 2 {
+                        answered += 1;
+                        s.write_all(b"< ok >").expect("ok");
+                    }
+                }
+                if answered == 2 {
+                    let _ = s.write_all(flood.as_bytes());
+                }
+                match s.read(&mut buf) {
+                    // The client's FIN: an orderly close.
+                    Ok(0) => return (sends, Ok(())),
+                    Ok(n) => split.push(&buf[..n]),
+                    Err(e) => return (sends, Err(e)),
+                }
+            }
+        });
+        (port, server)
+    }
+
+    #[test]
+    fn closing_right_after_sending_delivers_every_frame_and_closes_in_order() {
+        let (port, server) = flooding_server();
+        let (mut tx, rx) = connect("127.0.0.1", port, "vcan0", &[], None).expect("connect");
+        assert!(
+            wait_until(Duration::from_secs(5), || tx
+                .shared
+                .up
+                .load(Ordering::SeqCst)),
+            "connected"
+        );
+        let frame = Frame {
+            id: FrameId::standard(0x1A0),
+            data: vec![1, 2, 3, 4, 5, 6, 7, 8],
+            fd: false,
+        };
+        let n = 3000;
+        for _ in 0..n {
+            tx.send(&frame).expect("queued");
+        }
+        // At once, as a process that exits after its last cycle.
+        drop(rx);
+        drop(tx);
+        let (sends, end) = server.join().expect("server");
+        assert_eq!(sends, n, "every frame counted as sent reached the server");
+        assert!(end.is_ok(), "an orderly close (FIN), not {end:?}");
     }
 }
