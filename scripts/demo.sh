@@ -75,6 +75,11 @@ tcu=$!; pids+=($tcu)
 ./target/release/tcu-emu ecm --can "$bus" --dbc dbc/tcu.dbc 2> "$res/ecm.log" &
 ecm=$!; pids+=($ecm)
 until grep -q receiving "$res/tcu-emu.log" 2>/dev/null; do sleep 0.2; done
+# The live dashboard (not reachable from the host when the TCU runs in the VM).
+if [ -z "${TCU_IN_VM:-}" ]; then
+  url=$(grep -o 'open http://[^)]*' "$res/tcu-emu.log" | head -1 | cut -d' ' -f2)
+  if [ -n "$url" ]; then echo "demo: live dashboard: open $url in a browser (while the drive runs)" >&2; fi
+fi
 # The driver replays the cycle and shows the live status line.
 ./target/release/tcu-emu drive --can "$bus" --dbc dbc/tcu.dbc --cycle "${DEMO_CYCLE:-tests/cycles/demo.toml}" 2> "$res/drive.log"
 echo

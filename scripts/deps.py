@@ -24,6 +24,7 @@ SRC = ROOT / "src"
 ALLOWED = {
     "units": set(),
     "xcp": set(),
+    "dashboard": {"units"},
     "timing": set(),
     "cli": set(),
     "dbc": set(),
@@ -33,13 +34,13 @@ ALLOWED = {
     "solver": {"model", "units"},
     "tcu": {"model", "solver", "units"},
     "diag": {"units"},
-    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units", "timing", "xcp"},
+    "can": {"diag", "tcu", "solver", "model", "dbc", "e2e", "bus", "units", "timing", "xcp", "dashboard"},
     "peers": {"can", "tcu", "dbc", "e2e", "bus", "units"},
     "sim": {"peers", "tcu", "model", "solver", "units"},
     "tools": {"dbc", "can"},
     "skin": {"can", "dbc", "e2e"},
     "config": {"diag", "can", "peers", "sim", "tcu", "model", "solver", "dbc", "e2e", "bus", "skin", "units"},
-    "daemon": {"config", "diag", "can", "peers", "sim", "tcu", "solver", "dbc", "bus", "units", "timing"},
+    "daemon": {"config", "diag", "can", "peers", "sim", "tcu", "solver", "dbc", "bus", "units", "timing", "dashboard"},
 }
 
 

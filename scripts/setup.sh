@@ -9,8 +9,9 @@ cd "$(dirname "$0")/.."
 need_vm=0
 if ! scripts/vcan.sh probe >/dev/null 2>&1; then need_vm=1; fi
 
-# g++: libFuzzer (scripts/fuzz.sh) is C++.
-apt_pkgs=(can-utils iproute2 kmod python3-venv g++)
+# g++: libFuzzer (scripts/fuzz.sh) is C++. chromium + chromium-driver: the
+# dashboard's browser tests (selenium drives /usr/bin/chromedriver).
+apt_pkgs=(can-utils iproute2 kmod python3-venv g++ chromium chromium-driver fonts-liberation)
 if [ "$need_vm" = 1 ]; then apt_pkgs+=(qemu-system-x86 linux-image-amd64 busybox-static); fi
 missing=()
 for p in "${apt_pkgs[@]}"; do

@@ -43,6 +43,13 @@ pub enum Command {
     Run {
         #[command(flatten)]
         common: Common,
+        /// The dashboard's address (default `[dashboard] listen`,
+        /// 127.0.0.1:8080; "" off): open it in a browser.
+        #[arg(long, value_name = "ADDR")]
+        dashboard: Option<String>,
+        /// Let the dashboard listen on an address other machines reach.
+        #[arg(long)]
+        dashboard_allow_remote: bool,
     },
     /// Run a scripted scenario through the gearbox or driveline model, or a
     /// driving cycle through the closed loop, faster than real time.

@@ -102,6 +102,15 @@ struct RawConfig {
     monitors: Option<crate::tcu::monitor::MonitorParams>,
     #[serde(default)]
     xcp: RawXcp,
+    #[serde(default)]
+    dashboard: RawDashboard,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDashboard {
+    listen: Option<String>,
+    allow_remote: Option<bool>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -359,6 +368,52 @@ pub struct Settings {
     /// A skin's conversions by logical name (none without a skin).
     pub conversions: BTreeMap<String, Conversion>,
     pub diag: DiagSettings,
+    /// The dashboard (`run`): where it listens; `None` off. Default
+    /// `127.0.0.1:8080` (`[dashboard] listen`, `run --dashboard ADDR`).
+    pub dashboard: Option<DashboardSettings>,
+}
+
+/// The dashboard's address.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DashboardSettings {
+    pub listen: std::net::SocketAddr,
+    /// An address other machines reach was asked for (and is warned about).
+    pub allow_remote: bool,
+}
+
+/// The dashboard's default address.
+pub const DASHBOARD_LISTEN: &str = "127.0.0.1:8080";
+
+/// A dashboard address that cannot be used.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum DashboardAddrError {
+    #[error("dashboard listen = {0:?}: not an address and port (\"127.0.0.1:8080\"; \"\" is off)")]
+    NotAnAddress(String),
+    #[error(
+        "dashboard listen = {0:?} is reachable from other machines: set dashboard.allow_remote = true (or --dashboard-allow-remote) to mean it"
+    )]
+    Remote(String),
+}
+
+/// A dashboard address: `""` off; an address other machines reach only
+/// with `allow_remote`.
+pub fn resolve_dashboard(
+    listen: &str,
+    allow_remote: bool,
+) -> Result<Option<DashboardSettings>, DashboardAddrError> {
+    if listen.is_empty() {
+        return Ok(None);
+    }
+    let addr: std::net::SocketAddr = listen
+        .parse()
+        .map_err(|_| DashboardAddrError::NotAnAddress(listen.to_string()))?;
+    if !addr.ip().is_loopback() && !allow_remote {
+        return Err(DashboardAddrError::Remote(listen.to_string()));
+    }
+    Ok(Some(DashboardSettings {
+        listen: addr,
+        allow_remote,
+    }))
 }
 
 /// Applies a skin to resolved settings: its DBC, signal table, transmitting
@@ -528,6 +583,11 @@ fn resolve(raw: RawConfig, path: &Path, o: &Overrides) -> Result<Settings, Confi
         contract: None,
         conversions: BTreeMap::new(),
         diag,
+        dashboard: resolve_dashboard(
+            raw.dashboard.listen.as_deref().unwrap_or(DASHBOARD_LISTEN),
+            raw.dashboard.allow_remote == Some(true),
+        )
+        .map_err(|e| invalid(e.to_string()))?,
     })
 }
 

@@ -46,6 +46,7 @@ pub mod can;
 pub mod cli;
 pub mod config;
 pub mod daemon;
+pub mod dashboard;
 pub mod dbc;
 pub mod diag;
 pub mod e2e;

@@ -54,6 +54,25 @@ fn settings(common: &Common) -> Result<Settings, BadInput> {
     })
 }
 
+/// `run --dashboard ADDR` and `--dashboard-allow-remote` over the config's.
+fn with_dashboard(
+    mut s: Settings,
+    listen: Option<&str>,
+    allow_remote: bool,
+) -> Result<Settings, BadInput> {
+    let listen = listen.map_or_else(
+        || {
+            s.dashboard
+                .as_ref()
+                .map_or(String::new(), |d| d.listen.to_string())
+        },
+        str::to_string,
+    );
+    let allow = allow_remote || s.dashboard.as_ref().is_some_and(|d| d.allow_remote);
+    s.dashboard = config::resolve_dashboard(&listen, allow)?;
+    Ok(s)
+}
+
 /// Loads a DBC for the tools (lenient: problems are warned about, not fatal).
 fn load_db(path: &Path) -> Result<Database, BadInput> {
     let db = Database::load(path)?;
@@ -396,9 +415,15 @@ fn real_main() -> anyhow::Result<Result<(), BadInput>> {
             };
             serve(daemon::serve_hub(listen, allow_remote, hub))
         }
-        Command::Run { common } => {
+        Command::Run {
+            common,
+            dashboard,
+            dashboard_allow_remote,
+        } => {
             init_logging();
-            match settings(&common) {
+            match settings(&common)
+                .and_then(|s| with_dashboard(s, dashboard.as_deref(), dashboard_allow_remote))
+            {
                 Ok(s) => serve(daemon::run(&s)),
                 Err(e) => Ok(Err(e)),
             }

@@ -17,6 +17,7 @@
 //!                               clutch-sensor MM, shift-sensor MM (an
 //!                               offset on the position sensor), healthy
 //! clear [MESSAGE]               end the injections (of MESSAGE)
+//! clear-dtc                     clear the DTC memory (as UDS 0x14 FFFFFF)
 //! list                          the injections in force
 //! ```
 
@@ -57,6 +58,8 @@ pub enum Command {
     ClutchTemp(f64),
     Actuator(ActuatorInjection),
     Clear(Option<String>),
+    /// Every DTC cleared, as UDS `ClearDiagnosticInformation` of all groups.
+    ClearDtc,
     List,
 }
 
@@ -202,6 +205,7 @@ pub fn parse(line: &str) -> Result<Command, InjectError> {
         ("clear", [m]) => Command::Clear(Some((*m).to_string())),
         ("clear", _) => return Err(usage("clear", "clear [MESSAGE]")),
         ("list", []) => Command::List,
+        ("clear-dtc", []) => Command::ClearDtc,
         ("list", _) => return Err(usage("list", "list")),
         (other, _) => return Err(InjectError::Unknown(other.to_string())),
     })
@@ -233,6 +237,7 @@ mod tests {
             })
         );
         assert_eq!(parse("clear"), Ok(Command::Clear(None)));
+        assert_eq!(parse("clear-dtc"), Ok(Command::ClearDtc));
         assert_eq!(parse(""), Err(InjectError::Empty));
         assert!(matches!(parse("explode X"), Err(InjectError::Unknown(_))));
         assert!(matches!(

@@ -135,4 +135,16 @@ pub trait Peer: Send + 'static {
     fn inject(&mut self, _now_s: f64, _line: &str) -> Result<String, InjectError> {
         Err(InjectError::NotSupported)
     }
+    /// The dashboard's signals (`None`: no dashboard).
+    fn dashboard_signals(&self) -> Option<std::sync::Arc<Vec<crate::dashboard::Signal>>> {
+        None
+    }
+    /// What the dashboard shows, as of the last step (`None`: no dashboard).
+    fn dashboard_snapshot(&self) -> Option<crate::dashboard::Snapshot> {
+        None
+    }
+    /// The last shift's trace, for the dashboard.
+    fn dashboard_last_shift(&self) -> Option<std::sync::Arc<crate::dashboard::ShiftTrace>> {
+        None
+    }
 }

@@ -76,6 +76,8 @@ pub(crate) enum Source {
     EngineRadS,
     PrimaryRadS,
     SecondaryRadS,
+    /// `w_s` times the engaged gear's ratio.
+    SecondaryGearedRadS,
     WheelRadS,
     DamperNm,
     ClutchEngagement,

@@ -23,6 +23,7 @@
 //! peers have to say ([`Note`]s) is logged here.
 
 mod builds;
+pub mod dashboard;
 mod error;
 mod os;
 mod receive;
@@ -139,6 +140,22 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
     let steps_per_wake = wake_steps(settings, &node);
     node.set_xcp_wake_period(settings.control_period_s * f64::from(steps_per_wake));
     node.start_schedule(0.0);
+    let dashboard = settings.dashboard.as_ref().map(|d| {
+        if d.allow_remote && !d.listen.ip().is_loopback() {
+            warn!(
+                "the dashboard listens on {}, reachable from other machines: anyone who reaches it sees the TCU; writes still need the token",
+                d.listen
+            );
+        }
+        node.attach_dashboard();
+        dashboard::DashboardPlan {
+            listen: d.listen,
+            driver: Some((
+                settings.bus.clone(),
+                Arc::new(Mutex::new(crate::peers::live::LiveControls::default())),
+            )),
+        }
+    });
     if let Some(path) = &settings.diag.state_file {
         services::restore_state(&mut node, path);
     }
@@ -152,6 +169,7 @@ pub fn run(settings: &Settings) -> Result<String, DaemonError> {
             .xcp
             .as_ref()
             .map_or((None, None), |x| (x.udp, x.tcp)),
+        dashboard,
     };
     run_services(node, settings, &services)
 }
@@ -278,7 +296,24 @@ pub fn run_services<P: Peer>(
     let origin = Instant::now();
     let node = Arc::new(Mutex::new(peer));
     let (stop_tx, stop_rx) = watch::channel(false);
-    let running = services::start(&rt, services, &settings.bus, &stop_rx);
+    let dashboard = services.dashboard.as_ref().and_then(|plan| {
+        let signals = lock(&node).dashboard_signals()?;
+        let driver = plan.driver.as_ref().and_then(|(_, controls)| {
+            let pedals = crate::peers::live::LivePedals::new(Arc::clone(controls));
+            build_driver(settings, Box::new(pedals))
+                .map_err(|e| warn!("the dashboard has no driver controls: {e}"))
+                .ok()
+        });
+        let token = os::entropy().map_or_else(
+            |e| {
+                error!("the operating system's random source failed ({e}): the dashboard takes no writes");
+                String::new()
+            },
+            |k| crate::dashboard::security::token_from(k[..16].try_into().unwrap_or([0; 16])),
+        );
+        Some((signals, driver, token))
+    });
+    let running = services::start(&rt, services, &settings.bus, &stop_rx, dashboard);
     // The last line of the start-up, once every socket is open: tools
     // and tests wait for it.
     info!(

@@ -145,6 +145,10 @@ pub(super) fn entropy() -> Result<[u8; 32], getrandom::Error> {
     Ok(key)
 }
 
+/// A fault injection command (the control socket's, the dashboard's) and
+/// where its reply goes.
+pub(super) type ControlRequest = (String, tokio::sync::oneshot::Sender<String>);
+
 /// SIGINT and SIGTERM.
 pub(super) type Signals = (tokio::signal::unix::Signal, tokio::signal::unix::Signal);
 

@@ -215,6 +215,9 @@ fn cycle<P: Peer>(
             n.tick(t, &mut buf.frames, &mut buf.notes);
         }
         n.after_wake(now_s);
+        if let Some(d) = &mut buf.links.dashboard {
+            d.publish(&*n, now_s);
+        }
         if let Some((_, packets)) = &buf.links.xcp {
             // One message per wake-up: the UDP task is woken once.
             let mut batch = Vec::new();

@@ -26,10 +26,19 @@ pub struct Services {
     pub steps_per_wake: u32,
     /// XCP on Ethernet: UDP and TCP.
     pub xcp_eth: (Option<std::net::SocketAddr>, Option<std::net::SocketAddr>),
+    /// The dashboard.
+    pub dashboard: Option<super::dashboard::DashboardPlan>,
 }
 
-/// A fault injection command and where its reply goes.
-pub(super) type ControlRequest = (String, tokio::sync::oneshot::Sender<String>);
+/// What the dashboard is started with besides its plan: the peer's
+/// signals, the driver tool its controls start, the write token.
+pub(super) type DashboardParts = (
+    std::sync::Arc<Vec<crate::dashboard::Signal>>,
+    super::dashboard::DriverSlot,
+    String,
+);
+
+pub(super) use super::os::ControlRequest;
 
 /// The scheduler's ends of the services' channels.
 #[derive(Default)]
@@ -42,6 +51,8 @@ pub(super) struct Links {
     pub(super) control: Option<std::sync::mpsc::Receiver<ControlRequest>>,
     /// XCP on UDP: commands in, packets out.
     pub(super) xcp: Option<super::xcp::XcpLink>,
+    /// The dashboard's snapshots.
+    pub(super) dashboard: Option<super::dashboard::DashLink>,
 }
 
 /// Diagnostic requests in, responses out.
@@ -68,6 +79,7 @@ pub(super) fn start(
     services: &Services,
     bus: &BusAddr,
     stop: &watch::Receiver<bool>,
+    dashboard: Option<DashboardParts>,
 ) -> Running {
     let _guard = rt.enter();
     let mut links = Links::default();
@@ -82,11 +94,29 @@ pub(super) fn start(
             Err(e) => warn!("cannot start the state writer: {e}; DTCs are not kept"),
         }
     }
-    if let Some(path) = &services.control_socket {
+    // One control channel for the socket and the dashboard: the same
+    // commands, applied by the same code.
+    let dashboard = dashboard.filter(|_| services.dashboard.is_some());
+    let control = (services.control_socket.is_some() || dashboard.is_some()).then(|| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        links.control = Some(rx);
+        tx
+    });
+    if let (Some(plan), Some((signals, driver, token))) = (&services.dashboard, dashboard)
+        && let Some((link, task)) = super::dashboard::start(
+            rt,
+            plan.clone(),
+            (signals, driver),
+            control.clone(),
+            (token, stop),
+        )
+    {
+        links.dashboard = Some(link);
+        tasks.push(task);
+    }
+    if let (Some(path), Some(tx)) = (&services.control_socket, control) {
         match bind_control(path) {
             Ok(listener) => {
-                let (tx, rx) = std::sync::mpsc::channel();
-                links.control = Some(rx);
                 info!("fault injection on {} (tcu-emu inject)", path.display());
                 tasks.push(rt.spawn(control_loop(listener, tx, stop.clone())));
             }

@@ -11,6 +11,7 @@ pub mod driver;
 pub mod ecm;
 pub mod engine;
 pub mod error;
+pub mod live;
 pub mod pedals;
 pub mod trace;
 

@@ -131,6 +131,12 @@ impl Transmission {
         self.last_w_oby_rad_s
     }
 
+    /// The ratio `tau` of gear `g` (0 in neutral).
+    #[must_use]
+    pub fn gear_ratio(&self, g: crate::tcu::types::Gear) -> f64 {
+        self.strategy.gear_ratio(g)
+    }
+
     /// The clutch law's terms at the last step.
     #[must_use]
     pub fn clutch_law(&self) -> crate::tcu::strategy::ClutchLaw {

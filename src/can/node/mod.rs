@@ -10,6 +10,7 @@
 //! changes, the DTC memory), `j1939_diag` (DM1/DM2), `summary` (the counts
 //! at shutdown) and `peer` (the daemon's [`Peer`] interface).
 
+mod dashboard;
 pub mod diagnostics;
 mod j1939_diag;
 mod peer;
@@ -95,6 +96,14 @@ pub const DEFAULT_VIN: &str = "TCUEMU00000000001";
 
 /// How often the TCU asks for EC1 until the engine answers, s.
 const EC1_REQUEST_INTERVAL_S: f64 = 5.0;
+
+/// The dashboard's state in the node (`dashboard.rs`): its signals (the
+/// XCP registry's measurements), their sources, the shift recorder.
+struct DashNode {
+    signals: Arc<Vec<crate::dashboard::Signal>>,
+    sources: Vec<crate::can::xcp::Source>,
+    shifts: crate::dashboard::ShiftRecorder,
+}
 
 /// Per-message counts, reported at shutdown.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -245,6 +254,8 @@ pub struct Node {
     decode_buf: DecodeBuf,
     /// The XCP slave.
     xcp: Option<crate::can::xcp::XcpNode>,
+    /// The dashboard's recorder ([`Node::attach_dashboard`]).
+    dash: Option<Box<DashNode>>,
 }
 
 /// J1939 diagnostic counts, for the summary.
@@ -495,6 +506,7 @@ impl Node {
             timing: TimingFigures::default(),
             decode_buf: DecodeBuf::default(),
             xcp: None,
+            dash: None,
         };
         if let Some(x) = &settings.xcp {
             node.attach_xcp(x, settings.uds.seed_entropy)?;
@@ -541,6 +553,7 @@ impl Node {
             .iter()
             .any(|e| matches!(e, Event::Strategy(s) if crate::can::xcp::is_shift_event(s)));
         self.xcp_after_step(now_s, shifted);
+        self.dash_after_step(now_s, &events);
         if events
             .iter()
             .any(|e| matches!(e, Event::PlantDiverged { .. }))

@@ -213,4 +213,16 @@ impl Peer for Node {
     fn summary(&self) -> String {
         Node::summary(self)
     }
+
+    fn dashboard_snapshot(&self) -> Option<crate::dashboard::Snapshot> {
+        Node::dashboard_snapshot(self)
+    }
+
+    fn dashboard_signals(&self) -> Option<std::sync::Arc<Vec<crate::dashboard::Signal>>> {
+        Node::dashboard_signals(self)
+    }
+
+    fn dashboard_last_shift(&self) -> Option<std::sync::Arc<crate::dashboard::ShiftTrace>> {
+        Node::dashboard_last_shift(self)
+    }
 }

@@ -164,6 +164,10 @@ impl Node {
         };
         let reply = match cmd {
             Command::List => return Ok(self.injection_list()),
+            Command::ClearDtc => {
+                let _ = self.dtcs.clear(0xFF_FFFF);
+                "DTC memory cleared".to_string()
+            }
             Command::Stop(m) => {
                 let i = find(&mut self.tx, m)?;
                 self.tx[i].faults.stop = true;

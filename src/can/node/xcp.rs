@@ -192,7 +192,7 @@ fn thermal_values() -> Vec<ThermalValue> {
 /// The XCP slave of `node`: its registry of the plant, strategy and
 /// messages, the configuration's values as the reference page.
 pub(super) fn xcp_node(node: &Node, settings: &XcpSettings, seed_entropy: [u8; 32]) -> XcpNode {
-    let (registry, sources, targets) = build_registry(node);
+    let (registry, sources, targets) = registry_of(node);
     let forward = node.core.strategy_params().upshift_kmh.len() + 1;
     let mut reference = vec![0; registry.calibration_size()];
     write_page(&registry, &targets, node, &mut reference);
@@ -227,7 +227,7 @@ fn write_page(registry: &Registry, targets: &[Target], node: &Node, page: &mut [
 }
 
 #[allow(clippy::too_many_lines)] // the list itself
-fn build_registry(node: &Node) -> (Registry, Vec<Source>, Vec<Target>) {
+pub(super) fn registry_of(node: &Node) -> (Registry, Vec<Source>, Vec<Target>) {
     let mut r = Registry::default();
     let mut src = Vec::new();
     let mut m = |r: &mut Registry, spec: Spec, s: Source| {
@@ -250,6 +250,14 @@ fn build_registry(node: &Node) -> (Registry, Vec<Source>, Vec<Target>) {
         &mut r,
         speed("Plant.w_s_rad_s", "secondary (output) shaft speed w_s"),
         Source::SecondaryRadS,
+    );
+    m(
+        &mut r,
+        speed(
+            "Plant.w_s_geared_rad_s",
+            "w_s times the ratio of the gear engaged (0 in neutral): w_p's speed when locked",
+        ),
+        Source::SecondaryGearedRadS,
     );
     m(
         &mut r,
@@ -577,7 +585,23 @@ fn e2e_code(s: SmState) -> f64 {
     }
 }
 
+/// A gear from its bus coding (0 N, 1..6, 7 R).
+fn gear_of_code(code: f64) -> crate::tcu::Gear {
+    use crate::tcu::Gear;
+    match code.round() as i64 {
+        k @ 1..=6 => Gear::Forward(k as usize - 1),
+        7 => Gear::Reverse,
+        _ => Gear::Neutral,
+    }
+}
+
 impl Node {
+    /// `w_s` times the ratio of the gear engaged, rad/s (0 in neutral).
+    pub(super) fn w_s_geared_rad_s(&self, secondary_rad_s: f64) -> f64 {
+        let g = gear_of_code(self.core.output(Output::GearActual));
+        secondary_rad_s * self.core.transmission().gear_ratio(g)
+    }
+
     /// The XCP slave of `settings` (its CAN IDs checked against the DBC).
     pub(super) fn attach_xcp(
         &mut self,
@@ -668,7 +692,12 @@ impl Node {
         self.xcp = Some(x);
     }
 
-    fn source_value(&self, xcp: &XcpNode, source: Source, o: &DrivelineOutputs) -> f64 {
+    pub(super) fn source_value(
+        &self,
+        xcp: Option<&XcpNode>,
+        source: Source,
+        o: &DrivelineOutputs,
+    ) -> f64 {
         let t = self.core.transmission();
         let law = t.clutch_law();
         match source {
@@ -677,6 +706,7 @@ impl Node {
             Source::EngineRadS => o.engine_speed_rad_s,
             Source::PrimaryRadS => o.primary_speed_rad_s,
             Source::SecondaryRadS => o.secondary_speed_rad_s,
+            Source::SecondaryGearedRadS => self.w_s_geared_rad_s(o.secondary_speed_rad_s),
             Source::WheelRadS => t.state.w_wheel_rad_s,
             Source::DamperNm => o.c_p_nm,
             Source::ClutchEngagement => t.state.clutch_engagement,
@@ -703,9 +733,9 @@ impl Node {
             Source::Overruns => self.timing.overruns as f64,
             Source::WorstMarginUs => self.timing.worst_margin_s * 1e6,
             Source::SimTrailMs => self.timing.trail_s * 1e3,
-            Source::XcpErrors => xcp.slave.errors as f64,
-            Source::DaqPackets => xcp.slave.daq.packets as f64,
-            Source::CalChanges => xcp.changes as f64,
+            Source::XcpErrors => xcp.map_or(0.0, |x| x.slave.errors as f64),
+            Source::DaqPackets => xcp.map_or(0.0, |x| x.slave.daq.packets as f64),
+            Source::CalChanges => xcp.map_or(0.0, |x| x.changes as f64),
         }
     }
 
@@ -733,13 +763,13 @@ impl Node {
         match only {
             Some(hot) => {
                 for &i in hot {
-                    let v = self.source_value(x, x.sources[i], &o);
+                    let v = self.source_value(Some(x), x.sources[i], &o);
                     x.space.set_measurement(i, v);
                 }
             }
             None => {
                 for i in 0..x.sources.len() {
-                    let v = self.source_value(x, x.sources[i], &o);
+                    let v = self.source_value(Some(x), x.sources[i], &o);
                     x.space.set_measurement(i, v);
                 }
             }

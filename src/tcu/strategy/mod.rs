@@ -271,6 +271,12 @@ impl Strategy {
         self.index(g).map_or(0.0, |i| self.ratios[i])
     }
 
+    /// The ratio `tau` of gear `g` (0 in neutral).
+    #[must_use]
+    pub fn gear_ratio(&self, g: Gear) -> f64 {
+        self.ratio(g)
+    }
+
     /// Release position `f_T` that transmits `torque_nm`, then as engagement.
     fn engagement_for(&self, torque_nm: f64) -> f64 {
         self.clutch.clutch_engagement_for(torque_nm.max(0.0))

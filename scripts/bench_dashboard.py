@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""The dashboard's cost to the TCU (issue 27), natively on the socketcand hub.
+
+TCU + ECM at standstill on one hub, a TCU process of its own per run, SECS
+long, with 0, 1 and 5 headless chromium pages (selenium, Debian's
+chromedriver) on its dashboard, each receiving the event stream and
+drawing. Per run: the TCU process's CPU (user + system, all its threads:
+the scheduler, the HTTP server, the serializer) as % of one core over the
+window, the scheduler thread's CPU per wake-up and its late cycles and
+overran ticks from the TCU's summary, and the events the pages received.
+The added cost is the run's CPU minus the 0-page run's, median over
+ROUNDS rounds. The browsers share the machine's cores with the TCU.
+
+Prints a JSON line (scripts/bench_table.py reads target/bench/dashboard.json).
+
+Usage: bench_dashboard.py BIN [SECS] [ROUNDS]"""
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_hub import DBC, Proc, cpu_s, free_port, hub, isolated_env, tcu_late  # noqa: E402
+from bench_xcp import cpu_mean_ms, steps_per_wake  # noqa: E402
+
+PAGES = (0, 1, 5)
+COUNT_EVENTS = """
+window.__events = 0;
+const es = new EventSource('/api/stream');
+es.onmessage = () => { window.__events += 1; };
+"""
+
+
+def chromium(profile):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    o = webdriver.ChromeOptions()
+    o.binary_location = "/usr/bin/chromium"
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
+              "--disable-background-networking", "--disable-component-update", "--disable-sync",
+              "--window-size=1280,1700", f"--user-data-dir={profile}"):
+        o.add_argument(a)
+    return webdriver.Chrome(options=o, service=Service("/usr/bin/chromedriver"))
+
+
+def run(bin_, secs, pages):
+    d = Path(tempfile.mkdtemp(prefix="tcu-dash-bench-"))
+    (d / "run").mkdir(mode=0o700)
+    env = isolated_env(d)
+    port, web = free_port(), free_port()
+    h = hub(bin_, port, d)
+    bus = f"socketcand://127.0.0.1:{port}/vcan0"
+    tcu = Proc("tcu", [bin_, "run", "--can", bus, "--dbc", DBC, "--dashboard", f"127.0.0.1:{web}"], env=env,
+               wait_for="receiving", log_dir=d)
+    ecm = Proc("ecm", [bin_, "ecm", "--can", bus, "--dbc", DBC], env=env, wait_for="receiving", log_dir=d)
+    browsers = []
+    try:
+        for k in range(pages):
+            b = chromium(d / f"profile{k}")
+            b.get(f"http://127.0.0.1:{web}/")
+            b.execute_script(COUNT_EVENTS)
+            browsers.append(b)
+        time.sleep(1.0)
+        c0, t0 = cpu_s(tcu.p.pid), time.monotonic()
+        e0 = [b.execute_script("return window.__events") for b in browsers]
+        time.sleep(secs)
+        c1, t1 = cpu_s(tcu.p.pid), time.monotonic()
+        e1 = [b.execute_script("return window.__events") for b in browsers]
+    finally:
+        for b in browsers:
+            b.quit()
+    tcu_err, _, _ = tcu.stop(), ecm.stop(), h.stop()
+    late, overran, ticks = tcu_late(tcu_err)
+    return {"pages": pages, "cpu_pct": round(100 * (c1 - c0) / (t1 - t0), 2),
+            "sched_cpu_ms_per_wake": cpu_mean_ms(tcu_err), "steps_per_wake": steps_per_wake(tcu_err),
+            "late": late, "overran": overran, "ticks": ticks,
+            "events_per_s_per_page": round(statistics.mean(b - a for a, b in zip(e0, e1)) / (t1 - t0), 1)
+            if browsers else 0.0, "log": str(d)}
+
+
+def main():
+    if len(sys.argv) < 2:
+        raise SystemExit(__doc__)
+    bin_ = sys.argv[1]
+    secs = float(sys.argv[2]) if len(sys.argv) > 2 else 15.0
+    rounds = int(sys.argv[3]) if len(sys.argv) > 3 else 2
+    runs = [[run(bin_, secs, n) for n in PAGES] for _ in range(rounds)]
+    out = {"bench": "dashboard", "secs": secs, "rounds": rounds, "runs": runs}
+    for k, n in enumerate(PAGES):
+        if n == 0:
+            continue
+        added = [r[k]["cpu_pct"] - r[0]["cpu_pct"] for r in runs]
+        out[f"added_cpu_pct_{n}_pages"] = round(statistics.median(added), 2)
+        out[f"late_{n}_pages"] = sum(r[k]["late"] for r in runs)
+        out[f"overran_{n}_pages"] = sum(r[k]["overran"] or 0 for r in runs)
+        out[f"events_per_s_{n}_pages"] = statistics.mean(r[k]["events_per_s_per_page"] for r in runs)
+    out["cpu_pct_0_pages"] = statistics.median(r[0]["cpu_pct"] for r in runs)
+    out["late_0_pages"] = sum(r[0]["late"] for r in runs)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
