@@ -12,7 +12,8 @@
 # Native rows on the socketcand hub (`scripts/bench_hub.py`): the hub's cost
 # per frame with 10 clients, N TCU + ECM pairs until a cycle is late, and a
 # soak of TCU + ECM + driver (TCU_SOAK_S, default 600 s); XCP's cost with
-# pyxcp recording 50 signals at 1 ms over UDP (`scripts/bench_xcp.py`).
+# pyxcp recording 50 signals at 1 ms over UDP (`scripts/bench_xcp.py`); the
+# dashboard with 0, 1 and 5 browsers (`scripts/bench_dashboard.py`).
 # VM rows (QEMU/TCG, `scripts/vcan.sh vm`; `--no-vm` skips them): TCU_Status's
 # period against can-utils' cangen in the same run, and a load run.
 #
@@ -54,6 +55,8 @@ $py scripts/bench_hub.py target/release/tcu-emu instances ${TCU_INSTANCES:-10 20
 $py scripts/bench_hub.py target/release/tcu-emu soak "${TCU_SOAK_S:-600}" > "$out/hub_soak.json"
 echo "== XCP: DAQ of 50 signals on the 1 ms event over UDP with pyxcp, against no master (about 2 min)" >&2
 $py scripts/bench_xcp.py target/release/tcu-emu 20 2 > "$out/xcp.json"
+echo "== the dashboard: 0, 1 and 5 headless chromium pages on the TCU's dashboard (about 4 min)" >&2
+$py scripts/bench_dashboard.py target/release/tcu-emu 15 2 > "$out/dashboard.json"
 rm -f "$out/vm.json"
 if [ "$vm" = 1 ]; then
   echo "== the VM: cycle timing against cangen, load (about 3 min)" >&2

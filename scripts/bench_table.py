@@ -179,6 +179,18 @@ def hub_rows(d, row):
             "yes" if x["added_cpu_us_per_step"] <= 5 and x["late_with_daq"] == 0 else "no")
     else:
         row("XCP DAQ on the hub", "not measured")
+    db = load_json(d / "dashboard.json")
+    if db:
+        row(f"dashboard, hub: TCU process CPU added by 1 and 5 headless chromium pages ({db['rounds']} x "
+            f"{db['secs']:.0f} s, {db['events_per_s_5_pages']} events/s a page); late cycles and overran "
+            f"wake-ups with 5 (with the scheduler at SCHED_FIFO 50: {db['late_5_pages_fifo50']} late, "
+            f"{db['overran_5_pages_fifo50']:.0f} overran)",
+            f"+{db['added_cpu_pct_1_pages']} %, +{db['added_cpu_pct_5_pages']} % of a core; "
+            f"{db['late_5_pages']} late, {db['overran_5_pages']:.0f} of {db['wakeups_5_pages']} overran",
+            "-", "-", "+<= 2 % with 5, 0 late",
+            "yes" if db["added_cpu_pct_5_pages"] <= 2 and db["late_5_pages"] == 0 else "no")
+    else:
+        row("dashboard with browsers", "not measured")
     h = load_json(d / "hub_cost.json")
     if h:
         row(f"hub: 1 sender, 9 readers (10 clients), {h['frames_sent']:,} frames: in/s, delivered/s, "

@@ -40,3 +40,20 @@ def test_an_unknown_e2e_profile_is_named_by_the_tools_and_refused_by_run(tmp_pat
         assert f"warning: {dbc}: message TCU_Status: unknown E2E profile \"P99\"" in r.stderr, (args, r.stderr)
     r = run("run", "--dbc", dbc, "--can", "socketcand://127.0.0.1:1/vcan0")
     assert r.returncode == 2 and f"{dbc}: message TCU_Status: unknown E2E profile" in r.stderr, r.stderr
+
+
+def test_a_dashboard_address_that_is_not_one_or_reaches_other_machines_is_refused(tmp_path):
+    cfg = tmp_path / "dash.toml"
+    bus = "socketcand://127.0.0.1:1/vcan0"
+    cfg.write_text('[dashboard]\nlisten = "0.0.0.0:8080"\n')
+    r = run("run", "--config", cfg, "--dbc", DBC, "--can", bus)
+    assert r.returncode == 2 and "dashboard listen = \"0.0.0.0:8080\" is reachable from other machines" in r.stderr \
+        and str(cfg) in r.stderr, r.stderr
+    cfg.write_text('[dashboard]\nlisten = "localhost"\n')
+    r = run("run", "--config", cfg, "--dbc", DBC, "--can", bus)
+    assert r.returncode == 2 and "not an address and port" in r.stderr, r.stderr
+    r = run("run", "--dbc", DBC, "--can", bus, "--dashboard", "10.0.0.1:8080")
+    assert r.returncode == 2 and "--dashboard-allow-remote" in r.stderr, r.stderr
+    cfg.write_text('[dashboard]\nlisten = "127.0.0.1:8080"\nport = 1\n')
+    r = run("run", "--config", cfg, "--dbc", DBC, "--can", bus)
+    assert r.returncode == 2 and "port" in r.stderr, r.stderr

@@ -194,8 +194,14 @@ def test_the_dashboard_in_chromium_shows_the_tcu_live_and_steers_it(tmp_path):
         assert post(bench.url, "/api/inject", b"stop TCU_Status")[0] == 403
         assert post(bench.url, "/api/inject", b"stop TCU_Status", token="0" * 32)[0] == 403
         assert post(bench.url, "/api/clear-dtc", token=bench.token, origin="http://evil.example")[0] == 403
+        # Bad input with the token: named, and nothing done (no driver started).
         code, reply = post(bench.url, "/api/inject", b"no-such-command", token=bench.token)
         assert code == 400 and "error" in reply, (code, reply)
+        code, reply = post(bench.url, "/api/drive", b"{not json", token=bench.token)
+        assert code == 400 and "not a drive request" in reply, (code, reply)
+        code, reply = post(bench.url, "/api/drive", b'{"pedal_pct": 150}', token=bench.token)
+        assert code == 400 and "pedal_pct = 150" in reply, (code, reply)
+        assert "driven from this page" not in d.find_element(By.ID, "driving").text
         # The page asked nothing of any other host.
         hosts = set()
         for entry in d.get_log("performance"):
@@ -213,7 +219,7 @@ def test_the_dashboard_in_chromium_shows_the_tcu_live_and_steers_it(tmp_path):
         d.save_screenshot(str(shot))
         from PIL import Image
         img = Image.open(shot).convert("RGB")
-        colours = len(set(img.resize((320, 425)).getdata()))
+        colours = len(img.resize((320, 425)).getcolors(maxcolors=1 << 20) or [])
         print(f"screenshot {shot}: {shot.stat().st_size} bytes, {img.size[0]}x{img.size[1]}, {colours} colours")
         assert shot.stat().st_size > 30_000 and colours > 50, (shot.stat().st_size, colours)
     finally:
