@@ -59,7 +59,10 @@ else
 fi
 
 echo "== bus integration tests natively, on the socketcand hub (tcu-emu bus serve; python-can's socketcand interface)" >&2
-TCU_BUS=hub .venv/bin/python -m pytest -q -s -p no:cacheprovider tests/vcan
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+  not_run+=("the dashboard's browser tests (no chromium or chromedriver; scripts/setup.sh installs them)")
+fi
+TCU_BUS=hub .venv/bin/python -m pytest -q -s -rs -p no:cacheprovider tests/vcan
 buses=("the socketcand hub natively (tests/vcan but those marked kernel)")
 
 if scripts/vcan.sh probe; then
