@@ -14,7 +14,7 @@
 use std::convert::Infallible;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use axum::extract::State;
@@ -25,7 +25,7 @@ use axum::routing::{get, post};
 use tokio::sync::watch;
 use tracing::{info, warn};
 
-use super::os::ControlRequest;
+use super::os::{ControlRequest, lock};
 use crate::can::Peer;
 use crate::dashboard::security::{TOKEN_HEADER, check_write};
 use crate::dashboard::{
@@ -229,6 +229,11 @@ fn json_response(body: String) -> Response {
     with_policy(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
+/// A plain-text answer with `status`.
+fn reply(status: StatusCode, text: impl Into<String>) -> Response {
+    with_policy((status, text.into()).into_response())
+}
+
 async fn index() -> Response {
     asset("text/html; charset=utf-8", assets::INDEX_HTML)
 }
@@ -320,42 +325,33 @@ fn authorize(app: &App, headers: &HeaderMap, token: Option<&str>) -> Result<(), 
     };
     check_write(&app.token, token, text(header::ORIGIN), text(header::HOST)).map_err(|e| {
         warn!("dashboard: write refused: {e}");
-        with_policy((StatusCode::FORBIDDEN, format!("refused: {e}\n")).into_response())
+        reply(StatusCode::FORBIDDEN, format!("refused: {e}\n"))
     })
 }
 
 /// A command line through the control channel (as `tcu-emu inject`).
 async fn command(app: &App, line: &str) -> Response {
-    let sender = app
-        .control
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .clone();
+    let sender = lock(&app.control).clone();
     let Some(sender) = sender else {
-        return with_policy(
-            (StatusCode::SERVICE_UNAVAILABLE, "no control channel\n").into_response(),
-        );
+        return reply(StatusCode::SERVICE_UNAVAILABLE, "no control channel\n");
     };
     let (reply_tx, reply_rx) = tokio::sync::oneshot::channel();
     if sender.send((line.to_string(), reply_tx)).is_err() {
-        return with_policy((StatusCode::SERVICE_UNAVAILABLE, "stopping\n").into_response());
+        return reply(StatusCode::SERVICE_UNAVAILABLE, "stopping\n");
     }
     match tokio::time::timeout(Duration::from_secs(2), reply_rx).await {
-        Ok(Ok(reply)) => {
-            info!("dashboard: {line}: {reply}");
-            let status = if reply.starts_with("error") {
+        Ok(Ok(answer)) => {
+            info!("dashboard: {line}: {answer}");
+            let status = if answer.starts_with("error") {
                 StatusCode::BAD_REQUEST
             } else {
                 StatusCode::OK
             };
-            with_policy((status, reply + "\n").into_response())
+            reply(status, answer + "\n")
         }
-        _ => with_policy(
-            (
-                StatusCode::GATEWAY_TIMEOUT,
-                "the scheduler did not answer within 2 s\n",
-            )
-                .into_response(),
+        _ => reply(
+            StatusCode::GATEWAY_TIMEOUT,
+            "the scheduler did not answer within 2 s\n",
         ),
     }
 }
@@ -398,38 +394,25 @@ async fn drive(
         return r;
     }
     let (Some(controls), Some(bus)) = (&app.controls, &app.bus) else {
-        return with_policy(
-            (
-                StatusCode::SERVICE_UNAVAILABLE,
-                "no driver controls on this contract\n",
-            )
-                .into_response(),
+        return reply(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "no driver controls on this contract\n",
         );
     };
     let req: DriveRequest = match serde_json::from_str(&text) {
         Ok(r) => r,
         Err(e) => {
-            return with_policy(
-                (
-                    StatusCode::BAD_REQUEST,
-                    format!("not a drive request: {e}\n"),
-                )
-                    .into_response(),
+            return reply(
+                StatusCode::BAD_REQUEST,
+                format!("not a drive request: {e}\n"),
             );
         }
     };
-    let applied = controls
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .apply(&req);
+    let applied = lock(controls).apply(&req);
     if let Err(e) = applied {
-        return with_policy((StatusCode::BAD_REQUEST, format!("{e}\n")).into_response());
+        return reply(StatusCode::BAD_REQUEST, format!("{e}\n"));
     }
-    let peer = app
-        .driver
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .take();
+    let peer = lock(&app.driver).take();
     if let Some(peer) = peer {
         match crate::bus::open(bus, &peer.rx_ids(), None) {
             Ok(ends) => {
@@ -440,21 +423,15 @@ async fn drive(
                 tokio::spawn(drive_loop(peer, ends, app.stop.clone()));
             }
             Err(e) => {
-                *app.driver.lock().unwrap_or_else(PoisonError::into_inner) = Some(peer);
-                return with_policy(
-                    (
-                        StatusCode::SERVICE_UNAVAILABLE,
-                        format!("cannot open {bus} for the driver: {e}\n"),
-                    )
-                        .into_response(),
+                *lock(&app.driver) = Some(peer);
+                return reply(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    format!("cannot open {bus} for the driver: {e}\n"),
                 );
             }
         }
     }
-    let c = controls
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .clone();
+    let c = lock(controls).clone();
     with_policy(
         format!(
             "ok: selector {} pedal {:.0} % brake {:.0} %\n",
