@@ -94,6 +94,8 @@ pub(crate) enum Source {
     E2eState(usize),
     Received(usize),
     Dropped(usize),
+    TxSent(usize),
+    TxLate(usize),
     Ticks,
     Overruns,
     WorstMarginUs,

@@ -480,6 +480,20 @@ pub(super) fn registry_of(node: &Node) -> (Registry, Vec<Source>, Vec<Target>) {
             Source::Dropped(slot),
         );
     }
+    for (slot, tx) in node.tx.iter().enumerate() {
+        let name = &node.db.messages[tx.message].name;
+        m(
+            &mut r,
+            Spec::count(format!("Tx.{name}.Sent"), "").describe("frames sent"),
+            Source::TxSent(slot),
+        );
+        m(
+            &mut r,
+            Spec::count(format!("Tx.{name}.Late"), "")
+                .describe("frames that left after their slot"),
+            Source::TxLate(slot),
+        );
+    }
     for (name, unit, what, s) in [
         (
             "Node.Ticks",
@@ -729,6 +743,8 @@ impl Node {
             Source::E2eState(slot) => e2e_code(self.rx[slot].sm.state()),
             Source::Received(slot) => self.rx[slot].stats.received as f64,
             Source::Dropped(slot) => self.rx[slot].stats.dropped() as f64,
+            Source::TxSent(slot) => self.tx[slot].stats.sent as f64,
+            Source::TxLate(slot) => self.tx[slot].stats.late as f64,
             Source::Ticks => self.timing.ticks as f64,
             Source::Overruns => self.timing.overruns as f64,
             Source::WorstMarginUs => self.timing.worst_margin_s * 1e6,
