@@ -91,7 +91,10 @@ function update(msg) {
   }
   const limp = snap.values[index.get("Strategy.LimpHome")];
   document.querySelector('[data-signal="Strategy.LimpHome"]').className = limp ? "fault" : "";
-  trail.push([snap.t_s, ...PLOTTED.map((n) => (index.has(n) ? snap.values[index.get(n)] * RPM : null))]);
+  // w_oby only while a shift runs (it is the target of phase II and III).
+  const shifting = snap.values[index.get("Strategy.Phase")] > 0;
+  trail.push([snap.t_s, ...PLOTTED.map((n) => (!index.has(n) || (n === "Strategy.w_oby_rad_s" && !shifting)
+    ? null : snap.values[index.get(n)] * RPM))]);
   while (trail.length && trail[0][0] < snap.t_s - WINDOW_S) trail.shift();
   drawLive();
   fillTable("tx", snap.tx, (row, m) => {
