@@ -91,6 +91,10 @@ struct App {
     controls: Option<Arc<Mutex<LiveControls>>>,
     driver: Mutex<DriverSlot>,
     driving: AtomicBool,
+    /// Set by `POST /api/drive/release`: the page's driver stops sending.
+    release: AtomicBool,
+    /// The page driver's time 0 (kept over a release and a new start).
+    origin: tokio::time::Instant,
     bus: Option<crate::bus::BusAddr>,
     stop: watch::Receiver<bool>,
 }
@@ -138,6 +142,8 @@ pub(super) fn start(
         controls,
         driver: Mutex::new(driver),
         driving: AtomicBool::new(false),
+        release: AtomicBool::new(false),
+        origin: tokio::time::Instant::now(),
         bus,
         stop: stop.clone(),
     });
@@ -159,6 +165,7 @@ pub(super) fn start(
         .route("/api/inject", post(inject))
         .route("/api/clear-dtc", post(clear_dtc))
         .route("/api/drive", post(drive))
+        .route("/api/drive/release", post(release))
         .with_state(app);
     let mut stop = stop.clone();
     let task = rt.spawn(async move {
@@ -419,8 +426,9 @@ async fn drive(
                 warn!(
                     "dashboard: driving from the page now (DRV_* frames on {bus}); another driver tool on the bus would conflict with it"
                 );
+                app.release.store(false, Ordering::Relaxed);
                 app.driving.store(true, Ordering::Relaxed);
-                tokio::spawn(drive_loop(peer, ends, app.stop.clone()));
+                tokio::spawn(drive_loop(peer, ends, Arc::clone(&app)));
             }
             Err(e) => {
                 *lock(&app.driver) = Some(peer);
@@ -443,26 +451,53 @@ async fn drive(
     )
 }
 
-/// The page's driver tool: its frames at their cycles until the stop.
+/// `POST /api/drive/release`: the page's driver stops sending (the bus is
+/// left to another driver tool); the next control starts it again.
+async fn release(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    body: axum::body::Bytes,
+) -> Response {
+    let (token, _, _) = read_write(&headers, &body);
+    if let Err(r) = authorize(&app, &headers, token.as_deref()) {
+        return r;
+    }
+    if !app.driving.load(Ordering::Relaxed) {
+        return reply(StatusCode::OK, "ok: the page was not driving\n");
+    }
+    app.release.store(true, Ordering::Relaxed);
+    reply(StatusCode::OK, "ok: released\n")
+}
+
+/// The page's driver tool: its frames at their cycles until the stop or a
+/// release (which puts it back for the next start).
 async fn drive_loop(
     mut peer: DriverPeer,
     (mut tx, mut rx): (
         Box<dyn crate::bus::FrameSink>,
         Box<dyn crate::bus::FrameSource>,
     ),
-    mut stop: watch::Receiver<bool>,
+    app: Arc<App>,
 ) {
     let period = peer.tick_period_s().unwrap_or(0.01);
     let mut interval = tokio::time::interval(Duration::from_secs_f64(period));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let origin = tokio::time::Instant::now();
+    let mut stop = app.stop.clone();
     let (mut frames, mut notes) = (Vec::new(), Vec::new());
     loop {
         tokio::select! {
             _ = interval.tick() => {}
             _ = stop.wait_for(|s| *s) => return,
         }
-        let now_s = origin.elapsed().as_secs_f64();
+        if app.release.swap(false, Ordering::Relaxed) {
+            info!(
+                "dashboard: the page's driver released: no DRV_* frames from it until the next control"
+            );
+            app.driving.store(false, Ordering::Relaxed);
+            *lock(&app.driver) = Some(peer);
+            return;
+        }
+        let now_s = app.origin.elapsed().as_secs_f64();
         while let Ok(Some(f)) = rx.recv() {
             let _ = peer.on_frame(now_s, &f);
         }

@@ -274,6 +274,15 @@ def test_the_page_drives_the_tcu_with_its_own_e2e_frames(tmp_path):
         assert float(rx) >= 5, rx
         assert "DRV_Controls VALID" in e2e, e2e
         assert "driven from this page" in d.find_element(By.ID, "driving").text
+        # "release": the page's driver stops sending; the TCU finds DRV_Controls missing.
+        timeouts = lambda: float(d.find_element(  # noqa: E731
+            By.CSS_SELECTOR, '[data-signal="Rx.DRV_Controls.Timeouts"]').get_attribute("data-value"))
+        before = timeouts()
+        d.find_element(By.ID, "release").click()
+        WebDriverWait(d, 3).until(lambda d: "released" in d.find_element(By.ID, "reply").text)
+        WebDriverWait(d, 3, poll_frequency=0.05).until(lambda d: d.find_element(By.ID, "driving").text == "")
+        WebDriverWait(d, 3, poll_frequency=0.05).until(lambda d: timeouts() > before)
+        print(f"released: DRV_Controls timeouts {before:.0f} -> {timeouts():.0f}")
     finally:
         d.quit()
         ecm.send_signal(2)
@@ -281,5 +290,5 @@ def test_the_page_drives_the_tcu_with_its_own_e2e_frames(tmp_path):
         ecm.communicate(timeout=20)
         err = "".join(head) + rest_of(tcu)
         (OUT / "dashboard_drive_tcu.log").write_text(err)
-    assert "driving from the page now" in err
+    assert "driving from the page now" in err and "the page's driver released" in err
     assert "selector P -> D" in err or "selector N -> D" in err, err[-3000:]

@@ -237,6 +237,7 @@ const drive = (req) => post("/api/drive", JSON.stringify(req), "application/json
 for (const b of document.querySelectorAll("[data-selector]")) b.onclick = () => drive({ selector: b.dataset.selector });
 $("paddle-up").onclick = () => drive({ paddle: "up" });
 $("paddle-down").onclick = () => drive({ paddle: "down" });
+$("release").onclick = () => post("/api/drive/release", "");
 for (const [id, key] of [["pedal", "pedal_pct"], ["brake", "brake_pct"]]) {
   $(id).oninput = () => { $(`${id}-pct`).textContent = $(id).value; };
   $(id).onchange = () => drive({ [key]: Number($(id).value) });
