@@ -336,6 +336,17 @@ fn authorize(app: &App, headers: &HeaderMap, token: Option<&str>) -> Result<(), 
     })
 }
 
+/// A write's body (its form fields, its text) once its token and Origin
+/// passed, or the refusal.
+fn authorized(
+    app: &App,
+    headers: &HeaderMap,
+    body: &[u8],
+) -> Result<(Vec<(String, String)>, String), Response> {
+    let (token, fields, text) = read_write(headers, body);
+    authorize(app, headers, token.as_deref()).map(|()| (fields, text))
+}
+
 /// A command line through the control channel (as `tcu-emu inject`).
 async fn command(app: &App, line: &str) -> Response {
     let sender = lock(&app.control).clone();
@@ -368,10 +379,10 @@ async fn inject(
     headers: HeaderMap,
     body: axum::body::Bytes,
 ) -> Response {
-    let (token, fields, text) = read_write(&headers, &body);
-    if let Err(r) = authorize(&app, &headers, token.as_deref()) {
-        return r;
-    }
+    let (fields, text) = match authorized(&app, &headers, &body) {
+        Ok(w) => w,
+        Err(r) => return r,
+    };
     let line = fields
         .iter()
         .find(|(k, _)| k == "command")
@@ -384,8 +395,7 @@ async fn clear_dtc(
     headers: HeaderMap,
     body: axum::body::Bytes,
 ) -> Response {
-    let (token, _, _) = read_write(&headers, &body);
-    if let Err(r) = authorize(&app, &headers, token.as_deref()) {
+    if let Err(r) = authorized(&app, &headers, &body) {
         return r;
     }
     command(&app, "clear-dtc").await
@@ -396,10 +406,10 @@ async fn drive(
     headers: HeaderMap,
     body: axum::body::Bytes,
 ) -> Response {
-    let (token, _, text) = read_write(&headers, &body);
-    if let Err(r) = authorize(&app, &headers, token.as_deref()) {
-        return r;
-    }
+    let text = match authorized(&app, &headers, &body) {
+        Ok((_, text)) => text,
+        Err(r) => return r,
+    };
     let (Some(controls), Some(bus)) = (&app.controls, &app.bus) else {
         return reply(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -458,8 +468,7 @@ async fn release(
     headers: HeaderMap,
     body: axum::body::Bytes,
 ) -> Response {
-    let (token, _, _) = read_write(&headers, &body);
-    if let Err(r) = authorize(&app, &headers, token.as_deref()) {
+    if let Err(r) = authorized(&app, &headers, &body) {
         return r;
     }
     if !app.driving.load(Ordering::Relaxed) {
