@@ -15,7 +15,9 @@
 //! floor alone: a fixed workload timed the same way; `-- xcp` for what an
 //! XCP session adds: the demo with a DAQ list of 50 signals on the 1 ms
 //! event against the demo with no master, both from the same prebuilt
-//! configurations).
+//! configurations; `-- dashboard` for what the dashboard adds to the tick:
+//! the shift recorder's sample each step and a snapshot every 40 ms, as
+//! with a page open).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -60,7 +62,7 @@ fn run(
     (alone, inline): (bool, bool),
     seed: Vec<Built>,
 ) -> (Vec<Period>, Vec<Built>) {
-    run_with(name, cycle, (alone, inline), seed, false)
+    run_with(name, cycle, (alone, inline), seed, Extra::None)
 }
 
 /// An XCP command through the UDP path; its response.
@@ -101,12 +103,22 @@ fn start_daq(node: &mut Node) -> usize {
     addrs.len()
 }
 
+/// What a run adds to the plain tick.
+#[derive(Copy, Clone, PartialEq, Eq)]
+enum Extra {
+    None,
+    /// A DAQ list of 50 signals on the 1 ms event.
+    Daq,
+    /// The dashboard: its recorder, and a snapshot every 40 ms.
+    Dashboard,
+}
+
 fn run_with(
     name: &str,
     cycle: Cycle,
     (alone, inline): (bool, bool),
     seed: Vec<Built>,
-    daq: bool,
+    extra: Extra,
 ) -> (Vec<Period>, Vec<Built>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let db = Arc::new(Database::load_strict(&root.join("dbc/tcu.dbc")).expect("tcu.dbc"));
@@ -126,7 +138,12 @@ fn run_with(
         DriverPeer::new(Arc::clone(&db), &bench_map, &names, Box::new(cycle)).expect("driver");
     node.start_schedule(0.0);
     node.set_xcp_wake_period(0.01);
-    if daq {
+    if extra == Extra::Dashboard {
+        node.attach_dashboard();
+    }
+    let publish_every = (tcu_emu::dashboard::PUBLISH_PERIOD_S / PERIOD_S).round() as usize;
+    let mut snapshots = 0usize;
+    if extra == Extra::Daq {
         println!(
             "{name}: a DAQ list of {} signals on the 1 ms event",
             start_daq(&mut node)
@@ -169,6 +186,11 @@ fn run_with(
             node.insert_built(b);
         }
         node.tick(now_s, &mut out, &mut notes);
+        if extra == Extra::Dashboard && k % publish_every == 0 {
+            snapshots += node
+                .dashboard_snapshot()
+                .map_or(0, |s| s.values.len().min(1));
+        }
         node.take_xcp_udp(&mut udp);
         daq_packets += udp.len();
         udp.clear();
@@ -188,7 +210,7 @@ fn run_with(
     }
     let gear = node.core().output(tcu_emu::tcu::Output::GearActual);
     println!(
-        "{name}: {:.0} s, {} periods, last gear {gear}, {daq_packets} XCP packets",
+        "{name}: {:.0} s, {} periods, last gear {gear}, {daq_packets} XCP packets, {snapshots} dashboard snapshots",
         duration_s,
         periods.len()
     );
@@ -196,10 +218,10 @@ fn run_with(
     (periods, built)
 }
 
-/// What a DAQ session adds to the tick: the demo from the same prebuilt
-/// configurations, without a master and with 50 signals on the 1 ms
-/// event, twice each, alternately; the mean per control step.
-fn xcp_cost(root: &Path) {
+/// What `extra` (a DAQ session, the dashboard) adds to the tick: the demo
+/// from the same prebuilt configurations, without and with it, twice
+/// each, alternately; the mean per control step.
+fn added_cost(root: &Path, extra: Extra) {
     let cycle = Cycle::load(&root.join("tests/cycles/demo.toml")).expect("cycle");
     // Each run hands on what it built (its seed with it): every run after
     // the first starts with the same prebuilt configurations.
@@ -213,29 +235,40 @@ fn xcp_cost(root: &Path) {
     let mut added = Vec::new();
     for round in 0..2 {
         let (a, kept) = run_with(
-            &format!("demo, no master ({round})"),
+            &format!("demo, without ({round})"),
             cycle.clone(),
             (false, false),
             built,
-            false,
+            Extra::None,
         );
         let (b, kept) = run_with(
-            &format!("demo, DAQ ({round})"),
+            &format!("demo, with ({round})"),
             cycle.clone(),
             (false, false),
             kept,
-            true,
+            extra,
         );
         built = kept;
         let (ma, mb) = (mean_us(&a), mean_us(&b));
         println!(
-            "  tick mean {ma:.2} us without a master, {mb:.2} us with the DAQ list: {:+.2} us",
+            "  tick mean {ma:.2} us without, {mb:.2} us with: {:+.2} us",
             mb - ma
         );
         added.push(mb - ma);
     }
+    let (what, goal) = if extra == Extra::Daq {
+        (
+            "xcp: DAQ of 50 signals on the 1 ms event adds",
+            "; goal <= 5 us",
+        )
+    } else {
+        (
+            "dashboard: the shift recorder and a snapshot every 40 ms add",
+            "",
+        )
+    };
     println!(
-        "xcp: DAQ of 50 signals on the 1 ms event adds {:.2} us to the mean tick (rounds: {:.2}, {:.2}; goal <= 5 us)",
+        "{what} {:.2} us to the mean tick (rounds: {:.2}, {:.2}{goal})",
         f64::midpoint(added[0], added[1]),
         added[0],
         added[1]
@@ -395,7 +428,10 @@ fn main() {
         report(&all);
     }
     if only.iter().any(|o| o == "xcp") {
-        xcp_cost(root);
+        added_cost(root, Extra::Daq);
+    }
+    if only.iter().any(|o| o == "dashboard") {
+        added_cost(root, Extra::Dashboard);
     }
     if only.is_empty() || only.iter().any(|o| o == "floor") {
         noise_floor();

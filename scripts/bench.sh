@@ -40,6 +40,7 @@ cargo bench -j 2 --bench codec -- "$dbc" "$out/codec.log" 2>/dev/null > "$out/co
 echo "== the daemon's tick" >&2
 cargo bench -j 2 --bench tick 2>/dev/null > "$out/tick.txt"
 cargo bench -j 2 --bench tick -- xcp 2>/dev/null | grep '^xcp:' >> "$out/tick.txt"
+cargo bench -j 2 --bench tick -- dashboard 2>/dev/null | grep '^dashboard:' >> "$out/tick.txt"
 echo "== physics" >&2
 cargo bench -j 2 --bench model -- exact 2>/dev/null > "$out/model.txt"
 cargo bench -j 2 --bench model -- cruise 2>/dev/null >> "$out/model.txt"
