@@ -425,6 +425,14 @@ async fn drive(
             );
         }
     };
+    // No driver tool to start and none running: the contract has no
+    // driver messages (logged at start-up), so nothing would be sent.
+    if lock(&app.driver).is_none() && !app.driving.load(Ordering::Relaxed) {
+        return reply(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "no driver controls on this contract\n",
+        );
+    }
     let applied = lock(controls).apply(&req);
     if let Err(e) = applied {
         return reply(StatusCode::BAD_REQUEST, format!("{e}\n"));
@@ -502,8 +510,9 @@ async fn drive_loop(
             info!(
                 "dashboard: the page's driver released: no DRV_* frames from it until the next control"
             );
-            app.driving.store(false, Ordering::Relaxed);
+            // The peer back first: a control meanwhile finds it to start.
             *lock(&app.driver) = Some(peer);
+            app.driving.store(false, Ordering::Relaxed);
             return;
         }
         let now_s = app.origin.elapsed().as_secs_f64();
